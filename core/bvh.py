@@ -1,0 +1,345 @@
+"""Reading and writing Biovision BVH files.
+
+The hierarchy is parsed line by line (it is small); the motion block, which is almost all
+of a file, is converted in one call of ``numpy.loadtxt`` and checked as a whole. Only
+when that fails is it walked line by line, to name the line that is wrong.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import re
+
+import numpy as np
+
+from .errors import MotionFileError
+from .skeleton import CHANNEL_NAMES, Clip, Skeleton
+
+__all__ = ["read_bvh", "parse_bvh", "write_bvh", "decode_text"]
+
+_CHANNEL_LOOKUP = {c.lower(): c for c in CHANNEL_NAMES}
+_NUMBER = re.compile(r"^[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?$")
+
+
+def read_bvh(path) -> Clip:
+    """Read a BVH file.
+
+    Raises
+    ------
+    MotionFileError
+        If the file cannot be read or is not a valid BVH file; the message names the
+        file, the line where that applies, and what is wrong.
+    """
+    path = os.fspath(path)
+    data = read_bytes(path)
+    return parse_bvh(data, path)
+
+
+def read_bytes(path: str) -> bytes:
+    """The bytes of a file, or a MotionFileError saying why they cannot be had."""
+    if os.path.isdir(path):
+        raise MotionFileError(path, "is a directory, not a motion file")
+    try:
+        with open(path, "rb") as fh:
+            return fh.read()
+    except FileNotFoundError:
+        raise MotionFileError(path, "no such file") from None
+    except PermissionError:
+        raise MotionFileError(path, "permission denied: the file cannot be read") from None
+    except OSError as exc:
+        raise MotionFileError(path, f"cannot be read: {exc.strerror or exc}") from None
+
+
+def decode_text(data: bytes, path: str) -> bytes:
+    """Normalise a file's bytes to ASCII-compatible text bytes.
+
+    UTF-16 files (with a byte-order mark) are re-encoded as UTF-8; a UTF-8 BOM is
+    dropped; NUL bytes anywhere else mean the file is binary.
+    """
+    if not data.strip():
+        raise MotionFileError(path, "the file is empty")
+    if data[:2] in (b"\xff\xfe", b"\xfe\xff"):
+        try:
+            data = data.decode("utf-16").encode("utf-8")
+        except UnicodeDecodeError:
+            raise MotionFileError(path, "invalid UTF-16 text") from None
+    elif data[:3] == b"\xef\xbb\xbf":
+        data = data[3:]
+    if b"\x00" in data[:65536]:
+        raise MotionFileError(path, "binary data, not a text motion file")
+    return data
+
+
+def _text(raw: bytes) -> str:
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError:  # old exporters write Latin-1 joint names
+        return raw.decode("latin-1")
+
+
+def parse_bvh(data: bytes, path: str = "<memory>") -> Clip:
+    """Parse the bytes of a BVH file. See :func:`read_bvh`."""
+    data = decode_text(data, path)
+    pos = 0
+    lineno = 0
+    size = len(data)
+
+    def next_line():
+        nonlocal pos, lineno
+        while pos < size:
+            end = data.find(b"\n", pos)
+            if end < 0:
+                end = size
+            raw = data[pos:end]
+            pos = end + 1
+            lineno += 1
+            text = _text(raw).strip()
+            if text:
+                return text
+        return None
+
+    first = next_line()
+    if first is None or first.split()[0].upper() != "HIERARCHY":
+        raise MotionFileError(path, "not a BVH file: it does not start with HIERARCHY", lineno or 1)
+
+    names: list[str] = []
+    parents: list[int] = []
+    offsets: list[list[float]] = []
+    channels: list[tuple[str, ...]] = []
+    end_sites: list[tuple[int, np.ndarray]] = []
+    # Stack of open blocks: joint index, or -2 for an End Site.
+    stack: list[int] = []
+    pending: tuple[str, int] | None = None  # ("joint"|"end", index) awaiting "{"
+    current: int | None = None  # block whose OFFSET/CHANNELS we read
+    seen_names: dict[str, int] = {}
+
+    while True:
+        line = next_line()
+        if line is None:
+            raise MotionFileError(path, "the file ends inside the HIERARCHY: no MOTION section", lineno)
+        head, _, rest = line.partition(" ")
+        if "\t" in head:
+            head, _, more = head.partition("\t")
+            rest = (more + " " + rest).strip()
+        key = head.upper()
+        rest = rest.strip()
+        if key in ("ROOT", "JOINT"):
+            if key == "JOINT" and not stack:
+                raise MotionFileError(path, "JOINT outside of any ROOT block", lineno)
+            if key == "ROOT" and stack:
+                raise MotionFileError(path, "ROOT inside another joint's block", lineno)
+            if pending is not None:
+                raise MotionFileError(path, f"expected '{{' after the {pending[0]} line before", lineno)
+            name = rest
+            if not name:
+                raise MotionFileError(path, f"{key} without a name", lineno)
+            if name in seen_names:
+                raise MotionFileError(path, f"duplicate joint name {name!r} (first on line {seen_names[name]})", lineno)
+            seen_names[name] = lineno
+            parent = -1
+            for s in reversed(stack):
+                if s >= 0:
+                    parent = s
+                    break
+            if key == "JOINT" and stack[-1] < 0:
+                raise MotionFileError(path, "JOINT inside an End Site block", lineno)
+            names.append(name)
+            parents.append(parent)
+            offsets.append([0.0, 0.0, 0.0])
+            channels.append(())
+            pending = ("joint", len(names) - 1)
+        elif key == "END":
+            if not stack or stack[-1] < 0:
+                raise MotionFileError(path, "End Site outside of a joint block", lineno)
+            end_sites.append((stack[-1], np.zeros(3)))
+            pending = ("end", len(end_sites) - 1)
+        elif line == "{":
+            if pending is None:
+                raise MotionFileError(path, "unexpected '{'", lineno)
+            kind, idx = pending
+            stack.append(idx if kind == "joint" else -2)
+            current = idx if kind == "joint" else -(idx + 10)
+            pending = None
+        elif line == "}":
+            if not stack:
+                raise MotionFileError(path, "unbalanced '}'", lineno)
+            stack.pop()
+            current = None
+            if not stack:
+                pass
+        elif key == "OFFSET":
+            if current is None:
+                raise MotionFileError(path, "OFFSET outside of a joint block", lineno)
+            values = _floats(rest.split(), 3, "OFFSET", path, lineno)
+            if current >= 0:
+                offsets[current] = values
+            else:
+                parent, _ = end_sites[-(current + 10)]
+                end_sites[-(current + 10)] = (parent, np.array(values))
+        elif key == "CHANNELS":
+            if current is None or current < 0:
+                raise MotionFileError(path, "CHANNELS outside of a joint block", lineno)
+            parts = rest.split()
+            if not parts or not parts[0].isdigit():
+                raise MotionFileError(path, "CHANNELS must give a count, then the channel names", lineno)
+            count = int(parts[0])
+            listed = parts[1:]
+            if len(listed) != count:
+                raise MotionFileError(path, f"CHANNELS says {count} channels but names {len(listed)}", lineno)
+            chans = []
+            for c in listed:
+                canon = _CHANNEL_LOOKUP.get(c.lower())
+                if canon is None:
+                    raise MotionFileError(
+                        path, f"unknown channel {c!r} (expected one of {', '.join(CHANNEL_NAMES)})", lineno)
+                if canon in chans:
+                    raise MotionFileError(path, f"channel {canon} listed twice", lineno)
+                chans.append(canon)
+            channels[current] = tuple(chans)
+        elif key == "MOTION":
+            if stack or pending is not None:
+                raise MotionFileError(path, "MOTION before every joint block was closed", lineno)
+            break
+        else:
+            raise MotionFileError(path, f"unexpected line in HIERARCHY: {line[:60]!r}", lineno)
+
+    if not names:
+        raise MotionFileError(path, "the HIERARCHY holds no joints", lineno)
+
+    line = next_line()
+    m = re.match(r"(?i)^frames\s*:?\s*(\S+)\s*$", line or "")
+    if not m:
+        raise MotionFileError(path, "expected 'Frames: <count>' after MOTION", lineno)
+    try:
+        n_frames = int(m.group(1))
+    except ValueError:
+        raise MotionFileError(path, f"frame count {m.group(1)!r} is not a whole number", lineno) from None
+    if n_frames <= 0:
+        raise MotionFileError(path, f"the clip has {n_frames} frames: nothing to search", lineno)
+    line = next_line()
+    m = re.match(r"(?i)^frame\s*time\s*:?\s*(\S+)\s*$", line or "")
+    if not m:
+        raise MotionFileError(path, "expected 'Frame Time: <seconds>' after the frame count", lineno)
+    try:
+        frame_time = float(m.group(1))
+    except ValueError:
+        raise MotionFileError(path, f"frame time {m.group(1)!r} is not a number", lineno) from None
+    if not np.isfinite(frame_time) or frame_time <= 0:
+        raise MotionFileError(path, f"frame time {m.group(1)} must be a positive number of seconds", lineno)
+
+    skeleton = Skeleton(names, np.array(parents), np.array(offsets), channels, end_sites)
+    n_channels = skeleton.n_channels
+    motion = _parse_motion(data[pos:], n_frames, n_channels, path, lineno + 1)
+    return Clip(skeleton, motion, frame_time, path=path, source_format="bvh")
+
+
+def _floats(tokens, count, what, path, lineno):
+    if len(tokens) != count:
+        raise MotionFileError(path, f"{what} needs {count} numbers, found {len(tokens)}", lineno)
+    try:
+        values = [float(t) for t in tokens]
+    except ValueError:
+        bad = next(t for t in tokens if not _is_number(t))
+        raise MotionFileError(path, f"{what} value {bad!r} is not a number", lineno) from None
+    if not all(np.isfinite(values)):
+        raise MotionFileError(path, f"{what} holds a value that is not finite", lineno)
+    return values
+
+
+def _is_number(token: str) -> bool:
+    try:
+        float(token)
+        return True
+    except ValueError:
+        return False
+
+
+def _parse_motion(block: bytes, n_frames: int, n_channels: int, path: str, first_line: int) -> np.ndarray:
+    """Convert the motion block (F, C) and check it; ``first_line`` is its first line number."""
+    if n_channels == 0:
+        raise MotionFileError(path, "no joint has CHANNELS: the file holds no motion", first_line - 1)
+    try:
+        motion = np.loadtxt(io.BytesIO(block), dtype=np.float64, comments=None, ndmin=2)
+    except ValueError:
+        motion = None
+    if motion is not None and motion.shape == (n_frames, n_channels) and np.isfinite(motion).all():
+        return motion
+    if motion is not None and motion.size == 0 and n_frames > 0:
+        raise MotionFileError(path, f"the file ends before the first of {n_frames} frames (truncated?)", first_line)
+    _diagnose_motion(block, n_frames, n_channels, path, first_line)
+    raise MotionFileError(path, "the motion data could not be read", first_line)  # pragma: no cover
+
+
+def _diagnose_motion(block: bytes, n_frames, n_channels, path, first_line):
+    """Walk the motion block line by line and raise for the first line that is wrong."""
+    frame = 0
+    lineno = first_line - 1
+    last_data_line = lineno
+    for raw in block.split(b"\n"):
+        lineno += 1
+        tokens = raw.split()
+        if not tokens:
+            continue
+        frame += 1
+        last_data_line = lineno
+        if frame > n_frames:
+            raise MotionFileError(
+                path, f"more data lines than the {n_frames} frames the header declares", lineno)
+        if len(tokens) != n_channels:
+            what = "truncated line? " if frame == n_frames or lineno >= first_line + n_frames - 1 else ""
+            raise MotionFileError(
+                path, f"{what}frame {frame} has {len(tokens)} values, the HIERARCHY declares {n_channels} channels",
+                lineno)
+        for t in tokens:
+            try:
+                v = float(t)
+            except ValueError:
+                raise MotionFileError(path, f"frame {frame}: {_text(t)[:40]!r} is not a number", lineno) from None
+            if not np.isfinite(v):
+                raise MotionFileError(path, f"frame {frame}: value {_text(t)} is not finite", lineno)
+    if frame < n_frames:
+        raise MotionFileError(
+            path, f"the header declares {n_frames} frames but the file ends after {frame} (truncated?)",
+            last_data_line)
+
+
+def write_bvh(path, clip: Clip, precision: int = 6) -> None:
+    """Write a clip as a BVH file (channels and offsets as they are in ``clip``).
+
+    Only skeletons without ``pre``/``post`` rotations (that is, from BVH) can be written.
+    """
+    sk = clip.skeleton
+    if sk.pre is not None:
+        raise ValueError("write_bvh needs a BVH skeleton (no fixed pre/post rotations)")
+    out = io.StringIO()
+    out.write("HIERARCHY\n")
+    fmt = f"%.{precision}f"
+    ends: dict[int, list[np.ndarray]] = {}
+    for parent, off in sk.end_sites:
+        ends.setdefault(parent, []).append(off)
+    depth_stack: list[int] = []
+
+    def close_until(parent):
+        while depth_stack and depth_stack[-1] != parent:
+            j = depth_stack.pop()
+            ind = "  " * len(depth_stack)
+            for off in ends.get(j, []):
+                out.write(f"{ind}  End Site\n{ind}  {{\n{ind}    OFFSET "
+                          + " ".join(fmt % v for v in off) + f"\n{ind}  }}\n")
+            out.write(f"{ind}}}\n")
+
+    for j, name in enumerate(sk.names):
+        p = int(sk.parents[j])
+        close_until(p)
+        ind = "  " * len(depth_stack)
+        out.write(f"{ind}{'ROOT' if p < 0 else 'JOINT'} {name}\n{ind}{{\n")
+        out.write(f"{ind}  OFFSET " + " ".join(fmt % v for v in sk.offsets[j]) + "\n")
+        if sk.channels[j]:
+            out.write(f"{ind}  CHANNELS {len(sk.channels[j])} {' '.join(sk.channels[j])}\n")
+        depth_stack.append(j)
+    close_until(-1)
+    out.write(f"MOTION\nFrames: {clip.n_frames}\nFrame Time: {clip.frame_time:.7g}\n")
+    with open(path, "w", encoding="utf-8", newline="\n") as fh:
+        fh.write(out.getvalue())
+        np.savetxt(fh, clip.motion, fmt=fmt)
