@@ -1,0 +1,281 @@
+"""The method's features of one clip (METHOD.md §3 and §4).
+
+Local features: for each of the five effectors (head, left hand, right hand, left foot,
+right foot) the occupancy probability ``AP`` and the per-axis standard deviations ``SD``
+of its body-frame position in the 127 latitude/longitude regions of levels 0..6.
+Global features: the standard deviations ``σ`` of the pelvis trajectory, in a frame of
+the clip's up axis and initial heading, divided by the leg length.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import MotionFileError
+from .roles import RoleMap, map_roles
+from .skeleton import Clip
+
+__all__ = [
+    "EFFECTORS", "BASES", "N_LEVELS", "N_REGIONS", "LEVEL_START", "ClipFeatures",
+    "compute_features", "region_indices", "MIRROR_EFFECTORS", "HEAD_MIRROR_REGIONS",
+    "FEATURE_VERSION",
+]
+
+#: Bumped whenever a change alters any stored feature; an index of another version is rebuilt.
+FEATURE_VERSION = 1
+
+EFFECTORS = ("head", "left_hand", "right_hand", "left_foot", "right_foot")
+BASES = ("neck", "left_upper_arm", "right_upper_arm", "left_upper_leg", "right_upper_leg")
+_UPPER = (True, True, True, False, False)
+_OUTWARD_SIGN = np.array([1.0, -1.0, 1.0, -1.0, 1.0])  # left limbs: x points outward too
+N_LEVELS = 7
+N_REGIONS = 2 ** N_LEVELS - 1  # 127
+LEVEL_START = np.array([2 ** k - 1 for k in range(N_LEVELS + 1)])  # offsets, last = 127
+_N_LAT = np.array([2 ** (k // 2) for k in range(N_LEVELS)])
+_N_LON = np.array([2 ** ((k + 1) // 2) for k in range(N_LEVELS)])
+
+#: Effector order of the mirror image: left and right exchange.
+MIRROR_EFFECTORS = np.array([0, 2, 1, 4, 3])
+
+
+def _head_mirror_regions() -> np.ndarray:
+    """Region permutation of the head under mirroring: latitude bands reversed per level."""
+    perm = np.empty(N_REGIONS, dtype=np.int64)
+    for k in range(N_LEVELS):
+        n_lat, n_lon = _N_LAT[k], _N_LON[k]
+        m = np.arange(n_lat * n_lon)
+        b_lat, b_lon = m // n_lon, m % n_lon
+        perm[LEVEL_START[k] + m] = LEVEL_START[k] + (n_lat - 1 - b_lat) * n_lon + b_lon
+    return perm
+
+
+HEAD_MIRROR_REGIONS = _head_mirror_regions()
+
+#: The level of each of the 127 regions.
+REGION_LEVEL = np.repeat(np.arange(N_LEVELS), 2 ** np.arange(N_LEVELS))
+
+_AXES = {"+x": (0, 1), "-x": (0, -1), "+y": (1, 1), "-y": (1, -1), "+z": (2, 1), "-z": (2, -1)}
+
+
+@dataclass
+class ClipFeatures:
+    """Features of one clip.
+
+    Attributes
+    ----------
+    ap : (5, 127) ndarray
+        Occupancy probability per effector and region (levels 0..6 concatenated).
+    sd : (5, 127, 3) ndarray
+        Population standard deviation of the outward body-frame x, y, z per region.
+    gsd : (3,) ndarray
+        σ of the normalised pelvis trajectory (right, up, heading).
+    radii : (5,) ndarray
+        Part radius ρ of each effector.
+    scale : float
+        Mean leg radius, the global scale.
+    up : str
+        The up axis used, ``"+y"`` etc.
+    local_positions : (F, 5, 3) ndarray
+        Outward body-frame effector positions ``p``.
+    roles : RoleMap
+    """
+
+    ap: np.ndarray
+    sd: np.ndarray
+    gsd: np.ndarray
+    radii: np.ndarray
+    scale: float
+    up: str
+    local_positions: np.ndarray
+    roles: RoleMap
+
+    def mirrored(self) -> "ClipFeatures":
+        """Features of the mirror image (METHOD.md §5): left/right exchanged, head bands reversed."""
+        ap = self.ap[MIRROR_EFFECTORS].copy()
+        sd = self.sd[MIRROR_EFFECTORS].copy()
+        ap[0] = ap[0, HEAD_MIRROR_REGIONS]
+        sd[0] = sd[0, HEAD_MIRROR_REGIONS]
+        lp = self.local_positions[:, MIRROR_EFFECTORS].copy()
+        lp[:, 0, 0] *= -1
+        return ClipFeatures(ap, sd, self.gsd.copy(), self.radii[MIRROR_EFFECTORS].copy(),
+                            self.scale, self.up, lp, self.roles)
+
+
+def _normalise(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    n = np.linalg.norm(v, axis=-1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return v / n[..., None], n
+
+
+def _fill_invalid(values: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """Replace rows where ``valid`` is False by the nearest earlier valid row (the first for leading ones)."""
+    if valid.all():
+        return values
+    idx = np.where(valid, np.arange(valid.size), -1)
+    np.maximum.accumulate(idx, out=idx)
+    idx[idx < 0] = int(np.flatnonzero(valid)[0])
+    return values[idx]
+
+
+def _body_frames(P: dict[str, np.ndarray], path: str):
+    """Per-frame (u, r_upper, r_lower) unit vectors, (F, 3) each, with degenerate frames filled."""
+    u_raw = P["neck"] - P["pelvis"]
+    u, u_len = _normalise(u_raw)
+    out = []
+    for left, right in (("left_upper_arm", "right_upper_arm"), ("left_upper_leg", "right_upper_leg")):
+        r0 = P[right] - P[left]
+        rp = r0 - np.sum(r0 * u, axis=-1, keepdims=True) * u
+        rp_len = np.linalg.norm(rp, axis=-1)
+        valid = (u_len > 0) & (rp_len > 1e-6 * np.linalg.norm(r0, axis=-1)) & np.isfinite(rp_len)
+        if not valid.any():
+            raise MotionFileError(
+                path, f"no frame has a usable body frame: the {left.split('_', 1)[1].replace('_', ' ')}s "
+                "coincide or lie along the spine")
+        uu = _fill_invalid(u, valid)
+        r = _fill_invalid(rp / np.where(rp_len > 0, rp_len, 1.0)[:, None], valid)
+        # Re-orthogonalise r to the (possibly borrowed) u.
+        r = r - np.sum(r * uu, axis=-1, keepdims=True) * uu
+        r /= np.linalg.norm(r, axis=-1, keepdims=True)
+        out.append((uu, r))
+    return out
+
+
+def part_radius(clip: Clip, base: int, effector: int) -> float:
+    """Sum of the OFFSET lengths from ``base`` (exclusive) down to ``effector`` (inclusive); -1 if not an ancestor."""
+    sk = clip.skeleton
+    total = 0.0
+    j = effector
+    while j != base:
+        if j < 0:
+            return -1.0
+        total += float(np.linalg.norm(sk.offsets[j]))
+        j = int(sk.parents[j])
+    return total
+
+
+def region_indices(local: np.ndarray) -> np.ndarray:
+    """Global region index (into the 127) of each point at each level.
+
+    Parameters
+    ----------
+    local : (..., 3) ndarray
+        Outward body-frame positions.
+
+    Returns
+    -------
+    (..., 7) int ndarray
+    """
+    rho = np.linalg.norm(local, axis=-1)
+    small = rho < 1e-12
+    with np.errstate(invalid="ignore", divide="ignore"):
+        theta = np.arcsin(np.clip(local[..., 0] / np.where(small, 1.0, rho), -1.0, 1.0))
+    phi = np.arctan2(local[..., 1], local[..., 2])
+    theta = np.where(small, 0.0, theta)
+    phi = np.where(small, 0.0, phi)
+    t = ((theta + np.pi / 2) / np.pi)[..., None]
+    f = ((phi + np.pi) / (2 * np.pi))[..., None]
+    b_lat = np.minimum(np.floor(t * _N_LAT).astype(np.int64), _N_LAT - 1)
+    b_lon = np.minimum(np.floor(f * _N_LON).astype(np.int64), _N_LON - 1)
+    return LEVEL_START[:-1] + b_lat * _N_LON + b_lon
+
+
+def _region_stats(local: np.ndarray):
+    """AP (5, 127) and SD (5, 127, 3) from outward positions (F, 5, 3)."""
+    F = local.shape[0]
+    regions = region_indices(local)  # (F, 5, 7)
+    cell = (regions + (np.arange(5) * N_REGIONS)[None, :, None]).reshape(F, -1)  # (F, 35)
+    flat = cell.ravel()
+    n_cells = 5 * N_REGIONS
+    count = np.bincount(flat, minlength=n_cells).astype(np.float64)
+    # Each point counts once per level: repeat its coordinates over the 7 levels.
+    coords = np.repeat(local, N_LEVELS, axis=1).reshape(-1, 3)  # (F*35, 3)
+    safe = np.where(count > 0, count, 1.0)
+    sd = np.empty((n_cells, 3))
+    for i in range(3):  # two-pass variance: no cancellation for tight clusters
+        mean = np.bincount(flat, weights=coords[:, i], minlength=n_cells) / safe
+        dev = coords[:, i] - mean[flat]
+        sd[:, i] = np.sqrt(np.bincount(flat, weights=dev * dev, minlength=n_cells) / safe)
+    ap = (count / F).reshape(5, N_REGIONS)
+    return ap, sd.reshape(5, N_REGIONS, 3)
+
+
+def detect_up_axis(head: np.ndarray, pelvis: np.ndarray) -> str:
+    """The signed world axis closest to the mean pelvis-to-head direction."""
+    d, n = _normalise(head - pelvis)
+    d = d[n > 0]
+    mean = d.mean(axis=0) if len(d) else np.array([0.0, 1.0, 0.0])
+    best = max(_AXES, key=lambda a: _AXES[a][1] * mean[_AXES[a][0]])
+    return best
+
+
+def compute_features(clip: Clip, roles: RoleMap | None = None, up: str | None = None,
+                     role_override: dict | None = None) -> ClipFeatures:
+    """All features of a clip.
+
+    Parameters
+    ----------
+    clip : Clip
+    roles : RoleMap, optional
+        Found with :func:`map_roles` (with ``role_override``) when not given.
+    up : str, optional
+        ``"+y"``, ``"-z"``, ... to override the detected up axis.
+
+    Raises
+    ------
+    MotionFileError, RoleMappingError
+    """
+    path = clip.path or "<memory>"
+    if roles is None:
+        roles = map_roles(clip, role_override)
+    names = list(roles.joints)
+    pos = clip.positions([roles.joints[r] for r in names])  # (F, 11, 3)
+    if not np.isfinite(pos).all():
+        raise MotionFileError(path, "forward kinematics gives non-finite positions")
+    P = {r: pos[:, k] for k, r in enumerate(names)}
+    (u_up, r_up), (u_lo, r_lo) = _body_frames(P, path)
+
+    radii = np.empty(5)
+    local = np.empty((clip.n_frames, 5, 3))
+    for k, (eff, base) in enumerate(zip(EFFECTORS, BASES)):
+        u, r = (u_up, r_up) if _UPPER[k] else (u_lo, r_lo)
+        f = np.cross(u, r)
+        d = P[eff] - P[base]
+        rho = part_radius(clip, roles.joints[base], roles.joints[eff])
+        if rho < 0:
+            raise MotionFileError(
+                path, f"the {base} joint {roles.names[base]!r} is not an ancestor of the {eff} "
+                f"joint {roles.names[eff]!r}; check the role mapping")
+        if rho < 1e-6:
+            rho = float(np.linalg.norm(d, axis=-1).max())
+            if rho == 0:
+                raise MotionFileError(path, f"the {eff} never leaves its base: the part has no length")
+        radii[k] = rho
+        local[:, k, 0] = np.sum(r * d, axis=-1) * _OUTWARD_SIGN[k] / rho
+        local[:, k, 1] = np.sum(u * d, axis=-1) / rho
+        local[:, k, 2] = np.sum(f * d, axis=-1) / rho
+    ap, sd = _region_stats(local)
+
+    # Global features (§4).
+    up_axis = up.lower() if up else detect_up_axis(P["head"], P["pelvis"])
+    if up_axis not in _AXES:
+        raise ValueError(f"up axis must be one of {', '.join(_AXES)}, not {up!r}")
+    a, sign = _AXES[up_axis]
+    U = np.zeros(3)
+    U[a] = sign
+    f_up = np.cross(u_up, r_up)
+    proj = f_up - (f_up @ U)[:, None] * U
+    plen = np.linalg.norm(proj, axis=-1)
+    ok = np.flatnonzero(plen > 1e-9)
+    if ok.size:
+        h = proj[ok[0]] / plen[ok[0]]
+    else:
+        a_vec = np.array([0.0, 0.0, 1.0]) if abs(U[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
+        h = a_vec - (a_vec @ U) * U
+        h /= np.linalg.norm(h)
+    e = np.cross(h, U)
+    scale = float((radii[3] + radii[4]) / 2)
+    g = np.stack([P["pelvis"] @ e, P["pelvis"] @ U, P["pelvis"] @ h], axis=-1) / scale
+    gsd = g.std(axis=0)
+    return ClipFeatures(ap, sd, gsd, radii, scale, up_axis, local, roles)

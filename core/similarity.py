@@ -1,0 +1,162 @@
+"""Similarity of the method (METHOD.md §5), vectorised over a library.
+
+A query against N clips yields, per clip, the seven per-level sums ``LS_0..LS_6`` and
+``CSim`` (and, for a mirror query, the level sums of the mirror image); any ``t`` and
+``L`` then rank from those eight numbers per clip without touching the features again.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .features import HEAD_MIRROR_REGIONS, MIRROR_EFFECTORS, N_LEVELS, N_REGIONS, REGION_LEVEL
+
+__all__ = [
+    "ratio", "level_sums", "csim", "lsim", "sim", "QueryScores", "score_library",
+    "mirror_arrays", "DEFAULT_T", "DEFAULT_LEVEL",
+]
+
+DEFAULT_T = 0.5
+DEFAULT_LEVEL = 4
+_J = 5
+#: Rows scored at once: bounds the temporaries of a query over a large library.
+CHUNK = 4096
+
+
+def ratio(a, b):
+    """``min(a, b) / max(a, b)``, 1 where ``max(a, b) < 1e-6``."""
+    a = np.asarray(a)
+    b = np.asarray(b)
+    hi = np.maximum(a, b)
+    lo = np.minimum(a, b)
+    small = hi < 1e-6
+    return np.where(small, 1.0, lo / np.where(small, 1.0, hi))
+
+
+def mirror_arrays(ap: np.ndarray, sd: np.ndarray):
+    """AP (..., 5, 127) and SD (..., 5, 127, 3) of the mirror image."""
+    ap = ap[..., MIRROR_EFFECTORS, :].copy()
+    sd = sd[..., MIRROR_EFFECTORS, :, :].copy()
+    ap[..., 0, :] = ap[..., 0, HEAD_MIRROR_REGIONS]
+    sd[..., 0, :, :] = sd[..., 0, HEAD_MIRROR_REGIONS, :]
+    return ap, sd
+
+
+# (635, 7) matrix that sums the cells of each level: S (N, 635) @ _LEVEL_SUM -> (N, 7).
+_CELL_LEVEL = np.tile(REGION_LEVEL, _J)
+
+
+def level_sums(q_ap: np.ndarray, q_sd: np.ndarray, ap: np.ndarray, sd: np.ndarray) -> np.ndarray:
+    """Per-level sums ``LS_k`` of a query against many clips.
+
+    Parameters
+    ----------
+    q_ap : (5, 127) ndarray
+    q_sd : (5, 127, 3) ndarray
+    ap : (N, 5, 127) ndarray
+    sd : (N, 5, 127, 3) ndarray
+
+    Returns
+    -------
+    (N, 7) float64 ndarray
+    """
+    n = ap.shape[0]
+    q_ap = np.asarray(q_ap).reshape(-1)
+    q_sd = np.asarray(q_sd).reshape(-1, 3)
+    # Only cells the query visits can score (S = 0 where AP_A = 0): gather just those.
+    cells = np.flatnonzero(q_ap > 0)
+    out = np.zeros((n, N_LEVELS))
+    if cells.size == 0 or n == 0:
+        return out
+    qa = q_ap[cells]
+    qs = q_sd[cells]
+    onehot = np.zeros((cells.size, N_LEVELS))
+    onehot[np.arange(cells.size), _CELL_LEVEL[cells]] = 1.0 / _J
+    ap2 = ap.reshape(n, -1)
+    sd2 = sd.reshape(n, -1, 3)
+    for start in range(0, n, CHUNK):
+        stop = min(start + CHUNK, n)
+        a = ap2[start:stop, cells].astype(np.float64)
+        s = sd2[start:stop, cells, :].astype(np.float64)
+        r = ratio(qs[None], s).mean(axis=-1)
+        S = np.where(a > 0, (qa + a) * 0.5 * r, 0.0)
+        out[start:stop] = S @ onehot
+    return out
+
+
+def csim(q_gsd: np.ndarray, gsd: np.ndarray) -> np.ndarray:
+    """CSim of a query's σ (3,) against (N, 3): (N,)."""
+    return ratio(np.asarray(q_gsd)[None], np.asarray(gsd)).mean(axis=-1)
+
+
+def lsim(ls: np.ndarray, level: int) -> np.ndarray:
+    """``LSim(L)`` from per-level sums (..., 7)."""
+    if not 0 <= level < N_LEVELS:
+        raise ValueError(f"level must be 0..{N_LEVELS - 1}, not {level}")
+    return ls[..., : level + 1].mean(axis=-1)
+
+
+def sim(ls: np.ndarray, cs: np.ndarray, t: float, level: int) -> np.ndarray:
+    """``Sim = t·LSim(L) + (1−t)·CSim``."""
+    if not 0.0 <= t <= 1.0:
+        raise ValueError(f"t must lie in [0, 1], not {t}")
+    return t * lsim(ls, level) + (1.0 - t) * cs
+
+
+@dataclass
+class QueryScores:
+    """What a query leaves per library clip; ranking at any t and L reads only this.
+
+    Attributes
+    ----------
+    ls : (N, 7) ndarray, per-level sums of the query against each clip.
+    cs : (N,) ndarray, CSim.
+    ls_mirror : (N, 7) ndarray or None, per-level sums of the query's mirror image.
+    tiebreak : (N,) int ndarray, rank of each clip's library-relative path (ties sort by it).
+    valid : (N,) bool ndarray, clips that have features (failed files do not rank).
+    """
+
+    ls: np.ndarray
+    cs: np.ndarray
+    ls_mirror: np.ndarray | None
+    tiebreak: np.ndarray
+    valid: np.ndarray
+
+    def scores(self, t: float = DEFAULT_T, level: int = DEFAULT_LEVEL, mirror: bool = False):
+        """(sim, lsim, csim) per clip, (N,) each; with ``mirror`` the better of the query and its image."""
+        s = sim(self.ls, self.cs, t, level)
+        ls_used = lsim(self.ls, level)
+        if mirror:
+            if self.ls_mirror is None:
+                raise ValueError("these scores were computed without the mirror image")
+            sm = sim(self.ls_mirror, self.cs, t, level)
+            better = sm > s
+            s = np.where(better, sm, s)
+            ls_used = np.where(better, lsim(self.ls_mirror, level), ls_used)
+        return s, ls_used, self.cs
+
+    def rank(self, t: float = DEFAULT_T, level: int = DEFAULT_LEVEL, mirror: bool = False,
+             top: int | None = None, exclude: int | None = None) -> np.ndarray:
+        """Clip indices by descending Sim, ties by path; failed clips and ``exclude`` left out."""
+        s = self.scores(t, level, mirror)[0]
+        keep = self.valid.copy()
+        if exclude is not None:
+            keep[exclude] = False
+        idx = np.flatnonzero(keep)
+        # Round away float noise below the spec's tolerance so exact ties fall back to the path.
+        key = np.round(s[idx], 12)
+        order = idx[np.lexsort((self.tiebreak[idx], -key))]
+        return order if top is None else order[:top]
+
+
+def score_library(q_ap, q_sd, q_gsd, ap, sd, gsd, tiebreak, valid, mirror: bool = True) -> QueryScores:
+    """Score a query's features against a library's feature arrays (see :func:`level_sums`)."""
+    ls = level_sums(q_ap, q_sd, ap, sd)
+    ls_m = None
+    if mirror:
+        m_ap, m_sd = mirror_arrays(np.asarray(q_ap), np.asarray(q_sd))
+        ls_m = level_sums(m_ap, m_sd, ap, sd)
+    cs = csim(q_gsd, gsd)
+    return QueryScores(ls, cs, ls_m, np.asarray(tiebreak), np.asarray(valid, dtype=bool))
