@@ -1,0 +1,314 @@
+"""The ``mocapsearch`` command line: index, query, evaluate and inspect over the engine."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import sys
+import time
+
+from .errors import MocapSearchError
+
+__all__ = ["main", "build_parser"]
+
+PROG = "mocapsearch"
+
+
+def _version() -> str:
+    try:
+        from mocapsearch import __version__
+
+        return __version__
+    except ImportError:  # pragma: no cover - running from a bare checkout
+        return "unknown"
+
+
+def _t_value(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not 0.0 <= v <= 1.0:
+        raise argparse.ArgumentTypeError(f"t must lie in [0, 1], not {v}")
+    return v
+
+
+def _level_value(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if not 0 <= v <= 6:
+        raise argparse.ArgumentTypeError(f"the level must be 0..6, not {v}")
+    return v
+
+
+def _positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, not {v}")
+    return v
+
+
+def _regex(text: str) -> re.Pattern:
+    try:
+        pattern = re.compile(text)
+    except re.error as exc:
+        raise argparse.ArgumentTypeError(f"invalid regular expression {text!r}: {exc}") from None
+    if pattern.groups < 1:
+        raise argparse.ArgumentTypeError(f"the regular expression {text!r} needs a group: its first group is the label")
+    return pattern
+
+
+_UP_CHOICES = ["+x", "-x", "+y", "-y", "+z", "-z"]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog=PROG,
+        description="Find similar motions in a motion-capture library (BVH, ASF/AMC).",
+        epilog="Run 'mocapsearch COMMAND --help' for the options of a command.")
+    p.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND")
+
+    def library_opts(sp):
+        sp.add_argument("--cache", metavar="FILE",
+                        help="index file to use (default: DIR/.mocapsearch/index.h5, or the user cache "
+                             "folder when DIR is read-only)")
+        sp.add_argument("--jobs", type=_positive_int, metavar="N", help="worker processes (default: all cores)")
+        sp.add_argument("--roles", metavar="FILE",
+                        help="JSON or TOML file mapping roles to joint names, for rigs whose names are not recognised")
+        sp.add_argument("--up", choices=_UP_CHOICES, help="the world's up axis (default: detected per clip)")
+        sp.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+
+    s = sub.add_parser("index", help="index a library folder (only new or changed files are read)",
+                       description="Index every BVH and AMC file under DIR into one HDF5 file.")
+    s.add_argument("dir", metavar="DIR", help="library folder")
+    library_opts(s)
+
+    s = sub.add_parser("query", help="rank a library's clips by similarity to a clip",
+                       description="Rank every clip of the library by similarity to CLIP "
+                                   "(the library is indexed first where needed).")
+    s.add_argument("clip", metavar="CLIP", help="the query clip (.bvh or .amc)")
+    s.add_argument("--library", "-l", required=True, metavar="DIR", help="library folder")
+    s.add_argument("--t", type=_t_value, default=0.5, help="weight of the local similarity, 0..1 (default 0.5)")
+    s.add_argument("--level", "-L", type=_level_value, default=4, help="spatial level 0..6 (default 4)")
+    s.add_argument("--top", type=_positive_int, default=10, help="results to show (default 10)")
+    s.add_argument("--mirror", action="store_true", help="also match the left-right mirror image of the query")
+    s.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
+    library_opts(s)
+
+    s = sub.add_parser("evaluate", help="retrieval quality on a labelled library (mAP, P@10, R-precision)",
+                       description="Every clip queries all others; relevant = the same label. Labels come "
+                                   "from .json sidecars (Bandai-Namco layout) or, with --label-regex, from "
+                                   "the file name.")
+    s.add_argument("dir", metavar="DIR", help="labelled library folder")
+    s.add_argument("--label-regex", type=_regex, metavar="RE",
+                   help="regular expression on the file name; its first group is the label")
+    s.add_argument("--t", type=_t_value, default=0.5, help="t (default 0.5)")
+    s.add_argument("--level", "-L", type=_level_value, default=4, help="level (default 4)")
+    s.add_argument("--grid", action="store_true", help="also print mAP over t in {0,.25,.5,.75,1} x L in 0..6")
+    s.add_argument("--mirror", action="store_true", help="score each pair by the better of a clip and its mirror image")
+    library_opts(s)
+
+    s = sub.add_parser("info", help="frames, rate, joints, up axis and role mapping of a clip",
+                       description="Read a clip and show what the search sees of it.")
+    s.add_argument("clip", metavar="CLIP", help=".bvh or .amc file")
+    s.add_argument("--roles", metavar="FILE", help="role mapping file (JSON or TOML)")
+    s.add_argument("--up", choices=_UP_CHOICES, help="the world's up axis (default: detected)")
+    s.add_argument("--json", action="store_true", help="print JSON")
+    return p
+
+
+class _ProgressBar:
+    """A one-line progress bar on stderr (only when it is a terminal)."""
+
+    def __init__(self, enabled: bool):
+        self.enabled = enabled and sys.stderr.isatty()
+        self.last = 0.0
+
+    def __call__(self, ev):
+        if not self.enabled:
+            return
+        now = time.monotonic()
+        if ev.phase == "index" and now - self.last < 0.1 and ev.done < ev.total:
+            return
+        self.last = now
+        if ev.phase == "scan":
+            msg = "scanning the library..."
+        elif ev.phase == "index":
+            width = 30
+            frac = ev.done / ev.total if ev.total else 1.0
+            fill = int(frac * width)
+            msg = f"indexing [{'#' * fill}{'.' * (width - fill)}] {ev.done}/{ev.total}"
+        elif ev.phase == "write":
+            msg = "writing the index..."
+        else:
+            msg = ""
+        sys.stderr.write("\r\x1b[2K" + msg)
+        if ev.phase == "done":
+            sys.stderr.write("\r\x1b[2K")
+        sys.stderr.flush()
+
+
+def _override(args):
+    if getattr(args, "roles", None):
+        from .roles import load_role_override
+
+        return load_role_override(args.roles)
+    return None
+
+
+def _open_library(args, quiet=False):
+    from .library import Library
+
+    if not os.path.isdir(args_dir(args)):
+        raise MocapSearchError(f"{args_dir(args)}: no such library folder")
+    bar = _ProgressBar(not (quiet or args.quiet))
+    lib, report = Library.open(args_dir(args), index_path=args.cache, jobs=args.jobs, progress=bar,
+                               role_override=_override(args), up=args.up)
+    if report.note:
+        print(f"note: {report.note}", file=sys.stderr)
+    if report.rebuilt:
+        print(f"note: index rebuilt: {report.rebuilt}", file=sys.stderr)
+    return lib, report
+
+
+def args_dir(args) -> str:
+    return getattr(args, "dir", None) or args.library
+
+
+def _cmd_index(args) -> int:
+    lib, r = _open_library(args)
+    ok = r.clips - len(r.failures)
+    print(f"{r.clips} clips ({ok} indexed, {len(r.failures)} failed), {r.frames} frames, "
+          f"{r.indexed} read, {r.reused} unchanged, {r.removed} removed, in {r.seconds:.2f} s")
+    print(f"index: {r.index_path}")
+    problems = r.failures + r.scan_errors
+    if problems:
+        print(f"{len(problems)} file(s) could not be indexed:")
+        for path, why in problems:
+            print(f"  {why if why.startswith(path) else path + ': ' + why}")
+    return 0
+
+
+def _cmd_query(args) -> int:
+    from .features import compute_features
+    from .library import top_results
+    from .loading import load_clip
+
+    if not os.path.exists(args.clip):
+        raise MocapSearchError(f"{args.clip}: no such file")
+    clip = load_clip(args.clip)
+    feats = compute_features(clip, role_override=_override(args), up=args.up)
+    lib, _ = _open_library(args, quiet=args.json)
+    scores = lib.score(feats, mirror=args.mirror)
+    self_row = lib.row_of(lib.relpath_of(args.clip) or "")
+    rows = top_results(lib, scores, args.t, args.level, args.mirror, args.top, exclude=self_row)
+    if args.json:
+        out = {
+            "query": args.clip, "t": args.t, "level": args.level, "mirror": args.mirror,
+            "results": [{"rank": r.rank, "path": r.path, "sim": r.sim, "lsim": r.lsim, "csim": r.csim}
+                        for r in rows],
+        }
+        print(json.dumps(out, indent=1))
+        return 0
+    width = max([len(r.path) for r in rows] + [4])
+    print(f"query {args.clip}  t={args.t:g}  L={args.level}{'  mirror' if args.mirror else ''}  "
+          f"({int(lib.valid.sum())} clips)")
+    print(f"{'rank':>4}  {'clip':<{width}}  {'Sim':>6}  {'LSim':>6}  {'CSim':>6}")
+    for r in rows:
+        print(f"{r.rank:>4}  {r.path:<{width}}  {r.sim:6.3f}  {r.lsim:6.3f}  {r.csim:6.3f}")
+    if self_row is not None:
+        print("(the query itself, a clip of this library, is left out)")
+    return 0
+
+
+def _cmd_evaluate(args) -> int:
+    from .evaluate import GRID_LEVELS, GRID_T, all_pairs, evaluate_scores
+    from .labels import DEFAULT_LABEL_REGEX, label_from_name
+
+    lib, _ = _open_library(args)
+    if args.label_regex is not None:
+        labels = [label_from_name(p, args.label_regex) for p in lib.paths]
+    else:
+        labels = [lab or label_from_name(p, DEFAULT_LABEL_REGEX) for p, lab in zip(lib.paths, lib.labels())]
+    labelled = sum(1 for lab in labels if lab)
+    if labelled < 2:
+        raise MocapSearchError(f"{args.dir}: fewer than two clips have a label; give --label-regex")
+    ls, cs, lsm = all_pairs(lib, mirror=args.mirror)
+    m = evaluate_scores(ls, cs, labels, lib.valid, args.t, args.level, lsm)
+    n_labels = len(set(lab for lab in labels if lab))
+    print(f"{len(lib)} clips, {labelled} labelled, {n_labels} labels, {m.queries} queries"
+          f"{', mirror' if args.mirror else ''}")
+    if args.grid:
+        print("mAP over t (rows) x L (columns)")
+        print("t     " + "".join(f"{L:>7}" for L in GRID_LEVELS))
+        for t in GRID_T:
+            vals = [evaluate_scores(ls, cs, labels, lib.valid, t, L, lsm).map for L in GRID_LEVELS]
+            print(f"{t:<6g}" + "".join(f"{v:7.3f}" for v in vals))
+    print(f"t={args.t:g} L={args.level}")
+    print(m.line())
+    return 0
+
+
+def _cmd_info(args) -> int:
+    from .features import compute_features
+    from .loading import load_clip
+
+    if not os.path.exists(args.clip):
+        raise MocapSearchError(f"{args.clip}: no such file")
+    clip = load_clip(args.clip)
+    feats = compute_features(clip, role_override=_override(args), up=args.up)
+    roles = feats.roles
+    info = {
+        "file": args.clip, "format": clip.source_format, "frames": clip.n_frames,
+        "frame_rate": round(clip.frame_rate, 4), "duration_s": round(clip.duration, 4),
+        "joints": clip.skeleton.n_joints, "channels": clip.skeleton.n_channels, "up": feats.up,
+        "roles": {r: {"joint": roles.names[r], "how": roles.how[r]} for r in roles.names},
+        "part_radii": dict(zip(("head", "left_hand", "right_hand", "left_foot", "right_foot"),
+                               [round(float(x), 6) for x in feats.radii])),
+    }
+    if args.json:
+        print(json.dumps(info, indent=1))
+        return 0
+    print(f"file       {args.clip}")
+    print(f"format     {clip.source_format.upper()}")
+    print(f"frames     {clip.n_frames} at {clip.frame_rate:.4g} fps ({clip.duration:.2f} s)")
+    print(f"joints     {clip.skeleton.n_joints} ({clip.skeleton.n_channels} channels)")
+    print(f"up axis    {feats.up}{' (set)' if args.up else ' (detected)'}")
+    print("roles:")
+    for line in roles.describe():
+        print(f"  {line}")
+    return 0
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help()
+        return 0
+    handler = {"index": _cmd_index, "query": _cmd_query, "evaluate": _cmd_evaluate, "info": _cmd_info}[args.command]
+    try:
+        return handler(args)
+    except MocapSearchError as exc:
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"\n{PROG}: interrupted; the index keeps what was finished", file=sys.stderr)
+        return 130
+    except BrokenPipeError:  # e.g. piped into head
+        return 0
+    except OSError as exc:
+        print(f"{PROG}: error: {exc.filename or ''}: {exc.strerror or exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,548 @@
+"""The library index: one HDF5 file of features and metadata, built incrementally.
+
+Layout (columns: a few large datasets, one row per clip, rows sorted by path)::
+
+    /                 attrs: format, format_version, feature_version, options, updated
+    /clips/path       (N,) utf-8 str   library-relative path, '/'-separated
+    /clips/size       (N,) int64       bytes
+    /clips/mtime_ns   (N,) int64
+    /clips/hash       (N,) S32         blake2b-128 of the file's bytes, hex
+    /clips/frames     (N,) int64
+    /clips/frame_time (N,) float64     seconds
+    /clips/joints     (N,) int32
+    /clips/up         (N,) S2          up axis used ('+y', ...)
+    /clips/roles      (N,) utf-8 str   JSON {role: [joint, how]}
+    /clips/label      (N,) utf-8 str   sidecar label, '' when none
+    /clips/error      (N,) utf-8 str   why the clip could not be indexed, '' when fine
+    /features/ap      (N, 5, 127) float32
+    /features/sd      (N, 5, 127, 3) float32
+    /features/gsd     (N, 3) float64
+    /features/radii   (N, 5) float64
+    /features/scale   (N,) float64
+
+An index is only ever replaced whole: written to a temporary file beside it, flushed to
+disk and renamed over the old one, so a run that is interrupted at any moment leaves the
+previous index (or the last checkpoint) intact. Long runs write such a checkpoint every
+``checkpoint_seconds``, so the next run resumes instead of starting again.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import hashlib
+import json
+import multiprocessing as mp
+import os
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from .errors import IndexFileError, MocapSearchError, MotionFileError
+from .features import FEATURE_VERSION, N_REGIONS, compute_features
+from .labels import ContentLabels
+from .loading import is_motion_file, load_clip_bytes
+from .bvh import read_bytes
+
+__all__ = [
+    "INDEX_FORMAT", "INDEX_FORMAT_VERSION", "IndexTable", "IndexReport", "Progress",
+    "index_library", "scan_library", "read_index", "write_index", "default_index_path",
+]
+
+INDEX_FORMAT = "mocapsearch-index"
+INDEX_FORMAT_VERSION = 1
+INDEX_DIRNAME = ".mocapsearch"
+
+_STR_COLUMNS = ("path", "roles", "label", "error")
+_NUM_COLUMNS = {
+    "size": np.int64, "mtime_ns": np.int64, "frames": np.int64, "frame_time": np.float64,
+    "joints": np.int32,
+}
+_BYTES_COLUMNS = {"hash": "S32", "up": "S2"}
+_FEATURE_COLUMNS = {
+    "ap": ((5, N_REGIONS), np.float32), "sd": ((5, N_REGIONS, 3), np.float32),
+    "gsd": ((3,), np.float64), "radii": ((5,), np.float64), "scale": ((), np.float64),
+}
+ALL_COLUMNS = _STR_COLUMNS + tuple(_NUM_COLUMNS) + tuple(_BYTES_COLUMNS) + tuple(_FEATURE_COLUMNS)
+
+
+class IndexTable:
+    """Columns of an index in memory: each a numpy array of N rows (strings as object arrays)."""
+
+    def __init__(self, columns: dict[str, np.ndarray] | None = None):
+        if columns is None:
+            columns = {}
+            for c in _STR_COLUMNS:
+                columns[c] = np.empty(0, dtype=object)
+            for c, dt in _NUM_COLUMNS.items():
+                columns[c] = np.empty(0, dtype=dt)
+            for c, dt in _BYTES_COLUMNS.items():
+                columns[c] = np.empty(0, dtype=dt)
+            for c, (shape, dt) in _FEATURE_COLUMNS.items():
+                columns[c] = np.empty((0,) + shape, dtype=dt)
+        self.columns = columns
+
+    def __len__(self) -> int:
+        return len(self.columns["path"])
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.columns[name]
+
+    @property
+    def valid(self) -> np.ndarray:
+        """(N,) bool: rows that have features."""
+        return np.array([not e for e in self.columns["error"]], dtype=bool)
+
+    def take(self, rows) -> "IndexTable":
+        rows = np.asarray(rows, dtype=np.int64)
+        return IndexTable({k: v[rows] for k, v in self.columns.items()})
+
+    @staticmethod
+    def from_rows(rows: list[dict]) -> "IndexTable":
+        t = IndexTable()
+        if not rows:
+            return t
+        cols = {}
+        for c in _STR_COLUMNS:
+            cols[c] = np.array([r[c] for r in rows], dtype=object)
+        for c, dt in _NUM_COLUMNS.items():
+            cols[c] = np.array([r[c] for r in rows], dtype=dt)
+        for c, dt in _BYTES_COLUMNS.items():
+            cols[c] = np.array([r[c] for r in rows], dtype=dt)
+        for c, (shape, dt) in _FEATURE_COLUMNS.items():
+            cols[c] = np.array([r[c] for r in rows], dtype=dt).reshape((len(rows),) + shape)
+        return IndexTable(cols)
+
+    @staticmethod
+    def concat(tables: list["IndexTable"]) -> "IndexTable":
+        tables = [t for t in tables if len(t)]
+        if not tables:
+            return IndexTable()
+        return IndexTable({k: np.concatenate([t.columns[k] for t in tables]) for k in tables[0].columns})
+
+    def sorted(self) -> "IndexTable":
+        order = sorted(range(len(self)), key=lambda i: self.columns["path"][i])
+        return self.take(order)
+
+
+def _now() -> float:
+    return time.time()
+
+
+def write_index(path: str, table: IndexTable, options: dict | None = None) -> None:
+    """Write ``table`` to ``path`` atomically (temporary file, fsync, rename)."""
+    import h5py
+
+    path = os.path.abspath(path)
+    folder = os.path.dirname(path)
+    os.makedirs(folder, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=os.path.basename(path) + ".", suffix=".tmp", dir=folder)
+    os.close(fd)
+    try:
+        str_dt = h5py.string_dtype("utf-8")
+        with h5py.File(tmp, "w") as f:
+            f.attrs["format"] = INDEX_FORMAT
+            f.attrs["format_version"] = INDEX_FORMAT_VERSION
+            f.attrs["feature_version"] = FEATURE_VERSION
+            f.attrs["options"] = json.dumps(options or {}, sort_keys=True)
+            f.attrs["updated"] = _now()
+            f.attrs["rows"] = len(table)
+            g = f.create_group("clips")
+            for c in _STR_COLUMNS:
+                g.create_dataset(c, data=np.array(table[c], dtype=object), dtype=str_dt)
+            for c in list(_NUM_COLUMNS) + list(_BYTES_COLUMNS):
+                g.create_dataset(c, data=table[c])
+            h = f.create_group("features")
+            for c in _FEATURE_COLUMNS:
+                data = table[c]
+                # Chunked + no compression: a query reads these whole, at disk speed.
+                h.create_dataset(c, data=data, chunks=(max(1, min(len(data), 4096)),) + data.shape[1:]
+                                 if len(data) else None)
+        with open(tmp, "rb+") as fh:
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+        try:  # make the rename itself durable
+            dfd = os.open(folder, os.O_RDONLY)
+            try:
+                os.fsync(dfd)
+            finally:
+                os.close(dfd)
+        except OSError:
+            pass
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+
+
+def read_index(path: str) -> tuple[IndexTable, dict]:
+    """Read a whole index. Returns the table and the file's attributes.
+
+    Raises
+    ------
+    IndexFileError
+        If the file is missing, unreadable, truncated, garbled or of another format.
+    """
+    import h5py
+
+    path = os.fspath(path)
+    if not os.path.exists(path):
+        raise IndexFileError(path, "no index file here")
+    try:
+        with h5py.File(path, "r") as f:
+            attrs = {k: (v.decode() if isinstance(v, bytes) else v) for k, v in f.attrs.items()}
+            if attrs.get("format") != INDEX_FORMAT:
+                raise IndexFileError(path, "not a MocapSearch index (no format mark)")
+            if int(attrs.get("format_version", -1)) != INDEX_FORMAT_VERSION:
+                raise IndexFileError(path, f"index format version {attrs.get('format_version')} "
+                                     f"is not the supported {INDEX_FORMAT_VERSION}")
+            cols = {}
+            for c in _STR_COLUMNS:
+                cols[c] = np.array(f["clips"][c].asstr()[...], dtype=object)
+            for c in list(_NUM_COLUMNS) + list(_BYTES_COLUMNS):
+                cols[c] = f["clips"][c][...]
+            for c in _FEATURE_COLUMNS:
+                cols[c] = f["features"][c][...]
+    except IndexFileError:
+        raise
+    except (OSError, KeyError, ValueError, TypeError) as exc:
+        raise IndexFileError(path, f"the index file is damaged or truncated ({type(exc).__name__}: {exc})") from None
+    n = len(cols["path"])
+    bad = [c for c, v in cols.items() if len(v) != n]
+    if bad or int(attrs.get("rows", n)) != n:
+        raise IndexFileError(path, f"the index file is inconsistent (columns {', '.join(bad) or 'rows'} disagree)")
+    for c, (shape, _) in _FEATURE_COLUMNS.items():
+        if cols[c].shape[1:] != shape:
+            raise IndexFileError(path, f"features/{c} has shape {cols[c].shape}, expected (N, {shape})")
+    return IndexTable(cols), attrs
+
+
+def _user_cache_dir() -> str:
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    if sys.platform == "darwin":
+        base = os.path.join(os.path.expanduser("~"), "Library", "Caches")
+    elif os.name == "nt":
+        base = os.environ.get("LOCALAPPDATA", base)
+    return os.path.join(base, "mocapsearch")
+
+
+def default_index_path(root: str) -> tuple[str, str | None]:
+    """Where the index of ``root`` lives, and a note for the user if it is not beside it.
+
+    The index goes to ``<root>/.mocapsearch/index.h5``; if the library cannot be written
+    (mounted media, another user's folder) it goes to the user's cache folder instead.
+    """
+    root = os.path.abspath(root)
+    beside = os.path.join(root, INDEX_DIRNAME, "index.h5")
+    folder = os.path.dirname(beside)
+    if os.path.exists(beside) and os.access(folder, os.W_OK):
+        return beside, None
+    if os.access(folder if os.path.isdir(folder) else root, os.W_OK):
+        return beside, None
+    key = hashlib.blake2b(root.encode("utf-8", "surrogateescape"), digest_size=8).hexdigest()
+    alt = os.path.join(_user_cache_dir(), "libraries", f"{os.path.basename(root) or 'library'}-{key}", "index.h5")
+    return alt, f"the library folder {root} is read-only; its index is kept in {os.path.dirname(alt)}"
+
+
+@dataclass
+class ScanEntry:
+    relpath: str
+    size: int
+    mtime_ns: int
+
+
+@dataclass
+class Progress:
+    """What an indexing run reports to its callback."""
+
+    phase: str  # "scan", "index", "write", "done"
+    done: int
+    total: int
+    path: str = ""
+    error: str = ""
+
+
+@dataclass
+class IndexReport:
+    """Summary of an indexing run."""
+
+    index_path: str
+    clips: int = 0
+    indexed: int = 0
+    reused: int = 0
+    removed: int = 0
+    frames: int = 0
+    seconds: float = 0.0
+    failures: list[tuple[str, str]] = field(default_factory=list)
+    cancelled: bool = False
+    rebuilt: str = ""
+    note: str | None = None
+    scan_errors: list[tuple[str, str]] = field(default_factory=list)
+
+
+def scan_library(root: str) -> tuple[list[ScanEntry], list[tuple[str, str]]]:
+    """Motion files under ``root`` (hidden folders and symlinked folders skipped).
+
+    Returns the entries sorted by relative path, and (path, reason) of what could not be scanned.
+    """
+    root = os.path.abspath(root)
+    if not os.path.isdir(root):
+        raise MocapSearchError(f"{root}: not a folder")
+    entries: list[ScanEntry] = []
+    problems: list[tuple[str, str]] = []
+
+    def onerror(exc: OSError):
+        problems.append((os.path.relpath(exc.filename or root, root), exc.strerror or str(exc)))
+
+    for folder, dirs, files in os.walk(root, onerror=onerror, followlinks=False):
+        dirs[:] = sorted(d for d in dirs if not d.startswith("."))
+        for name in files:
+            if not is_motion_file(name) or name.startswith("."):
+                continue
+            full = os.path.join(folder, name)
+            rel = os.path.relpath(full, root).replace(os.sep, "/")
+            try:
+                st = os.stat(full)
+            except OSError as exc:
+                problems.append((rel, exc.strerror or str(exc)))
+                continue
+            entries.append(ScanEntry(rel, st.st_size, st.st_mtime_ns))
+        for d in list(dirs):
+            if is_motion_file(d):
+                problems.append((os.path.relpath(os.path.join(folder, d), root).replace(os.sep, "/"),
+                                 "is a directory, not a motion file"))
+    entries.sort(key=lambda e: e.relpath)
+    return entries, problems
+
+
+def _empty_row(relpath, size, mtime_ns, digest, error) -> dict:
+    return {
+        "path": relpath, "size": size, "mtime_ns": mtime_ns, "hash": digest, "frames": 0,
+        "frame_time": 0.0, "joints": 0, "up": "", "roles": "", "label": "", "error": error,
+        "ap": np.zeros((5, N_REGIONS), np.float32), "sd": np.zeros((5, N_REGIONS, 3), np.float32),
+        "gsd": np.zeros(3), "radii": np.zeros(5), "scale": 0.0,
+    }
+
+
+def index_file(root: str, entry: ScanEntry, options: dict, old_hash: bytes | None = None):
+    """Index one file. Returns ("same", relpath) if its content hash is ``old_hash``, else ("row", row)."""
+    full = os.path.join(root, entry.relpath)
+    try:
+        data = read_bytes(full)
+    except MotionFileError as exc:
+        return "row", _empty_row(entry.relpath, entry.size, entry.mtime_ns, b"", _short(exc, root))
+    digest = hashlib.blake2b(data, digest_size=16).hexdigest().encode()
+    if old_hash is not None and digest == old_hash:
+        return "same", entry.relpath
+    try:
+        clip = load_clip_bytes(full, data)
+        feats = compute_features(clip, role_override=options.get("roles"), up=options.get("up"))
+    except MotionFileError as exc:
+        return "row", _empty_row(entry.relpath, entry.size, entry.mtime_ns, digest, _short(exc, root))
+    except Exception as exc:  # noqa: BLE001 - one odd file must not end a library's indexing
+        return "row", _empty_row(entry.relpath, entry.size, entry.mtime_ns, digest,
+                                 f"unexpected error: {type(exc).__name__}: {exc}")
+    return "row", {
+        "path": entry.relpath, "size": entry.size, "mtime_ns": entry.mtime_ns, "hash": digest,
+        "frames": clip.n_frames, "frame_time": clip.frame_time, "joints": clip.skeleton.n_joints,
+        "up": feats.up, "roles": feats.roles.to_json(), "label": "", "error": "",
+        "ap": feats.ap.astype(np.float32), "sd": feats.sd.astype(np.float32), "gsd": feats.gsd,
+        "radii": feats.radii, "scale": feats.scale,
+    }
+
+
+def _short(exc: MotionFileError, root: str) -> str:
+    """The error message with the file named relative to the library."""
+    msg = str(exc)
+    prefix = os.path.join(root, "")
+    return msg[len(prefix):] if msg.startswith(prefix) else msg
+
+
+def _index_batch(root, entries, options, old_hashes):
+    return [index_file(root, e, options, h) for e, h in zip(entries, old_hashes)]
+
+
+def _pool_context():
+    """Fork when it is safe (one thread, no GUI loaded): fastest, and works from any script.
+
+    A process with other threads (the GUI runs indexing on a worker thread) must not fork:
+    the child could inherit a lock held by another thread. Then forkserver, else spawn.
+    """
+    import threading
+
+    methods = mp.get_all_start_methods()
+    gui = any(m in sys.modules for m in ("PySide6", "PyQt5", "PyQt6"))
+    if "fork" in methods and threading.active_count() == 1 and not gui:
+        return mp.get_context("fork")
+    return mp.get_context("forkserver" if "forkserver" in methods else "spawn")
+
+
+def index_library(root, index_path: str | None = None, jobs: int | None = None,
+                  progress: Callable[[Progress], None] | None = None,
+                  cancel: Callable[[], bool] | None = None,
+                  role_override: dict | None = None, up: str | None = None,
+                  checkpoint_seconds: float = 30.0) -> IndexReport:
+    """Bring the index of the library at ``root`` up to date.
+
+    Only new or changed files are read (same size and mtime, or same content hash, reuse
+    the stored row); deleted files drop out; an index of another feature version or of
+    other options is rebuilt. Work is spread over ``jobs`` processes (default: all cores).
+
+    Parameters
+    ----------
+    progress : callable, optional
+        Called with a :class:`Progress` after each file.
+    cancel : callable, optional
+        Polled between files; when it returns True the run stops, keeps what it has done
+        (written as a complete index) and returns with ``cancelled=True``.
+    """
+    t0 = time.perf_counter()
+    root = os.path.abspath(os.fspath(root))
+    note = None
+    if index_path is None:
+        index_path, note = default_index_path(root)
+    index_path = os.path.abspath(index_path)
+    options = {}
+    if role_override:
+        options["roles"] = dict(sorted(role_override.items()))
+    if up:
+        options["up"] = up.lower()
+    report = IndexReport(index_path=index_path, note=note)
+    report_progress = progress or (lambda p: None)
+    should_cancel = cancel or (lambda: False)
+
+    old = IndexTable()
+    if os.path.exists(index_path):
+        try:
+            old, attrs = read_index(index_path)
+            if int(attrs.get("feature_version", -1)) != FEATURE_VERSION:
+                report.rebuilt = f"feature version {attrs.get('feature_version')} -> {FEATURE_VERSION}"
+                old = IndexTable()
+            elif json.loads(attrs.get("options", "{}")) != options:
+                report.rebuilt = "indexing options changed"
+                old = IndexTable()
+        except IndexFileError as exc:
+            report.rebuilt = f"the old index was unreadable and is rebuilt ({exc.reason})"
+            old = IndexTable()
+
+    report_progress(Progress("scan", 0, 0))
+    entries, report.scan_errors = scan_library(root)
+    old_pos = {p: i for i, p in enumerate(old["path"])}
+    keep_rows: list[int] = []
+    todo: list[ScanEntry] = []
+    todo_hash: list[bytes | None] = []
+    for e in entries:
+        i = old_pos.get(e.relpath)
+        if i is not None and int(old["size"][i]) == e.size and int(old["mtime_ns"][i]) == e.mtime_ns:
+            keep_rows.append(i)
+        else:
+            todo.append(e)
+            todo_hash.append(bytes(old["hash"][i]) if i is not None and old["hash"][i] else None)
+    report.removed = len(set(old_pos) - {e.relpath for e in entries})
+    report.reused = len(keep_rows)
+    total = len(todo)
+
+    new_rows: list[dict] = []
+    same: list[str] = []
+    entry_of = {e.relpath: e for e in todo}
+    last_checkpoint = time.monotonic()
+
+    def assemble() -> IndexTable:
+        # Unchanged content under a new mtime keeps its row with the new mtime.
+        rows = list(keep_rows)
+        refreshed = []
+        for rel in same:
+            i = old_pos[rel]
+            refreshed.append(i)
+        base = old.take(rows + refreshed)
+        for k, rel in enumerate(same):
+            e = entry_of[rel]
+            base.columns["mtime_ns"][len(rows) + k] = e.mtime_ns
+            base.columns["size"][len(rows) + k] = e.size
+        table = IndexTable.concat([base, IndexTable.from_rows(new_rows)]).sorted()
+        labels = ContentLabels(root)
+        table.columns["label"] = np.array(
+            [lab if lab else labels.label(os.path.join(root, p)) for p, lab in zip(table["path"], table["label"])],
+            dtype=object)
+        return table
+
+    def handle(result):
+        kind, value = result
+        if kind == "same":
+            same.append(value)
+            rel = value
+        else:
+            new_rows.append(value)
+            rel = value["path"]
+        report.indexed += 1
+        err = value["error"] if kind == "row" else ""
+        report_progress(Progress("index", report.indexed, total, rel, err))
+
+    def maybe_checkpoint():
+        nonlocal last_checkpoint
+        if checkpoint_seconds is not None and time.monotonic() - last_checkpoint > checkpoint_seconds:
+            write_index(index_path, assemble(), options)
+            last_checkpoint = time.monotonic()
+
+    jobs = jobs or os.cpu_count() or 1
+    try:
+        if jobs <= 1 or total < 8:
+            for e, h in zip(todo, todo_hash):
+                if should_cancel():
+                    report.cancelled = True
+                    break
+                handle(index_file(root, e, options, h))
+                maybe_checkpoint()
+        else:
+            batch = max(1, min(16, total // (jobs * 8) or 1))
+            with cf.ProcessPoolExecutor(max_workers=jobs, mp_context=_pool_context()) as pool:
+                futures = set()
+                pos = 0
+
+                def submit_more():
+                    nonlocal pos
+                    while pos < total and len(futures) < jobs * 4:
+                        futures.add(pool.submit(_index_batch, root, todo[pos:pos + batch], options,
+                                                todo_hash[pos:pos + batch]))
+                        pos += batch
+
+                submit_more()
+                while futures:
+                    done, _ = cf.wait(futures, timeout=0.2, return_when=cf.FIRST_COMPLETED)
+                    for fut in done:
+                        futures.discard(fut)
+                        try:
+                            results = fut.result()
+                        except cf.process.BrokenProcessPool:
+                            raise MocapSearchError(
+                                "an indexing worker process died (out of memory, or killed); "
+                                "the index keeps what was done so far: run again to continue") from None
+                        for result in results:
+                            handle(result)
+                    if should_cancel():
+                        report.cancelled = True
+                        for fut in futures:
+                            fut.cancel()
+                        break
+                    submit_more()
+                    maybe_checkpoint()
+    except (KeyboardInterrupt, MocapSearchError):
+        # Keep the work done so far; the next run continues from it.
+        report_progress(Progress("write", report.indexed, total))
+        write_index(index_path, assemble(), options)
+        raise
+
+    report_progress(Progress("write", report.indexed, total))
+    table = assemble()
+    write_index(index_path, table, options)
+    report.clips = len(table)
+    report.frames = int(table["frames"].sum())
+    report.failures = [(p, e) for p, e in zip(table["path"], table["error"]) if e]
+    report.seconds = time.perf_counter() - t0
+    report_progress(Progress("done", report.indexed, total))
+    return report

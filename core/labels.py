@@ -1,0 +1,80 @@
+"""Labels of clips (the action they show), for evaluation and display.
+
+Two sources (METHOD.md §6): a regular expression on the file name whose first group is
+the label, or a ``.json`` sidecar ``{"content": i, ...}`` whose number indexes the lines of
+a ``cfg/content_label.txt`` in the library (the Bandai-Namco layout).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+
+__all__ = ["DEFAULT_LABEL_REGEX", "label_from_name", "sidecar_label", "ContentLabels"]
+
+#: ``dataset-2_wave-right-hand_normal_001.bvh`` -> ``wave-right-hand``; ``walk_fast-large.bvh`` -> ``walk``.
+DEFAULT_LABEL_REGEX = r"^(?:dataset-\d+_)?([^_]+)_"
+
+
+def label_from_name(relpath: str, regex: str | re.Pattern = DEFAULT_LABEL_REGEX) -> str:
+    """The first group of ``regex`` searched in the file name, or '' if it does not match."""
+    pattern = re.compile(regex) if isinstance(regex, str) else regex
+    name = os.path.basename(relpath)
+    m = pattern.search(name)
+    if not m:
+        return ""
+    return m.group(1) if m.groups() else m.group(0)
+
+
+class ContentLabels:
+    """Reads ``cfg/content_label.txt`` files once per folder and maps sidecar numbers to labels."""
+
+    def __init__(self, root: str):
+        self.root = os.path.abspath(root)
+        self._tables: dict[str, list[str] | None] = {}
+
+    def _table_for(self, folder: str) -> list[str] | None:
+        folder = os.path.abspath(folder)
+        probe = folder
+        while True:
+            if probe in self._tables:
+                table = self._tables[probe]
+                if table is not None:
+                    return table
+            else:
+                p = os.path.join(probe, "cfg", "content_label.txt")
+                table = None
+                if os.path.isfile(p):
+                    with open(p, encoding="utf-8", errors="replace") as fh:
+                        table = [re.sub(r"^dataset-\d+_", "", ln.strip()) for ln in fh]
+                self._tables[probe] = table
+                if table is not None:
+                    return table
+            if probe == self.root or os.path.dirname(probe) == probe or not probe.startswith(self.root):
+                return None
+            probe = os.path.dirname(probe)
+
+    def label(self, clip_path: str) -> str:
+        """The sidecar label of a clip, or '' when it has none."""
+        side = os.path.splitext(clip_path)[0] + ".json"
+        try:
+            with open(side, encoding="utf-8") as fh:
+                data = json.load(fh)
+        except (OSError, ValueError):
+            return ""
+        if not isinstance(data, dict):
+            return ""
+        for key in ("label", "action"):
+            if isinstance(data.get(key), str):
+                return data[key]
+        content = data.get("content")
+        if isinstance(content, int):
+            table = self._table_for(os.path.dirname(clip_path))
+            if table and 0 <= content < len(table):
+                return table[content]
+        return ""
+
+
+def sidecar_label(clip_path: str, root: str | None = None) -> str:
+    return ContentLabels(root or os.path.dirname(clip_path)).label(clip_path)

@@ -1,0 +1,111 @@
+"""A library opened for searching: its index in memory, ready to score a query."""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import IndexFileError, MocapSearchError
+from .features import ClipFeatures
+from .index import IndexReport, IndexTable, default_index_path, index_library, read_index
+from .similarity import QueryScores, score_library
+
+__all__ = ["Library", "ResultRow", "top_results"]
+
+
+class Library:
+    """The clips of an indexed library folder and their features.
+
+    Rows are sorted by library-relative path, so the row number is also the tie-break rank.
+    """
+
+    def __init__(self, root: str, table: IndexTable, index_path: str):
+        self.root = os.path.abspath(root)
+        self.table = table
+        self.index_path = index_path
+        self.paths: list[str] = list(table["path"])
+        self.valid = table.valid
+        self.tiebreak = np.arange(len(self.paths))
+        self._row = {p: i for i, p in enumerate(self.paths)}
+
+    def __len__(self) -> int:
+        return len(self.paths)
+
+    @classmethod
+    def open(cls, root, index_path: str | None = None, update: bool = True, **index_kwargs):
+        """Open a library, indexing it first if ``update`` (only new or changed files are read).
+
+        Returns
+        -------
+        (Library, IndexReport or None)
+        """
+        root = os.path.abspath(os.fspath(root))
+        if not os.path.isdir(root):
+            raise MocapSearchError(f"{root}: the library folder does not exist")
+        report = None
+        if update:
+            report = index_library(root, index_path, **index_kwargs)
+            index_path = report.index_path
+        elif index_path is None:
+            index_path = default_index_path(root)[0]
+        table, _ = read_index(index_path)
+        return cls(root, table, index_path), report
+
+    def row_of(self, relpath: str) -> int | None:
+        return self._row.get(relpath)
+
+    def relpath_of(self, path: str) -> str | None:
+        """The library-relative path of a file if it lies in this library, else None."""
+        full = os.path.abspath(path)
+        try:
+            rel = os.path.relpath(full, self.root)
+        except ValueError:
+            return None
+        if rel.startswith(".."):
+            return None
+        rel = rel.replace(os.sep, "/")
+        return rel if rel in self._row else None
+
+    def score(self, feats: ClipFeatures, mirror: bool = True) -> QueryScores:
+        """Score a query's features against every clip."""
+        t = self.table
+        return score_library(feats.ap, feats.sd, feats.gsd, t["ap"], t["sd"], t["gsd"],
+                             self.tiebreak, self.valid, mirror=mirror)
+
+    def score_row(self, i: int, mirror: bool = True) -> QueryScores:
+        """Score library clip ``i`` against every clip (itself included)."""
+        t = self.table
+        return score_library(t["ap"][i], t["sd"][i], t["gsd"][i], t["ap"], t["sd"], t["gsd"],
+                             self.tiebreak, self.valid, mirror=mirror)
+
+    def labels(self) -> list[str]:
+        return list(self.table["label"])
+
+    def roles(self, i: int) -> dict:
+        text = self.table["roles"][i]
+        return json.loads(text) if text else {}
+
+    def failures(self) -> list[tuple[str, str]]:
+        return [(p, e) for p, e in zip(self.paths, self.table["error"]) if e]
+
+
+@dataclass
+class ResultRow:
+    rank: int
+    row: int
+    path: str
+    sim: float
+    lsim: float
+    csim: float
+
+
+def top_results(lib: Library, scores: QueryScores, t: float, level: int, mirror: bool = False,
+                top: int | None = None, exclude: int | None = None) -> list[ResultRow]:
+    """The ranked results as rows (rank from 1)."""
+    s, ls, cs = scores.scores(t, level, mirror)
+    order = scores.rank(t, level, mirror, top=top, exclude=exclude)
+    return [ResultRow(k + 1, int(i), lib.paths[i], float(s[i]), float(ls[i]), float(cs[i]))
+            for k, i in enumerate(order)]

@@ -1,0 +1,59 @@
+"""Opening any supported motion file by its name."""
+
+from __future__ import annotations
+
+import glob
+import os
+
+from .bvh import parse_bvh, read_bytes
+from .errors import MotionFileError
+from .skeleton import Clip
+
+__all__ = ["MOTION_EXTENSIONS", "is_motion_file", "load_clip", "load_clip_bytes", "find_asf_for"]
+
+#: Extensions a library scan picks up (lower case). An ``.asf`` alone is a skeleton, not a clip.
+MOTION_EXTENSIONS = (".bvh", ".amc")
+
+
+def is_motion_file(name: str) -> bool:
+    return name.lower().endswith(MOTION_EXTENSIONS)
+
+
+def find_asf_for(amc_path: str) -> str:
+    """The ASF skeleton of an AMC motion: same stem, CMU's ``<subject>.asf`` for
+    ``<subject>_<trial>.amc``, or the only ASF in the folder."""
+    folder, name = os.path.split(amc_path)
+    stem = os.path.splitext(name)[0]
+    candidates = [stem, stem.split("_")[0]]
+    for c in candidates:
+        for ext in (".asf", ".ASF"):
+            p = os.path.join(folder, c + ext)
+            if os.path.isfile(p):
+                return p
+    others = [p for p in glob.glob(os.path.join(glob.escape(folder or "."), "*")) if p.lower().endswith(".asf")]
+    if len(others) == 1:
+        return others[0]
+    why = "no .asf file beside it" if not others else f"{len(others)} .asf files beside it and none named after it"
+    raise MotionFileError(amc_path, f"cannot find the skeleton (.asf) of this AMC motion: {why}")
+
+
+def load_clip(path, frame_time: float | None = None) -> Clip:
+    """Read a BVH file or an AMC motion (with its ASF skeleton)."""
+    path = os.fspath(path)
+    return load_clip_bytes(path, None, frame_time)
+
+
+def load_clip_bytes(path: str, data: bytes | None, frame_time: float | None = None) -> Clip:
+    """Like :func:`load_clip` for a file whose bytes are already read (they are hashed too)."""
+    low = path.lower()
+    if low.endswith(".amc"):
+        from .asf import read_asf_amc
+
+        asf = find_asf_for(path)
+        kwargs = {} if frame_time is None else {"frame_time": frame_time}
+        return read_asf_amc(asf, path, **kwargs)
+    if low.endswith(".asf"):
+        raise MotionFileError(path, "an .asf file holds a skeleton only; open its .amc motion instead")
+    if data is None:
+        data = read_bytes(path)
+    return parse_bvh(data, path)
