@@ -180,7 +180,7 @@ def map_roles(clip: Clip, override: dict[str, str] | None = None) -> RoleMap:
     return RoleMap(joints, {r: sk.names[j] for r, j in joints.items()}, how)
 
 
-def _chain_end(sk: Skeleton, j: int) -> list[int]:
+def _chain(sk: Skeleton, j: int) -> list[int]:
     """Follow first children from ``j`` down to a leaf; the joints visited."""
     chain = [j]
     while True:
@@ -190,105 +190,127 @@ def _chain_end(sk: Skeleton, j: int) -> list[int]:
         chain.append(kids[0])
 
 
+def _first_frame_with_end_sites(clip: Clip) -> tuple[np.ndarray, dict[int, int]]:
+    """World positions at frame 0 of every joint and End Site (End Sites appended as extra rows).
+
+    Returns the (J + E, 3) positions and, per joint, the row of its first End Site.
+    """
+    sk = clip.skeleton
+    names = list(sk.names) + [f"<end {k}>" for k in range(len(sk.end_sites))]
+    parents = np.concatenate([sk.parents, [p for p, _ in sk.end_sites]]).astype(np.int64)
+    offsets = np.concatenate([sk.offsets, np.array([o for _, o in sk.end_sites]).reshape(-1, 3)])
+    channels = list(sk.channels) + [()] * len(sk.end_sites)
+    pre = post = None
+    if sk.pre is not None:
+        eye = np.broadcast_to(np.eye(3), (len(sk.end_sites), 3, 3))
+        pre, post = np.concatenate([sk.pre, eye]), np.concatenate([sk.post, eye])
+    ext = Skeleton(names, parents, offsets, channels, [], pre, post)
+    pos = Clip(ext, clip.motion[:1], clip.frame_time).positions()[0]
+    end_of = {}
+    for k, (p, _) in enumerate(sk.end_sites):
+        end_of.setdefault(p, sk.n_joints + k)
+    return pos, end_of
+
+
+def _limb(chain: list[int], pos: np.ndarray, nxt: dict[int, int]) -> tuple[int, int] | None:
+    """(base, effector) of a limb chain: the two longest consecutive segments are
+    upper arm + forearm (or thigh + shin); the effector is the joint after them."""
+    points = chain + ([nxt[chain[-1]]] if chain[-1] in nxt else [])
+    if len(points) < 3:
+        return None
+    seg = np.linalg.norm(np.diff(pos[points], axis=0), axis=1)
+    pair = seg[:-1] + seg[1:]
+    # Of the effectors, only joints count (not an End Site).
+    pair = pair[: max(0, len(chain) - 2)]
+    if pair.size == 0:
+        return None
+    i = int(np.argmax(pair))
+    return chain[i], chain[i + 2]
+
+
 def _by_topology(clip: Clip, joints: dict, how: dict) -> None:
     """Fill the roles still missing from the shape of the skeleton (METHOD.md §2)."""
     sk = clip.skeleton
     n = sk.n_joints
-    pos = clip.positions(frames=[0])[0]  # (J, 3) first frame
-    n_children = np.array([len(sk.children(j)) for j in range(n)])
+    pos, end_of = _first_frame_with_end_sites(clip)
     subtree = np.ones(n, dtype=int)
     for j in range(n - 1, 0, -1):
         if sk.parents[j] >= 0:
             subtree[sk.parents[j]] += subtree[j]
+    nxt = {}  # the point after each joint along its chain: first child, else its End Site
+    for j in range(n):
+        kids = sk.children(j)
+        if kids:
+            nxt[j] = kids[0]
+        elif j in end_of:
+            nxt[j] = end_of[j]
 
     def found(role, j):
-        if role not in joints:
+        if role not in joints and j not in joints.values():
             joints[role] = int(j)
             how[role] = "topology"
 
-    # Pelvis: the first joint (file order) with three or more child chains.
     pelvis = joints.get("pelvis")
     if pelvis is None:
-        branching = [j for j in range(n) if n_children[j] >= 3]
+        branching = [j for j in range(n) if len(sk.children(j)) >= 3]
         if not branching:
             return
         pelvis = branching[0]
     kids = sk.children(pelvis)
     if len(kids) < 3:
         return
-    # The up direction for this test: from the pelvis to the centre of its subtree's joints.
-    drop = {k: pos[k] - pos[pelvis] for k in kids}
-    end = {k: pos[_chain_end(sk, k)[-1]] - pos[pelvis] for k in kids}
-    # Legs go down: the two child chains whose ends are lowest along the spine direction.
-    # Spine: the child with the largest subtree among the rest.
-    order = sorted(kids, key=lambda k: -subtree[k])
-    spine = order[0]
-    up = pos[_chain_end(sk, spine)[-1]] - pos[pelvis]
-    norm = np.linalg.norm(up)
-    if norm < 1e-9:
+    # The spine is the child with the largest subtree; the legs, the two others that
+    # reach lowest along the pelvis-to-spine-end direction.
+    spine = max(kids, key=lambda k: subtree[k])
+    up = pos[_chain(sk, spine)[-1]] - pos[pelvis]
+    if np.linalg.norm(up) < 1e-9:
         return
-    up /= norm
-    legs = sorted([k for k in kids if k != spine], key=lambda k: float(end[k] @ up))[:2]
-    if len(legs) < 2:
-        return
-    found("pelvis", pelvis)
-
-    # Upper spine: the first joint along the spine chain with three or more children.
-    j = spine
-    while len(sk.children(j)) == 1:
-        j = sk.children(j)[0]
-    chest_kids = sk.children(j)
+    up = up / np.linalg.norm(up)
+    legs = sorted((k for k in kids if k != spine), key=lambda k: float((pos[_chain(sk, k)[-1]] - pos[pelvis]) @ up))[:2]
+    # The upper spine: the first joint along the spine with three or more children.
+    chest = spine
+    while len(sk.children(chest)) == 1:
+        chest = sk.children(chest)[0]
+    chest_kids = sk.children(chest)
     if len(chest_kids) < 3:
         return
-    # Head chain: the child chain that reaches highest; arms: the two others that reach
-    # farthest sideways.
-    reach = {k: pos[_chain_end(sk, k)[-1]] - pos[j] for k in chest_kids}
-    head_chain = max(chest_kids, key=lambda k: float(reach[k] @ up))
-    arms = sorted([k for k in chest_kids if k != head_chain],
-                  key=lambda k: -float(np.linalg.norm(reach[k] - (reach[k] @ up) * up)))[:2]
-    if len(arms) < 2:
+    # Arms: the two longest chains (a raised arm may reach above the head, so height
+    # cannot tell them); the head: the highest-reaching of the rest.
+    def length(k):
+        pts = _chain(sk, k)
+        pts = pts + ([nxt[pts[-1]]] if pts[-1] in nxt else [])
+        return float(np.linalg.norm(np.diff(pos[pts], axis=0), axis=1).sum())
+
+    arms = sorted(chest_kids, key=length, reverse=True)[:2]
+    head_chain = max((k for k in chest_kids if k not in arms),
+                     key=lambda k: float((pos[_chain(sk, k)[-1]] - pos[chest]) @ up))
+    leg_parts = [_limb(_chain(sk, k), pos, nxt) for k in legs]
+    arm_parts = [_limb(_chain(sk, k), pos, nxt) for k in arms]
+    if None in leg_parts or None in arm_parts:
         return
-    found("neck", head_chain)
-    hc = _chain_end(sk, head_chain)
-    found("head", hc[1] if len(hc) > 1 else hc[0])
-
-    def limb(chain_root, base_level):
-        chain = _chain_end(sk, chain_root)
-        return chain
-
-    leg_chains = [_chain_end(sk, k) for k in legs]
-    arm_chains = [_chain_end(sk, k) for k in arms]
-
-    def foot_of(chain):
-        # The ankle: the last joint with a child or End Site ahead of it (the toes).
-        cands = [c for c in chain if sk.has_children(c)]
-        return cands[-2] if len(cands) >= 2 else chain[-1]
-
-    def hand_of(chain):
-        # The wrist: the third joint of clavicle-shoulder-elbow-wrist chains, else the last but one.
-        return chain[min(len(chain) - 1, 3 if len(chain) > 4 else len(chain) - 1)]
-
-    def upper_arm_of(chain):
-        return chain[1] if len(chain) >= 4 else chain[0]
-
-    feet = [foot_of(c) for c in leg_chains]
-    toes = [pos[sk.children(f)[0]] if sk.children(f) else pos[f] for f in feet]
-    fwd = sum(toes[i] - pos[feet[i]] for i in range(2))
-    fwd = fwd - (fwd @ up) * up
+    # Forward: the mean of the two ankle-to-toe vectors, made horizontal; right = f x u.
+    fwd = np.zeros(3)
+    for _, foot in leg_parts:
+        if foot in nxt:
+            fwd += pos[nxt[foot]] - pos[foot]
+    fwd -= (fwd @ up) * up
     if np.linalg.norm(fwd) < 1e-9:
         return
     right = np.cross(fwd, up)
 
-    def side(chain):
-        return float((pos[chain[-1]] - pos[pelvis]) @ right)
+    def side(part):
+        return float((pos[part[1]] - pos[pelvis]) @ right)
 
-    leg_r, leg_l = sorted(range(2), key=lambda i: -side(leg_chains[i]))
-    arm_r, arm_l = sorted(range(2), key=lambda i: -side(arm_chains[i]))
-    found("right_upper_leg", leg_chains[leg_r][0])
-    found("left_upper_leg", leg_chains[leg_l][0])
-    found("right_foot", feet[leg_r])
-    found("left_foot", feet[leg_l])
-    found("right_upper_arm", upper_arm_of(arm_chains[arm_r]))
-    found("left_upper_arm", upper_arm_of(arm_chains[arm_l]))
-    found("right_hand", hand_of(arm_chains[arm_r]))
-    found("left_hand", hand_of(arm_chains[arm_l]))
+    found("pelvis", pelvis)
+    hc = _chain(sk, head_chain)
+    found("neck", hc[0])
+    if len(hc) > 1:
+        found("head", hc[1])
+    (r_leg, l_leg) = sorted(leg_parts, key=side, reverse=True)
+    (r_arm, l_arm) = sorted(arm_parts, key=side, reverse=True)
+    for role_side, (base, eff) in (("right", r_leg), ("left", l_leg)):
+        found(f"{role_side}_upper_leg", base)
+        found(f"{role_side}_foot", eff)
+    for role_side, (base, eff) in (("right", r_arm), ("left", l_arm)):
+        found(f"{role_side}_upper_arm", base)
+        found(f"{role_side}_hand", eff)

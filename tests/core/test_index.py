@@ -1,0 +1,224 @@
+"""The HDF5 index: layout, incremental updates, interrupted runs, damaged files, progress."""
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+
+import h5py
+import numpy as np
+import pytest
+
+from mocapsearch.core.errors import IndexFileError
+from mocapsearch.core.features import FEATURE_VERSION, compute_features
+from mocapsearch.core.index import index_library, read_index, write_index
+from mocapsearch.core.library import Library
+from mocapsearch.core.loading import load_clip
+
+from ..conftest import BN2, need
+
+
+def test_index_layout_is_columnar(small_library):
+    rep = index_library(small_library, jobs=1)
+    path = small_library / ".mocapsearch" / "index.h5"
+    assert rep.index_path == str(path) and path.exists()
+    with h5py.File(path, "r") as f:
+        assert f.attrs["format"] == "mocapsearch-index"
+        assert f.attrs["feature_version"] == FEATURE_VERSION
+        n = rep.clips
+        assert f["features/ap"].shape == (n, 5, 127)
+        assert f["features/sd"].shape == (n, 5, 127, 3)
+        assert f["features/gsd"].shape == (n, 3)
+        for col in ("path", "size", "mtime_ns", "hash", "frames", "frame_time", "joints", "roles", "error", "label"):
+            assert f[f"clips/{col}"].shape == (n,)
+        # A few large datasets, not a group per clip.
+        assert len(f["clips"]) + len(f["features"]) < 25
+    table, _ = read_index(path)
+    assert list(table["path"]) == sorted(table["path"])
+    assert all(lab in ("wave-right-hand", "walk", "raise-up-both-hands") for lab in table["label"])
+
+
+def test_stored_features_equal_fresh_ones(small_library):
+    lib, _ = Library.open(small_library, jobs=1)
+    for i, rel in enumerate(lib.paths):
+        f = compute_features(load_clip(small_library / rel))
+        np.testing.assert_allclose(lib.table["ap"][i], f.ap, atol=1e-6)
+        np.testing.assert_allclose(lib.table["sd"][i], f.sd, atol=1e-6)
+        np.testing.assert_allclose(lib.table["gsd"][i], f.gsd, rtol=1e-12)
+        assert lib.table["frames"][i] == f.local_positions.shape[0]
+
+
+def test_incremental_touch_change_delete_add(small_library):
+    first = index_library(small_library, jobs=1)
+    assert first.indexed == first.clips and first.reused == 0
+    again = index_library(small_library, jobs=1)
+    assert again.indexed == 0 and again.reused == first.clips
+
+    files = sorted((small_library / "data").glob("*.bvh"))
+    touched, changed, deleted = files[0], files[1], files[2]
+    os.utime(touched, ns=(time.time_ns(), time.time_ns() + 5_000_000_000))
+    text = changed.read_text()
+    changed.write_text(text.replace("Frame Time:\t0.0333333", "Frame Time:\t0.0166667"))
+    assert changed.read_text() != text
+    deleted.unlink()
+    added = small_library / "data" / "copy of one.bvh"
+    shutil.copy2(files[3], added)
+
+    rep = index_library(small_library, jobs=1)
+    assert rep.removed == 1
+    assert rep.indexed == 3  # touched (hash same: kept), changed, added
+    assert rep.reused == first.clips - 3
+    lib = Library.open(small_library, update=False)[0]
+    assert "data/" + deleted.name not in lib.paths
+    i = lib.row_of("data/" + changed.name)
+    assert lib.table["frame_time"][i] == pytest.approx(0.0166667)
+    j = lib.row_of("data/copy of one.bvh")
+    k = lib.row_of("data/" + files[3].name)
+    np.testing.assert_array_equal(lib.table["ap"][j], lib.table["ap"][k])
+    t = lib.row_of("data/" + touched.name)
+    assert lib.table["mtime_ns"][t] == os.stat(touched).st_mtime_ns
+
+
+def test_changed_feature_version_rebuilds(small_library, monkeypatch):
+    index_library(small_library, jobs=1)
+    import mocapsearch.core.index as index_mod
+
+    monkeypatch.setattr(index_mod, "FEATURE_VERSION", FEATURE_VERSION + 1)
+    rep = index_mod.index_library(small_library, jobs=1)
+    assert "feature version" in rep.rebuilt
+    assert rep.indexed == rep.clips
+
+
+def test_failures_are_listed_and_good_files_indexed(small_library):
+    (small_library / "data" / "broken.bvh").write_text("HIERARCHY\nROOT Hips\n{\n")
+    (small_library / "data" / "empty.bvh").write_bytes(b"")
+    rep = index_library(small_library, jobs=1)
+    failed = dict(rep.failures)
+    assert set(failed) == {"data/broken.bvh", "data/empty.bvh"}
+    assert "MOTION" in failed["data/broken.bvh"] and "empty" in failed["data/empty.bvh"]
+    lib = Library.open(small_library, update=False)[0]
+    assert lib.valid.sum() == rep.clips - 2
+    scores = lib.score_row(0)
+    assert all(lib.paths[i] not in failed for i in scores.rank())
+
+
+def test_process_pool_gives_the_same_index(small_library, tmp_path):
+    a = index_library(small_library, index_path=tmp_path / "one.h5", jobs=1)
+    b = index_library(small_library, index_path=tmp_path / "two.h5", jobs=2)
+    assert a.clips == b.clips
+    ta, tb = read_index(tmp_path / "one.h5")[0], read_index(tmp_path / "two.h5")[0]
+    assert list(ta["path"]) == list(tb["path"])
+    np.testing.assert_array_equal(ta["ap"], tb["ap"])
+
+
+def test_progress_and_cancel(small_library):
+    events = []
+    rep = index_library(small_library, jobs=1, progress=events.append)
+    phases = [e.phase for e in events]
+    assert phases[0] == "scan" and phases[-1] == "done"
+    idx = [e for e in events if e.phase == "index"]
+    assert [e.done for e in idx] == list(range(1, rep.clips + 1))
+    assert all(e.total == rep.clips for e in idx)
+
+    os.unlink(rep.index_path)
+    seen = []
+    rep = index_library(small_library, jobs=1, progress=seen.append,
+                        cancel=lambda: sum(e.phase == "index" for e in seen) >= 3)
+    assert rep.cancelled and rep.clips == 3
+    # What was done is kept; the next run finishes the job.
+    rep2 = index_library(small_library, jobs=1)
+    assert rep2.reused == 3 and not rep2.cancelled
+
+
+def test_damaged_index_is_detected_and_rebuilt(small_library):
+    rep = index_library(small_library, jobs=1)
+    path = rep.index_path
+    data = open(path, "rb").read()
+    with open(path, "wb") as fh:
+        fh.write(data[: len(data) // 3])
+    with pytest.raises(IndexFileError, match="damaged or truncated"):
+        read_index(path)
+    rep2 = index_library(small_library, jobs=1)
+    assert "unreadable" in rep2.rebuilt and rep2.clips == rep.clips
+    with open(path, "wb") as fh:
+        fh.write(b"garbage" * 100)
+    with pytest.raises(IndexFileError):
+        read_index(path)
+    with h5py.File(path, "w") as f:
+        f.attrs["format"] = "something else"
+    with pytest.raises(IndexFileError, match="not a MocapSearch index"):
+        read_index(path)
+    # The motion files were never touched.
+    assert all(p.stat().st_size > 0 for p in (small_library / "data").glob("*.bvh"))
+
+
+def test_write_is_atomic_when_interrupted(tmp_path, small_library, monkeypatch):
+    rep = index_library(small_library, jobs=1)
+    before = open(rep.index_path, "rb").read()
+    table, _ = read_index(rep.index_path)
+    import mocapsearch.core.index as index_mod
+
+    def boom(*a, **k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(index_mod.os, "fsync", boom)
+    with pytest.raises(KeyboardInterrupt):
+        write_index(rep.index_path, table.take([0]), {})
+    assert open(rep.index_path, "rb").read() == before
+    assert not [p for p in os.listdir(os.path.dirname(rep.index_path)) if p.endswith(".tmp")]
+
+
+_KILL_SCRIPT = """
+import sys
+from mocapsearch.core.index import index_library
+index_library(sys.argv[1], index_path=sys.argv[2], jobs=1, checkpoint_seconds=0.05)
+print("finished")
+"""
+
+
+@pytest.mark.realdata
+def test_killed_indexer_leaves_a_readable_index(tmp_path):
+    lib = need(BN2)
+    cache = tmp_path / "index.h5"
+    full = tmp_path / "full.h5"
+    index_library(lib, index_path=full, jobs=2)
+    ref, _ = read_index(full)
+    ref_row = {p: i for i, p in enumerate(ref["path"])}
+    rng = np.random.default_rng(7)
+    kills = 0
+    for delay in sorted(rng.uniform(0.4, 2.5, size=4)):
+        proc = subprocess.Popen([sys.executable, "-c", _KILL_SCRIPT, str(lib), str(cache)],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        time.sleep(delay)
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGKILL)
+            kills += 1
+        proc.wait()
+        if cache.exists():
+            table, _ = read_index(cache)  # must open
+            for i, p in enumerate(table["path"]):  # every entry complete and right
+                np.testing.assert_array_equal(table["ap"][i], ref["ap"][ref_row[p]])
+    assert kills >= 1, "the indexer finished before any kill: make the run longer"
+    rep = index_library(lib, index_path=cache, jobs=2)
+    assert rep.clips == len(ref)
+    final, _ = read_index(cache)
+    np.testing.assert_array_equal(final["ap"], ref["ap"])
+
+
+def test_read_only_library_indexes_into_the_user_cache(tmp_path, small_library, monkeypatch):
+    if os.geteuid() == 0:
+        # root can write anywhere: simulate the read-only folder through os.access.
+        real = os.access
+        monkeypatch.setattr(os, "access", lambda p, m: False if str(p).startswith(str(small_library)) and m == os.W_OK else real(p, m))
+    else:
+        os.chmod(small_library, 0o555)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    try:
+        rep = index_library(small_library, jobs=1)
+    finally:
+        os.chmod(small_library, 0o755)
+    assert rep.index_path.startswith(str(tmp_path / "cache"))
+    assert rep.note and "read-only" in rep.note
+    assert not (small_library / ".mocapsearch").exists()
