@@ -167,8 +167,12 @@ def rotation_matrices(axis: int, degrees: np.ndarray) -> np.ndarray:
     return m
 
 
-def _local(sk: Skeleton, j: int, motion: np.ndarray):
-    """Local translation (F, 3) and rotation (F, 3, 3) or None of joint ``j``."""
+def _local(sk: Skeleton, j: int, motion: np.ndarray, with_rotation: bool = True):
+    """Local translation (F, 3) and rotation (F, 3, 3) or None of joint ``j``.
+
+    Without ``with_rotation`` only the translation is computed (a joint none of whose
+    children is needed).
+    """
     n = motion.shape[0]
     cols = sk.channel_slice(j)
     t = np.broadcast_to(sk.offsets[j], (n, 3))
@@ -182,9 +186,11 @@ def _local(sk: Skeleton, j: int, motion: np.ndarray):
                 t = t.copy()
                 replaced = True
             t[:, axis] = values
-        else:
+        elif with_rotation:
             r = rotation_matrices(axis, values)
             rot = r if rot is None else rot @ r
+    if not with_rotation:
+        return t, None
     if sk.pre is not None:
         pre, post = sk.pre[j], sk.post[j]
         rot = np.broadcast_to(pre, (n, 3, 3)) if rot is None else pre @ rot
@@ -216,7 +222,8 @@ def _forward_kinematics(sk: Skeleton, motion: np.ndarray, wanted: list[int]) -> 
     for k, j in enumerate(wanted):
         slots.setdefault(j, []).append(k)
     for j in order:
-        t, r = _local(sk, j, motion)
+        has_kids = pending.get(j, 0) > 0
+        t, r = _local(sk, j, motion, with_rotation=has_kids)
         p = int(sk.parents[j])
         if p < 0:
             here = np.array(t, dtype=np.float64)
@@ -224,13 +231,13 @@ def _forward_kinematics(sk: Skeleton, motion: np.ndarray, wanted: list[int]) -> 
         else:
             pr = rot[p]
             here = pos[p] + (t if pr is None else np.einsum("fij,fj->fi", pr, t))
-            world = r if pr is None else (pr if r is None else pr @ r)
+            world = None if not has_kids else (r if pr is None else (pr if r is None else pr @ r))
             pending[p] -= 1
             if pending[p] == 0:
                 del rot[p], pos[p]
         for k in slots.get(j, ()):
             result[:, k] = here
-        if pending.get(j, 0):
+        if has_kids:
             rot[j] = world
             pos[j] = here
     return result

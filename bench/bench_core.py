@@ -1,0 +1,125 @@
+"""Benchmark of the engine: indexing throughput, query and re-rank time.
+
+Every figure is printed with a floor measured in the same run, so the ratio means
+something on a shared, noisy machine:
+
+* indexing (read + FK + features + HDF5 write) against ``numpy.loadtxt`` converting the
+  same motion numbers of the same files, page cache warm;
+* a query against one plain numpy pass over the feature arrays the ranking reads;
+* a t/L re-rank against the query.
+
+Run:  .venv/bin/python bench/bench_core.py [--data ../shared/data] [--rows 100000]
+"""
+
+from __future__ import annotations
+
+import argparse
+import glob
+import io
+import os
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+from mocapsearch.core.index import index_library, read_index
+from mocapsearch.core.similarity import score_library
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+DEFAULT_DATA = os.path.join(HERE, "..", "..", "shared", "data")
+
+
+def best_of(fn, repeat=3):
+    best = float("inf")
+    out = None
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        out = fn()
+        best = min(best, time.perf_counter() - t0)
+    return best, out
+
+
+def motion_blocks(files):
+    blocks = []
+    for f in files:
+        data = open(f, "rb").read()
+        i = data.index(b"Frame Time:")
+        blocks.append(data[data.index(b"\n", i) + 1:])
+    return blocks
+
+
+def bench_index(data_dir, tmp):
+    files = sorted(glob.glob(os.path.join(data_dir, "*", "data", "*.bvh")))
+    size = sum(os.path.getsize(f) for f in files)
+    blocks = motion_blocks(files)  # also warms the page cache
+
+    def floor():
+        return sum(np.loadtxt(io.BytesIO(b), comments=None, ndmin=2).shape[0] for b in blocks)
+
+    t_floor, frames = best_of(floor)
+    rows = []
+    for jobs in (1, os.cpu_count() or 1):
+        def run():
+            cache = os.path.join(tmp, f"index-{jobs}.h5")
+            if os.path.exists(cache):
+                os.unlink(cache)
+            # Index both datasets as one library: their common parent folder.
+            return index_library(data_dir, index_path=cache, jobs=jobs)
+        t, rep = best_of(run, repeat=2)
+        assert rep.frames == frames, (rep.frames, frames)
+        rows.append((jobs, t))
+    print(f"\nIndexing {len(files)} files, {frames} frames, {size / 1e6:.1f} MB (page cache warm)")
+    print(f"{'what':<34}{'seconds':>9}{'frames/s':>11}{'MB/s':>8}{'ratio to floor':>16}")
+    print(f"{'floor: numpy.loadtxt, 1 core':<34}{t_floor:9.3f}{frames / t_floor:11.0f}{size / t_floor / 1e6:8.1f}{1.0:16.2f}")
+    for jobs, t in rows:
+        label = f"mocapsearch index, {jobs} process{'es' if jobs > 1 else ''}"
+        print(f"{label:<34}{t:9.3f}{frames / t:11.0f}{size / t / 1e6:8.1f}{t / t_floor:16.2f}")
+    if len(rows) > 1:
+        print(f"speed-up {rows[-1][0]} processes over 1: {rows[0][1] / rows[-1][1]:.2f}x")
+    return os.path.join(tmp, "index-1.h5")
+
+
+def bench_query(index_path, n_rows_synthetic):
+    table, _ = read_index(index_path)
+    ok = table.valid
+    ap_r, sd_r, gsd_r = table["ap"][ok], table["sd"][ok], table["gsd"][ok]
+    rng = np.random.default_rng(0)
+    print(f"\nQuery and re-rank ({len(ap_r)} real clips; larger libraries repeat real rows with noise)")
+    print(f"{'clips':>8}{'floor pass ms':>15}{'query ms':>10}{'ratio':>7}{'re-rank ms':>12}{'re-rank/query':>15}{'feature MB':>12}")
+    for n in (2000, n_rows_synthetic):
+        idx = rng.integers(0, len(ap_r), n)
+        ap = ap_r[idx].copy()
+        sd = (sd_r[idx] * rng.uniform(0.9, 1.1, (n, 1, 1, 1))).astype(np.float32)
+        gsd = gsd_r[idx] * rng.uniform(0.9, 1.1, (n, 1))
+        tiebreak = np.arange(n)
+        valid = np.ones(n, bool)
+        q = 0
+
+        def floor():
+            return float(ap.sum()) + float(sd.sum()) + float(gsd.sum())
+
+        t_floor, _ = best_of(floor)
+        t_query, scores = best_of(lambda: score_library(ap[q], sd[q], gsd[q], ap, sd, gsd, tiebreak, valid,
+                                                        mirror=False))
+        t_rerank, _ = best_of(lambda: scores.rank(0.37, 3, top=100), repeat=5)
+        mb = (ap.nbytes + sd.nbytes + gsd.nbytes) / 1e6
+        print(f"{n:>8}{t_floor * 1e3:15.2f}{t_query * 1e3:10.2f}{t_query / t_floor:7.2f}"
+              f"{t_rerank * 1e3:12.2f}{t_rerank / t_query:15.3f}{mb:12.1f}")
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--data", default=DEFAULT_DATA, help="folder holding bandai-namco-1/ and bandai-namco-2/")
+    p.add_argument("--rows", type=int, default=100_000, help="rows of the large synthetic library")
+    args = p.parse_args(argv)
+    if not os.path.isdir(args.data):
+        sys.exit(f"no data at {args.data}")
+    print(f"machine: {os.cpu_count()} cores, numpy {np.__version__}, python {sys.version.split()[0]}")
+    with tempfile.TemporaryDirectory() as tmp:
+        index_path = bench_index(os.path.abspath(args.data), tmp)
+        bench_query(index_path, args.rows)
+
+
+if __name__ == "__main__":
+    main()
