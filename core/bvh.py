@@ -20,6 +20,7 @@ __all__ = ["read_bvh", "parse_bvh", "write_bvh", "decode_text"]
 
 _CHANNEL_LOOKUP = {c.lower(): c for c in CHANNEL_NAMES}
 _NUMBER = re.compile(r"^[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?$")
+_NON_FINITE = re.compile(r"(?i)^[+-]?(nan|inf|infinity)$")
 
 
 def read_bvh(path) -> Clip:
@@ -57,7 +58,7 @@ def decode_text(data: bytes, path: str) -> bytes:
     UTF-16 files (with a byte-order mark) are re-encoded as UTF-8; a UTF-8 BOM is
     dropped; NUL bytes anywhere else mean the file is binary.
     """
-    if not data.strip():
+    if not data:
         raise MotionFileError(path, "the file is empty")
     if data[:2] in (b"\xff\xfe", b"\xfe\xff"):
         try:
@@ -66,8 +67,12 @@ def decode_text(data: bytes, path: str) -> bytes:
             raise MotionFileError(path, "invalid UTF-16 text") from None
     elif data[:3] == b"\xef\xbb\xbf":
         data = data[3:]
+    if not data.strip():
+        raise MotionFileError(path, "the file is empty (it holds only whitespace)" if data else "the file is empty")
     if b"\x00" in data[:65536]:
         raise MotionFileError(path, "binary data, not a text motion file")
+    if b"\n" not in data and b"\r" in data:  # old Mac line ends (CR only)
+        data = data.replace(b"\r", b"\n")
     return data
 
 
@@ -117,20 +122,25 @@ def parse_bvh(data: bytes, path: str = "<memory>") -> Clip:
     while True:
         line = next_line()
         if line is None:
-            raise MotionFileError(path, "the file ends inside the HIERARCHY: no MOTION section", lineno)
+            if names and not stack and pending is None:
+                raise MotionFileError(path, "the file has no MOTION section after the HIERARCHY", lineno)
+            raise MotionFileError(
+                path, f"the file ends inside the HIERARCHY (truncated?): {len(stack) + (pending is not None)} "
+                      "joint block(s) not closed and no MOTION section", lineno)
         head, _, rest = line.partition(" ")
         if "\t" in head:
             head, _, more = head.partition("\t")
             rest = (more + " " + rest).strip()
         key = head.upper()
         rest = rest.strip()
+        if pending is not None and line != "{":
+            what = "End Site" if pending[0] == "end" else f"joint {names[pending[1]]!r}"
+            raise MotionFileError(path, f"expected '{{' to open the block of {what}, found {line[:60]!r}", lineno)
         if key in ("ROOT", "JOINT"):
             if key == "JOINT" and not stack:
                 raise MotionFileError(path, "JOINT outside of any ROOT block", lineno)
             if key == "ROOT" and stack:
                 raise MotionFileError(path, "ROOT inside another joint's block", lineno)
-            if pending is not None:
-                raise MotionFileError(path, f"expected '{{' after the {pending[0]} line before", lineno)
             name = rest
             if not name:
                 raise MotionFileError(path, f"{key} without a name", lineno)
@@ -163,7 +173,7 @@ def parse_bvh(data: bytes, path: str = "<memory>") -> Clip:
             pending = None
         elif line == "}":
             if not stack:
-                raise MotionFileError(path, "unbalanced '}'", lineno)
+                raise MotionFileError(path, "unbalanced braces: this '}' closes no block", lineno)
             stack.pop()
             current = None
             if not stack:
@@ -185,6 +195,8 @@ def parse_bvh(data: bytes, path: str = "<memory>") -> Clip:
                 raise MotionFileError(path, "CHANNELS must give a count, then the channel names", lineno)
             count = int(parts[0])
             listed = parts[1:]
+            if channels[current]:
+                raise MotionFileError(path, f"a second CHANNELS line for joint {names[current]!r}", lineno)
             if len(listed) != count:
                 raise MotionFileError(path, f"CHANNELS says {count} channels but names {len(listed)}", lineno)
             chans = []
@@ -198,9 +210,13 @@ def parse_bvh(data: bytes, path: str = "<memory>") -> Clip:
                 chans.append(canon)
             channels[current] = tuple(chans)
         elif key == "MOTION":
-            if stack or pending is not None:
-                raise MotionFileError(path, "MOTION before every joint block was closed", lineno)
+            if stack:
+                raise MotionFileError(
+                    path, f"unbalanced braces: MOTION comes before every joint block was closed "
+                          f"({len(stack)} '}}' missing)", lineno)
             break
+        elif names and not stack:
+            raise MotionFileError(path, f"expected MOTION after the HIERARCHY, found {line[:60]!r}", lineno)
         else:
             raise MotionFileError(path, f"unexpected line in HIERARCHY: {line[:60]!r}", lineno)
 
@@ -221,10 +237,9 @@ def parse_bvh(data: bytes, path: str = "<memory>") -> Clip:
     m = re.match(r"(?i)^frame\s*time\s*:?\s*(\S+)\s*$", line or "")
     if not m:
         raise MotionFileError(path, "expected 'Frame Time: <seconds>' after the frame count", lineno)
-    try:
-        frame_time = float(m.group(1))
-    except ValueError:
-        raise MotionFileError(path, f"frame time {m.group(1)!r} is not a number", lineno) from None
+    frame_time = _to_float(m.group(1))
+    if frame_time is None:
+        raise MotionFileError(path, f"frame time {m.group(1)!r} is not a number", lineno)
     if not np.isfinite(frame_time) or frame_time <= 0:
         raise MotionFileError(path, f"frame time {m.group(1)} must be a positive number of seconds", lineno)
 
@@ -237,36 +252,40 @@ def parse_bvh(data: bytes, path: str = "<memory>") -> Clip:
 def _floats(tokens, count, what, path, lineno):
     if len(tokens) != count:
         raise MotionFileError(path, f"{what} needs {count} numbers, found {len(tokens)}", lineno)
-    try:
-        values = [float(t) for t in tokens]
-    except ValueError:
-        bad = next(t for t in tokens if not _is_number(t))
-        raise MotionFileError(path, f"{what} value {bad!r} is not a number", lineno) from None
+    values = [_to_float(t) for t in tokens]
+    if None in values:
+        bad = tokens[values.index(None)]
+        raise MotionFileError(path, f"{what} value {bad!r} is not a number", lineno)
     if not all(np.isfinite(values)):
         raise MotionFileError(path, f"{what} holds a value that is not finite", lineno)
     return values
 
 
-def _is_number(token: str) -> bool:
-    try:
-        float(token)
-        return True
-    except ValueError:
-        return False
+def _to_float(token) -> float | None:
+    """The value of a number token as BVH writes them (str or bytes), or None if it is not one.
+
+    Stricter than ``float`` (which also takes ``1_000``), so that what ``numpy.loadtxt``
+    rejects is named here too.
+    """
+    text = _text(token) if isinstance(token, bytes) else token
+    if _NUMBER.match(text) or _NON_FINITE.match(text):
+        return float(text)
+    return None
 
 
 def _parse_motion(block: bytes, n_frames: int, n_channels: int, path: str, first_line: int) -> np.ndarray:
     """Convert the motion block (F, C) and check it; ``first_line`` is its first line number."""
     if n_channels == 0:
         raise MotionFileError(path, "no joint has CHANNELS: the file holds no motion", first_line - 1)
+    if not block or block.isspace():  # (isspace stops at the first data byte: no copy, no scan)
+        raise MotionFileError(
+            path, f"the file ends before the first of {n_frames} frames (truncated?)", first_line - 1)
     try:
         motion = np.loadtxt(io.BytesIO(block), dtype=np.float64, comments=None, ndmin=2)
     except ValueError:
         motion = None
     if motion is not None and motion.shape == (n_frames, n_channels) and np.isfinite(motion).all():
         return motion
-    if motion is not None and motion.size == 0 and n_frames > 0:
-        raise MotionFileError(path, f"the file ends before the first of {n_frames} frames (truncated?)", first_line)
     _diagnose_motion(block, n_frames, n_channels, path, first_line)
     raise MotionFileError(path, "the motion data could not be read", first_line)  # pragma: no cover
 
@@ -276,7 +295,9 @@ def _diagnose_motion(block: bytes, n_frames, n_channels, path, first_line):
     frame = 0
     lineno = first_line - 1
     last_data_line = lineno
-    for raw in block.split(b"\n"):
+    lines = block.split(b"\n")
+    last = max((k for k, raw in enumerate(lines) if raw.strip()), default=-1)
+    for k, raw in enumerate(lines):
         lineno += 1
         tokens = raw.split()
         if not tokens:
@@ -287,15 +308,17 @@ def _diagnose_motion(block: bytes, n_frames, n_channels, path, first_line):
             raise MotionFileError(
                 path, f"more data lines than the {n_frames} frames the header declares", lineno)
         if len(tokens) != n_channels:
-            what = "truncated line? " if frame == n_frames or lineno >= first_line + n_frames - 1 else ""
+            if k == last and len(tokens) < n_channels:
+                raise MotionFileError(
+                    path, f"the file ends in the middle of frame {frame} (truncated?): it has {len(tokens)} "
+                          f"values, the HIERARCHY declares {n_channels} channels", lineno)
             raise MotionFileError(
-                path, f"{what}frame {frame} has {len(tokens)} values, the HIERARCHY declares {n_channels} channels",
+                path, f"frame {frame} has {len(tokens)} values, the HIERARCHY declares {n_channels} channels",
                 lineno)
         for t in tokens:
-            try:
-                v = float(t)
-            except ValueError:
-                raise MotionFileError(path, f"frame {frame}: {_text(t)[:40]!r} is not a number", lineno) from None
+            v = _to_float(t)
+            if v is None:
+                raise MotionFileError(path, f"frame {frame}: {_text(t)[:40]!r} is not a number", lineno)
             if not np.isfinite(v):
                 raise MotionFileError(path, f"frame {frame}: value {_text(t)} is not finite", lineno)
     if frame < n_frames:

@@ -186,8 +186,10 @@ def args_dir(args) -> str:
 def _cmd_index(args) -> int:
     lib, r = _open_library(args)
     ok = r.clips - len(r.failures)
+    motion = float((lib.table["frames"] * lib.table["frame_time"]).sum())
     print(f"{r.clips} clips ({ok} indexed, {len(r.failures)} failed), {r.frames} frames, "
-          f"{r.indexed} read, {r.reused} unchanged, {r.removed} removed, in {r.seconds:.2f} s")
+          f"{motion:.1f} s of motion; {r.indexed} read, {r.reused} unchanged, {r.removed} removed, "
+          f"in {r.seconds:.2f} s")
     print(f"index: {r.index_path}")
     problems = r.failures + r.scan_errors
     if problems:
@@ -207,6 +209,10 @@ def _cmd_query(args) -> int:
     clip = load_clip(args.clip)
     feats = compute_features(clip, role_override=_override(args), up=args.up)
     lib, _ = _open_library(args, quiet=args.json)
+    if not lib.valid.any():
+        raise MocapSearchError(f"{args.library}: the library holds no clip that could be indexed "
+                               f"({len(lib)} file(s) failed)" if len(lib) else
+                               f"{args.library}: the library holds no .bvh or .amc file")
     scores = lib.score(feats, mirror=args.mirror)
     self_row = lib.row_of(lib.relpath_of(args.clip) or "")
     rows = top_results(lib, scores, args.t, args.level, args.mirror, args.top, exclude=self_row)
@@ -238,6 +244,8 @@ def _cmd_evaluate(args) -> int:
         labels = [label_from_name(p, args.label_regex) for p in lib.paths]
     else:
         labels = [lab or label_from_name(p, DEFAULT_LABEL_REGEX) for p, lab in zip(lib.paths, lib.labels())]
+    # A clip that failed to index is neither a query nor a result: it does not count.
+    labels = [lab if ok else "" for lab, ok in zip(labels, lib.valid)]
     labelled = sum(1 for lab in labels if lab)
     if labelled < 2:
         raise MocapSearchError(f"{args.dir}: fewer than two clips have a label; give --label-regex")

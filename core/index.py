@@ -138,8 +138,11 @@ def write_index(path: str, table: IndexTable, options: dict | None = None) -> No
 
     path = os.path.abspath(path)
     folder = os.path.dirname(path)
-    os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=os.path.basename(path) + ".", suffix=".tmp", dir=folder)
+    try:
+        os.makedirs(folder, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=os.path.basename(path) + ".", suffix=".tmp", dir=folder)
+    except OSError as exc:
+        raise IndexFileError(path, f"cannot write the index here: {exc.strerror or exc}") from None
     os.close(fd)
     try:
         str_dt = h5py.string_dtype("utf-8")
@@ -172,11 +175,13 @@ def write_index(path: str, table: IndexTable, options: dict | None = None) -> No
                 os.close(dfd)
         except OSError:
             pass
-    except BaseException:
+    except BaseException as exc:
         try:
             os.unlink(tmp)
         except OSError:
             pass
+        if isinstance(exc, OSError):
+            raise IndexFileError(path, f"cannot write the index: {exc.strerror or exc}") from None
         raise
 
 
@@ -220,6 +225,29 @@ def read_index(path: str) -> tuple[IndexTable, dict]:
         if cols[c].shape[1:] != shape:
             raise IndexFileError(path, f"features/{c} has shape {cols[c].shape}, expected (N, {shape})")
     return IndexTable(cols), attrs
+
+
+_HDF5_SIGNATURE = b"\x89HDF\r\n\x1a\n"
+
+
+def _looks_like_our_index(path: str) -> bool:
+    """Whether a damaged file at ``path`` may be replaced: it is HDF5 with our mark, or
+    garbled beyond that but where only MocapSearch keeps its index."""
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(8)
+    except OSError:
+        return False
+    if head == _HDF5_SIGNATURE:
+        try:
+            import h5py
+
+            with h5py.File(path, "r") as f:
+                return f.attrs.get("format") in (INDEX_FORMAT, INDEX_FORMAT.encode())
+        except Exception:  # noqa: BLE001 - truncated HDF5: the mark cannot be read
+            return True
+    parent = os.path.basename(os.path.dirname(os.path.abspath(path)))
+    return parent == INDEX_DIRNAME or os.path.abspath(path).startswith(_user_cache_dir())
 
 
 def _user_cache_dir() -> str:
@@ -427,6 +455,9 @@ def index_library(root, index_path: str | None = None, jobs: int | None = None,
                 report.rebuilt = "indexing options changed"
                 old = IndexTable()
         except IndexFileError as exc:
+            if not _looks_like_our_index(index_path):
+                raise IndexFileError(index_path, "this file is not a MocapSearch index; "
+                                     "it is left alone: choose another --cache path") from None
             report.rebuilt = f"the old index was unreadable and is rebuilt ({exc.reason})"
             old = IndexTable()
 

@@ -100,6 +100,8 @@ class ResultRow:
     sim: float
     lsim: float
     csim: float
+    label: str = ""
+    mirrored: bool = False  # with a mirror query: the mirror image scored better
 
 
 def top_results(lib: Library, scores: QueryScores, t: float, level: int, mirror: bool = False,

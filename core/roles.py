@@ -112,7 +112,8 @@ def load_role_override(path) -> dict[str, str]:
     """
     path = os.fspath(path)
     try:
-        text = open(path, "rb").read()
+        with open(path, "rb") as fh:
+            text = fh.read()
     except OSError as exc:
         raise MotionFileError(path, f"cannot read the role mapping file: {exc.strerror or exc}") from None
     try:

@@ -146,8 +146,14 @@ class QueryScores:
             keep[exclude] = False
         idx = np.flatnonzero(keep)
         # Round away float noise below the spec's tolerance so exact ties fall back to the path.
-        key = np.round(s[idx], 12)
-        order = idx[np.lexsort((self.tiebreak[idx], -key))]
+        key = -np.round(s[idx], 12)
+        if top is not None and top < idx.size // 4:
+            # Only the top matters: partition first (O(N)), then sort the few that can be in it,
+            # every clip tied with the last place included so the path decides between them.
+            kth = np.partition(key, top - 1)[top - 1]
+            cand = key <= kth
+            idx, key = idx[cand], key[cand]
+        order = idx[np.lexsort((self.tiebreak[idx], key))]
         return order if top is None else order[:top]
 
 

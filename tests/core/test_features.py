@@ -144,3 +144,15 @@ def test_core_never_imports_a_gui_package():
         text = path.read_text()
         for pkg in ("PySide6", "PyQt", "vispy", "pyqtgraph"):
             assert f"import {pkg}" not in text and f"from {pkg}" not in text, path
+
+
+def test_top_n_ranking_equals_the_head_of_the_full_ranking():
+    rng = np.random.default_rng(3)
+    n = 5000
+    ls = np.round(rng.uniform(0, 1, (n, 7)), 2)  # coarse values: many exact ties
+    cs = np.round(rng.uniform(0, 1, n), 2)
+    q = QueryScores(ls, cs, None, rng.permutation(n), rng.uniform(size=n) > 0.05)
+    for t, L in ((0.5, 4), (0.0, 0), (1.0, 6)):
+        full = q.rank(t, L, exclude=7)
+        for top in (1, 10, 100, 1000):
+            assert q.rank(t, L, top=top, exclude=7).tolist() == full[:top].tolist()

@@ -222,3 +222,27 @@ def test_read_only_library_indexes_into_the_user_cache(tmp_path, small_library, 
     assert rep.index_path.startswith(str(tmp_path / "cache"))
     assert rep.note and "read-only" in rep.note
     assert not (small_library / ".mocapsearch").exists()
+
+
+def test_a_cache_path_that_is_not_an_index_is_never_replaced(small_library, tmp_path):
+    precious = tmp_path / "notes.txt"
+    precious.write_text("my notes")
+    with pytest.raises(IndexFileError, match="not a MocapSearch index"):
+        index_library(small_library, index_path=precious, jobs=1)
+    assert precious.read_text() == "my notes"
+    other = tmp_path / "other.h5"
+    with h5py.File(other, "w") as f:
+        f["data"] = np.arange(3)
+    with pytest.raises(IndexFileError, match="left alone"):
+        index_library(small_library, index_path=other, jobs=1)
+    with h5py.File(other, "r") as f:
+        assert f["data"][2] == 2
+
+
+def test_an_unwritable_index_location_names_the_index(small_library, tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    target = blocker / "sub" / "index.h5"  # a folder under a regular file cannot exist
+    with pytest.raises(IndexFileError) as err:
+        index_library(small_library, index_path=target, jobs=1)
+    assert str(target) in str(err.value) and "cannot write" in str(err.value)

@@ -1,0 +1,171 @@
+"""Exporting chosen result clips: copies under their own names, never overwriting, plus a manifest.
+
+:func:`plan_export` decides every destination name first (so the window can show it);
+:func:`run_export` carries the plan out. Each file is copied to a hidden temporary file in
+the destination and then linked to its final name, which fails instead of replacing a
+file that appeared meanwhile; on any error everything this export wrote is removed.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+import shutil
+import time
+from dataclasses import dataclass, field
+
+from .errors import MocapSearchError
+
+__all__ = ["ExportItem", "ExportPlan", "ExportError", "plan_export", "run_export"]
+
+
+class ExportError(MocapSearchError):
+    """An export could not be completed; nothing it began is left behind."""
+
+
+@dataclass
+class ExportItem:
+    source: str  # absolute path
+    name: str  # file name in the destination
+    scores: dict = field(default_factory=dict)  # rank, sim, lsim, csim, label, relpath
+
+
+@dataclass
+class ExportPlan:
+    destination: str
+    items: list[ExportItem]
+    manifest_name: str
+    query: str
+    t: float
+    level: int
+    mirror: bool
+
+
+def _free_name(name: str, taken: set[str]) -> str:
+    """``name``, or ``stem (2).ext``, ``stem (3).ext``... the first not in ``taken``."""
+    if name not in taken:
+        return name
+    stem, ext = os.path.splitext(name)
+    k = 2
+    while f"{stem} ({k}){ext}" in taken:
+        k += 1
+    return f"{stem} ({k}){ext}"
+
+
+def plan_export(library_root: str, rows, destination: str, query: str, t: float, level: int,
+                mirror: bool = False, manifest_name: str = "mocapsearch-export.json") -> ExportPlan:
+    """Destination names for result ``rows`` (ResultRow-like: path, rank, sim, lsim, csim, label).
+
+    Names are kept; one that collides with a file already there, or with another clip of
+    the same export, gets a `` (2)`` suffix. An AMC clip brings its ASF skeleton along.
+    """
+    destination = os.path.abspath(destination)
+    taken = set(os.listdir(destination)) if os.path.isdir(destination) else set()
+    items = []
+    seen_sources = set()
+    for r in rows:
+        src = os.path.join(library_root, r.path)
+        if src in seen_sources:
+            continue
+        seen_sources.add(src)
+        name = _free_name(os.path.basename(r.path), taken)
+        taken.add(name)
+        scores = {"rank": r.rank, "path": r.path, "sim": r.sim, "lsim": r.lsim, "csim": r.csim,
+                  "label": getattr(r, "label", "")}
+        items.append(ExportItem(src, name, scores))
+        if src.lower().endswith(".amc"):
+            from .loading import find_asf_for
+
+            try:
+                asf = find_asf_for(src)
+            except MocapSearchError:
+                continue
+            if asf not in seen_sources:
+                seen_sources.add(asf)
+                aname = _free_name(os.path.basename(asf), taken)
+                taken.add(aname)
+                items.append(ExportItem(asf, aname, {"skeleton_of": name}))
+    manifest = _free_name(manifest_name, taken)
+    return ExportPlan(destination, items, manifest, query, t, level, mirror)
+
+
+def _manifest(plan: ExportPlan) -> str:
+    return json.dumps({
+        "query": plan.query, "t": plan.t, "level": plan.level, "mirror": plan.mirror,
+        "exported": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        "clips": [dict(it.scores, file=it.name, source=it.source) for it in plan.items],
+    }, indent=1, ensure_ascii=False)
+
+
+def manifest_csv(plan: ExportPlan) -> str:
+    out = io.StringIO()
+    w = csv.writer(out)
+    w.writerow(["file", "rank", "sim", "lsim", "csim", "label", "source"])
+    for it in plan.items:
+        s = it.scores
+        w.writerow([it.name, s.get("rank", ""), s.get("sim", ""), s.get("lsim", ""), s.get("csim", ""),
+                    s.get("label", ""), it.source])
+    return out.getvalue()
+
+
+def _place(tmp: str, final: str) -> None:
+    """Give ``tmp`` the name ``final`` without ever replacing an existing file."""
+    try:
+        os.link(tmp, final)  # fails with FileExistsError instead of overwriting
+        os.unlink(tmp)
+    except (AttributeError, NotImplementedError, PermissionError, OSError) as exc:
+        if isinstance(exc, FileExistsError):
+            raise
+        # File systems without hard links (FAT, some network mounts): exclusive create + rename.
+        fd = os.open(final, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+        os.close(fd)
+        os.replace(tmp, final)
+
+
+def run_export(plan: ExportPlan, progress=None) -> list[str]:
+    """Carry out ``plan``. Returns the written paths (manifest last).
+
+    Raises
+    ------
+    ExportError
+        If the destination cannot be written, is full, or a source is gone; what this
+        export had written is removed again.
+    """
+    written: list[str] = []
+    tmp_files: list[str] = []
+    try:
+        os.makedirs(plan.destination, exist_ok=True)
+        for k, it in enumerate(plan.items):
+            final = os.path.join(plan.destination, it.name)
+            tmp = os.path.join(plan.destination, f".{it.name}.{os.getpid()}.partial")
+            tmp_files.append(tmp)
+            shutil.copyfile(it.source, tmp)
+            shutil.copystat(it.source, tmp)
+            _place(tmp, final)
+            tmp_files.remove(tmp)
+            written.append(final)
+            if progress:
+                progress(k + 1, len(plan.items), it.name)
+        manifest = os.path.join(plan.destination, plan.manifest_name)
+        tmp = manifest + f".{os.getpid()}.partial"
+        tmp_files.append(tmp)
+        with open(tmp, "w", encoding="utf-8") as fh:
+            fh.write(_manifest(plan))
+        _place(tmp, manifest)
+        tmp_files.remove(tmp)
+        written.append(manifest)
+        return written
+    except OSError as exc:
+        for p in tmp_files + written:
+            try:
+                os.unlink(p)
+            except OSError:
+                pass
+        where = exc.filename or plan.destination
+        if isinstance(exc, FileExistsError):
+            why = "a file of that name appeared meanwhile"
+        else:
+            why = exc.strerror or str(exc)
+        raise ExportError(f"{where}: export failed ({why}); nothing was left behind") from None

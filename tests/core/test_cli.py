@@ -1,0 +1,521 @@
+"""The ``mocapsearch`` command line, driven in-process through ``main(argv)`` and once as a
+real subprocess, over a small Bandai-Namco library copied into ``tmp_path``."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from mocapsearch.core.bvh import read_bvh
+from mocapsearch.core.cli import main
+
+SHARED = Path(__file__).resolve().parents[3] / "shared"
+BANDAI = SHARED / "data/bandai-namco-2"
+
+if not (BANDAI / "data").is_dir() or not (BANDAI / "cfg/content_label.txt").is_file():
+    pytest.skip(f"the Bandai-Namco clips are not here ({BANDAI}): the CLI tests copy a library from them",
+                allow_module_level=True)
+
+pytestmark = pytest.mark.realdata
+
+ACTIONS = ("walk", "run", "wave-both-hands")
+STYLES = ("normal", "active")
+TAKES = 2
+N_CLIPS = len(ACTIONS) * len(STYLES) * TAKES  # 12
+
+MAP_LINE = re.compile(r"^mAP \d\.\d{3}  P@10 \d\.\d{3}  R-precision \d\.\d{3}$")
+
+
+def _chosen_clips() -> list[Path]:
+    out = []
+    for action in ACTIONS:
+        for style in STYLES:
+            takes = sorted((BANDAI / "data").glob(f"dataset-2_{action}_{style}_*.bvh"))[:TAKES]
+            assert len(takes) == TAKES, (action, style)
+            out += takes
+    return out
+
+
+def make_library(root: Path) -> Path:
+    """<root>/cfg/content_label.txt and <root>/data/*.bvh + *.json."""
+    (root / "data").mkdir(parents=True)
+    shutil.copytree(BANDAI / "cfg", root / "cfg")
+    for bvh in _chosen_clips():
+        shutil.copy2(bvh, root / "data" / bvh.name)
+        shutil.copy2(bvh.with_suffix(".json"), root / "data" / bvh.with_suffix(".json").name)
+    return root
+
+
+@pytest.fixture(scope="module")
+def lib(tmp_path_factory) -> Path:
+    """A library shared by the tests that only read it (indexed once, by the first user)."""
+    return make_library(tmp_path_factory.mktemp("shared") / "lib")
+
+
+@pytest.fixture
+def fresh_lib(tmp_path) -> Path:
+    return make_library(tmp_path / "lib")
+
+
+@pytest.fixture(scope="module")
+def outside_query(tmp_path_factory) -> Path:
+    """A copy of one library clip outside the library (so it is not left out of its results)."""
+    src = sorted((BANDAI / "data").glob("dataset-2_walk_normal_*.bvh"))[0]
+    dst = tmp_path_factory.mktemp("query") / src.name
+    shutil.copy2(src, dst)
+    return dst
+
+
+def run(capsys, *argv) -> tuple[int, str, str]:
+    rc = main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    return rc, out, err
+
+
+def run_exit(capsys, *argv) -> tuple[int, str, str]:
+    """For argparse errors and --help, which end in SystemExit."""
+    with pytest.raises(SystemExit) as info:
+        main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    return info.value.code, out, err
+
+
+def assert_one_error_line(rc, out, err, *phrases):
+    assert rc == 2
+    assert "Traceback" not in err and "Traceback" not in out
+    lines = err.strip("\n").splitlines()
+    assert len(lines) == 1, err
+    assert lines[0].startswith("mocapsearch: error:"), err
+    for p in phrases:
+        assert p in lines[0], (p, lines[0])
+
+
+def query_json(capsys, clip, library, *extra) -> dict:
+    rc, out, err = run(capsys, "query", clip, "--library", library, "--json", *extra)
+    assert rc == 0, err
+    assert "Traceback" not in err
+    return json.loads(out)
+
+
+# --------------------------------------------------------------------------- index
+
+
+def test_index_prints_the_summary_and_writes_the_default_cache(capsys, fresh_lib):
+    rc, out, err = run(capsys, "index", fresh_lib)
+    assert rc == 0, err
+    lines = out.splitlines()
+    frames = sum(read_bvh(p).n_frames for p in (fresh_lib / "data").glob("*.bvh"))
+    m = re.match(r"^(\d+) clips \((\d+) indexed, (\d+) failed\), (\d+) frames, .* in (\d+\.\d+) s$", lines[0])
+    assert m, lines[0]
+    assert (int(m[1]), int(m[2]), int(m[3]), int(m[4])) == (N_CLIPS, N_CLIPS, 0, frames)
+    cache = fresh_lib / ".mocapsearch" / "index.h5"
+    assert cache.is_file()
+    assert lines[1] == f"index: {cache}"
+    assert "could not be indexed" not in out
+    # A second run reads nothing again.
+    rc, out, err = run(capsys, "index", fresh_lib, "--jobs", "1")
+    assert rc == 0
+    assert f"0 read, {N_CLIPS} unchanged" in out
+
+
+def test_index_cache_option_puts_the_index_there(capsys, fresh_lib, tmp_path):
+    cache = tmp_path / "elsewhere" / "my.h5"
+    rc, out, err = run(capsys, "index", fresh_lib, "--cache", cache, "--jobs", "1")
+    assert rc == 0, err
+    assert cache.is_file()
+    assert f"index: {cache}" in out
+    assert not (fresh_lib / ".mocapsearch").exists()
+    # query and evaluate use it too, and still write nothing beside the library.
+    q = next((fresh_lib / "data").glob("*.bvh"))
+    rc, out, err = run(capsys, "query", q, "--library", fresh_lib, "--cache", cache, "--json")
+    assert rc == 0, err
+    assert len(json.loads(out)["results"]) == 10
+    assert not (fresh_lib / ".mocapsearch").exists()
+
+
+def test_index_lists_broken_files_and_indexes_the_good_ones(capsys, fresh_lib):
+    good = sorted((fresh_lib / "data").glob("*.bvh"))[0]
+    lines = good.read_bytes().split(b"\n")
+    (fresh_lib / "data" / "broken_take.bvh").write_bytes(b"\n".join(lines[:200]) + b"\n1.0 2.0")
+    (fresh_lib / "data" / "empty_take.bvh").write_bytes(b"")
+    rc, out, err = run(capsys, "index", fresh_lib)
+    assert rc == 0, err
+    assert "Traceback" not in err
+    assert out.splitlines()[0].startswith(f"{N_CLIPS + 2} clips ({N_CLIPS} indexed, 2 failed)")
+    assert "2 file(s) could not be indexed:" in out
+    broken = [ln for ln in out.splitlines() if "broken_take.bvh" in ln]
+    assert len(broken) == 1
+    assert broken[0].strip().startswith("data/broken_take.bvh:201:")
+    assert "truncated" in broken[0]
+    empty = [ln for ln in out.splitlines() if "empty_take.bvh" in ln]
+    assert len(empty) == 1 and "empty" in empty[0].split("empty_take.bvh")[1]
+    # The good clips are searchable, the broken ones never appear in results.
+    data = query_json(capsys, good, fresh_lib, "--top", "50")
+    paths = [r["path"] for r in data["results"]]
+    assert len(paths) == N_CLIPS - 1
+    assert not any("broken" in p or "empty" in p for p in paths)
+
+
+def test_index_lists_a_directory_named_like_a_clip(capsys, fresh_lib):
+    (fresh_lib / "data" / "folder.bvh").mkdir()
+    rc, out, err = run(capsys, "index", fresh_lib, "--jobs", "1")
+    assert rc == 0, err
+    assert "1 file(s) could not be indexed:" in out
+    assert any("data/folder.bvh" in ln and "directory" in ln for ln in out.splitlines())
+    assert out.splitlines()[0].startswith(f"{N_CLIPS} clips ({N_CLIPS} indexed, 0 failed)")
+
+
+def test_index_of_a_missing_folder(capsys, tmp_path):
+    rc, out, err = run(capsys, "index", tmp_path / "nowhere")
+    assert_one_error_line(rc, out, err, "nowhere")
+
+
+# --------------------------------------------------------------------------- query
+
+
+def test_query_json(capsys, lib):
+    q = sorted((lib / "data").glob("dataset-2_run_*.bvh"))[0]
+    data = query_json(capsys, q, lib)
+    assert {"query", "t", "level", "results"} <= set(data)
+    assert data["query"] == str(q)
+    assert data["t"] == 0.5 and data["level"] == 4
+    results = data["results"]
+    assert len(results) == 10  # the default --top
+    for r in results:
+        assert {"path", "sim", "lsim", "csim"} <= set(r)
+        assert not os.path.isabs(r["path"]) and "\\" not in r["path"]
+        assert (lib / r["path"]).is_file()
+        assert 0.0 <= r["sim"] <= 1.0 + 1e-12 and 0.0 <= r["lsim"] <= 1.0 + 1e-12 and 0.0 <= r["csim"] <= 1.0 + 1e-12
+        assert r["sim"] == pytest.approx(0.5 * r["lsim"] + 0.5 * r["csim"], abs=1e-9)
+    sims = [r["sim"] for r in results]
+    assert sims == sorted(sims, reverse=True)
+    assert [r.get("rank") for r in results] == list(range(1, 11))
+    # The query, a clip of this library, is left out of its own results.
+    assert q.relative_to(lib).as_posix() not in [r["path"] for r in results]
+    # The nearest clip is another run.
+    assert "_run_" in results[0]["path"]
+
+
+def test_query_top_and_t_and_level(capsys, lib):
+    q = sorted((lib / "data").glob("*.bvh"))[0]
+    data = query_json(capsys, q, lib, "--top", "3", "--t", "1", "--level", "2")
+    assert len(data["results"]) == 3
+    assert data["t"] == 1.0 and data["level"] == 2
+    for r in data["results"]:
+        assert r["sim"] == pytest.approx(r["lsim"], abs=1e-12)
+    data = query_json(capsys, q, lib, "--top", "100", "--t", "0")
+    assert len(data["results"]) == N_CLIPS - 1
+    for r in data["results"]:
+        assert r["sim"] == pytest.approx(r["csim"], abs=1e-12)
+
+
+def test_query_from_outside_the_library_finds_its_copy_first(capsys, lib, outside_query):
+    data = query_json(capsys, outside_query, lib, "--top", "100")
+    assert len(data["results"]) == N_CLIPS
+    first = data["results"][0]
+    assert first["path"] == f"data/{outside_query.name}"
+    assert first["sim"] == pytest.approx(1.0, abs=1e-6)
+    sims = [r["sim"] for r in data["results"]]
+    assert sims == sorted(sims, reverse=True)
+
+
+def test_query_ties_are_broken_by_path(capsys, lib, outside_query):
+    results = query_json(capsys, outside_query, lib, "--top", "100")["results"]
+    for a, b in zip(results, results[1:]):
+        if round(a["sim"], 12) == round(b["sim"], 12):
+            assert a["path"] < b["path"]
+
+
+def test_query_table(capsys, lib):
+    q = sorted((lib / "data").glob("*.bvh"))[0]
+    rc, out, err = run(capsys, "query", q, "--library", lib, "--top", "3")
+    assert rc == 0, err
+    lines = out.splitlines()
+    header = next(i for i, ln in enumerate(lines) if ln.split()[:2] == ["rank", "clip"])
+    assert lines[header].split() == ["rank", "clip", "Sim", "LSim", "CSim"]
+    rows = [ln.split() for ln in lines[header + 1:header + 4]]
+    assert [r[0] for r in rows] == ["1", "2", "3"]
+    for r in rows:
+        assert r[1].startswith("data/") and r[1].endswith(".bvh")
+        assert all(re.fullmatch(r"\d\.\d{3}", v) for v in r[2:5])
+    data = query_json(capsys, q, lib, "--top", "3")
+    assert [r[1] for r in rows] == [d["path"] for d in data["results"]]
+
+
+def test_query_mirror_scores_at_least_the_plain_scores(capsys, lib):
+    for q in sorted((lib / "data").glob("*.bvh"))[::4]:
+        plain = {r["path"]: r["sim"] for r in query_json(capsys, q, lib, "--top", "100")["results"]}
+        data = query_json(capsys, q, lib, "--top", "100", "--mirror")
+        mirror = {r["path"]: r["sim"] for r in data["results"]}
+        assert data.get("mirror") is True
+        assert set(mirror) == set(plain)
+        for path, s in plain.items():
+            assert mirror[path] >= s - 1e-12, (q.name, path, mirror[path], s)
+        sims = [r["sim"] for r in data["results"]]
+        assert sims == sorted(sims, reverse=True)
+
+
+@pytest.mark.parametrize("argv", [
+    ["--t", "1.5"], ["--t", "-0.1"], ["--t", "half"], ["--level", "7"], ["--level", "-1"],
+    ["--top", "0"],
+])
+def test_query_argument_errors(capsys, lib, argv):
+    q = sorted((lib / "data").glob("*.bvh"))[0]
+    code, out, err = run_exit(capsys, "query", q, "--library", lib, *argv)
+    assert code == 2
+    assert "Traceback" not in err
+    assert err.startswith("usage: mocapsearch query")
+    assert err.strip().splitlines()[-1].startswith("mocapsearch query: error: argument")
+
+
+def test_query_missing_file(capsys, lib, tmp_path):
+    missing = tmp_path / "no_such_clip.bvh"
+    rc, out, err = run(capsys, "query", missing, "--library", lib)
+    assert_one_error_line(rc, out, err, str(missing), "no such file")
+
+
+def test_query_broken_file(capsys, lib, tmp_path):
+    src = sorted((lib / "data").glob("*.bvh"))[0].read_bytes().split(b"\n")
+    k = next(i for i, ln in enumerate(src) if ln.startswith(b"Frame Time")) + 10
+    src[k] = src[k] + b" 42"
+    broken = tmp_path / "broken.bvh"
+    broken.write_bytes(b"\n".join(src))
+    rc, out, err = run(capsys, "query", broken, "--library", lib)
+    assert_one_error_line(rc, out, err, f"{broken}:{k + 1}:", "values")
+    assert out == ""
+
+
+def test_query_directory_as_clip(capsys, lib, tmp_path):
+    rc, out, err = run(capsys, "query", tmp_path, "--library", lib)
+    assert_one_error_line(rc, out, err, "directory")
+
+
+def test_query_missing_library(capsys, outside_query, tmp_path):
+    rc, out, err = run(capsys, "query", outside_query, "--library", tmp_path / "no_library")
+    assert_one_error_line(rc, out, err, "no_library")
+
+
+def test_query_requires_library(capsys, outside_query):
+    code, out, err = run_exit(capsys, "query", outside_query)
+    assert code == 2 and "--library" in err and "Traceback" not in err
+
+
+# --------------------------------------------------------------------------- evaluate
+
+
+def test_evaluate(capsys, lib):
+    rc, out, err = run(capsys, "evaluate", lib)
+    assert rc == 0, err
+    lines = out.splitlines()
+    assert MAP_LINE.match(lines[-1]), lines[-1]
+    assert lines[0].startswith(f"{N_CLIPS} clips, {N_CLIPS} labelled, {len(ACTIONS)} labels, {N_CLIPS} queries")
+
+
+def test_evaluate_grid(capsys, lib):
+    rc, out, err = run(capsys, "evaluate", lib, "--grid")
+    assert rc == 0, err
+    lines = out.splitlines()
+    assert MAP_LINE.match(lines[-1]), lines[-1]
+    h = next(i for i, ln in enumerate(lines) if ln.split()[:1] == ["t"])
+    assert lines[h].split() == ["t"] + [str(L) for L in range(7)]
+    rows = [ln.split() for ln in lines[h + 1:h + 6]]
+    assert [float(r[0]) for r in rows] == [0.0, 0.25, 0.5, 0.75, 1.0]
+    for r in rows:
+        assert len(r) == 8
+        assert all(re.fullmatch(r"\d\.\d{3}", v) for v in r[1:])
+    # The grid's (t=0.5, L=4) cell is the headline mAP.
+    assert rows[2][1 + 4] == lines[-1].split()[1]
+    # t = 0 ignores L: one value across the row.
+    assert len(set(rows[0][1:])) == 1
+
+
+def test_evaluate_label_regex(capsys, lib):
+    rc, out_sidecar, err = run(capsys, "evaluate", lib)
+    assert rc == 0, err
+    rc, out_regex, err = run(capsys, "evaluate", lib, "--label-regex", r"^dataset-\d+_([^_]+)_")
+    assert rc == 0, err
+    assert out_regex.splitlines()[-1] == out_sidecar.splitlines()[-1]
+    # Labelling by style instead gives another figure, from two labels.
+    rc, out_style, err = run(capsys, "evaluate", lib, "--label-regex", r"_(normal|active)_")
+    assert rc == 0, err
+    assert f"{len(STYLES)} labels" in out_style.splitlines()[0]
+    assert MAP_LINE.match(out_style.splitlines()[-1])
+
+
+@pytest.mark.parametrize("regex", ["walk", r"dataset-\d+", "(unclosed"])
+def test_evaluate_label_regex_without_a_group_is_rejected(capsys, lib, regex):
+    code, out, err = run_exit(capsys, "evaluate", lib, "--label-regex", regex)
+    assert code == 2
+    assert "Traceback" not in err
+    assert err.strip().splitlines()[-1].startswith("mocapsearch evaluate: error: argument --label-regex")
+
+
+def test_evaluate_regex_matching_nothing(capsys, lib):
+    rc, out, err = run(capsys, "evaluate", lib, "--label-regex", "(zzz)")
+    assert_one_error_line(rc, out, err, "label")
+
+
+def test_evaluate_with_a_broken_file_in_the_library(capsys, fresh_lib):
+    good = sorted((fresh_lib / "data").glob("*.bvh"))[0]
+    (fresh_lib / "data" / "dataset-2_walk_normal_999.bvh").write_bytes(good.read_bytes()[:3000])
+    rc, out, err = run(capsys, "evaluate", fresh_lib, "--jobs", "1")
+    assert rc == 0, err
+    assert "Traceback" not in err
+    assert MAP_LINE.match(out.splitlines()[-1])
+    assert out.splitlines()[0].startswith(f"{N_CLIPS + 1} clips")
+    assert f"{N_CLIPS} queries" in out.splitlines()[0]
+
+
+def test_evaluate_counts_only_indexed_clips_as_labelled(capsys, fresh_lib):
+    (fresh_lib / "data" / "zz_broken.bvh").write_bytes(b"HIERARCHY\n")
+    rc, out, err = run(capsys, "evaluate", fresh_lib, "--jobs", "1")
+    assert rc == 0, err
+    assert out.splitlines()[0].startswith(
+        f"{N_CLIPS + 1} clips, {N_CLIPS} labelled, {len(ACTIONS)} labels, {N_CLIPS} queries")
+
+
+def test_evaluate_argument_errors(capsys, lib):
+    for argv in (["--t", "2"], ["--level", "7"]):
+        code, out, err = run_exit(capsys, "evaluate", lib, *argv)
+        assert code == 2 and "Traceback" not in err
+
+
+# --------------------------------------------------------------------------- info
+
+
+def test_info(capsys, lib):
+    clip_path = sorted((lib / "data").glob("*.bvh"))[0]
+    clip = read_bvh(clip_path)
+    rc, out, err = run(capsys, "info", clip_path)
+    assert rc == 0, err
+    lines = out.splitlines()
+
+    def field(name):
+        line = next(ln for ln in lines if ln.startswith(name))
+        return line[len(name):].strip()
+
+    assert field("frames").startswith(f"{clip.n_frames} at 30 fps")
+    assert field("joints").startswith(f"{clip.skeleton.n_joints} ({clip.skeleton.n_channels} channels)")
+    assert field("up axis") == "+y (detected)"
+    roles_at = lines.index("roles:")
+    roles = {}
+    for ln in lines[roles_at + 1:]:
+        m = re.match(r"^\s+(\w+)\s+(.+?)\s+\((\w+)\)$", ln)
+        assert m, ln
+        roles[m[1]] = (m[2], m[3])
+    assert set(roles) == {"pelvis", "neck", "head", "left_upper_arm", "right_upper_arm", "left_hand",
+                          "right_hand", "left_upper_leg", "right_upper_leg", "left_foot", "right_foot"}
+    assert roles["pelvis"] == ("Hips", "name")
+    assert roles["left_hand"] == ("Hand_L", "name")
+    assert roles["right_upper_leg"] == ("UpperLeg_R", "name")
+    assert all(clip.skeleton.names.count(j) == 1 for j, _ in roles.values())
+
+
+def test_info_json_and_up(capsys, lib):
+    clip_path = sorted((lib / "data").glob("*.bvh"))[0]
+    rc, out, err = run(capsys, "info", clip_path, "--json", "--up", "+y")
+    assert rc == 0, err
+    info = json.loads(out)
+    assert info["frames"] == read_bvh(clip_path).n_frames
+    assert info["up"] == "+y"
+    assert info["roles"]["head"]["joint"] == "Head"
+
+
+def test_info_errors(capsys, tmp_path):
+    rc, out, err = run(capsys, "info", tmp_path / "none.bvh")
+    assert_one_error_line(rc, out, err, "none.bvh")
+    garbage = tmp_path / "garbage.bvh"
+    garbage.write_bytes(b"\x00\x01binary\x00" * 50)
+    rc, out, err = run(capsys, "info", garbage)
+    assert_one_error_line(rc, out, err, str(garbage), "binary")
+
+
+def test_info_when_the_roles_cannot_be_found(capsys, tmp_path):
+    tiny = tmp_path / "tiny.bvh"
+    tiny.write_bytes(b"HIERARCHY\nROOT A\n{\n OFFSET 0 0 0\n CHANNELS 3 Xposition Yposition Zposition\n"
+                     b" JOINT B\n {\n  OFFSET 0 1 0\n  CHANNELS 3 Zrotation Xrotation Yrotation\n }\n}\n"
+                     b"MOTION\nFrames: 2\nFrame Time: 0.1\n0 0 0 0 0 0\n0 0 0 0 0 0\n")
+    rc, out, err = run(capsys, "info", tiny)
+    assert_one_error_line(rc, out, err, str(tiny), "pelvis", "--roles")
+
+
+def test_info_with_a_bad_roles_file(capsys, lib, tmp_path):
+    clip_path = sorted((lib / "data").glob("*.bvh"))[0]
+    bad = tmp_path / "roles.json"
+    bad.write_text("{not json")
+    rc, out, err = run(capsys, "info", clip_path, "--roles", bad)
+    assert_one_error_line(rc, out, err, str(bad), "JSON")
+
+
+# --------------------------------------------------------------------------- help
+
+
+@pytest.mark.parametrize("command", [None, "index", "query", "evaluate", "info"])
+def test_help(capsys, command):
+    argv = ["--help"] if command is None else [command, "--help"]
+    code, out, err = run_exit(capsys, *argv)
+    assert code == 0
+    assert out.startswith("usage: mocapsearch")
+    if command:
+        assert out.startswith(f"usage: mocapsearch {command}")
+    assert err == ""
+
+
+def test_no_command_prints_help(capsys):
+    rc, out, err = run(capsys)
+    assert rc == 0 and "usage: mocapsearch" in out
+
+
+def test_unknown_command(capsys):
+    code, out, err = run_exit(capsys, "frobnicate")
+    assert code == 2 and "Traceback" not in err
+
+
+# --------------------------------------------------------------------------- a real process
+
+
+def cli(*argv, cwd=None) -> subprocess.CompletedProcess:
+    env = dict(os.environ)
+    env.pop("PYTHONWARNINGS", None)
+    return subprocess.run([sys.executable, "-m", "mocapsearch.core.cli", *map(str, argv)],
+                          capture_output=True, text=True, timeout=300, cwd=cwd, env=env)
+
+
+def test_subprocess_query_json(lib, outside_query):
+    p = cli("query", outside_query, "--library", lib, "--json", "--top", "3")
+    assert p.returncode == 0, p.stderr
+    assert "Traceback" not in p.stderr
+    data = json.loads(p.stdout)
+    assert len(data["results"]) == 3
+    assert data["results"][0]["path"] == f"data/{outside_query.name}"
+
+
+def test_subprocess_relative_paths(lib):
+    q = sorted((lib / "data").glob("*.bvh"))[0]
+    p = cli("query", q.relative_to(lib), "--library", ".", "--json", cwd=lib)
+    assert p.returncode == 0, p.stderr
+    data = json.loads(p.stdout)
+    # The query is recognised as a library clip from its relative path, and left out.
+    assert q.relative_to(lib).as_posix() not in [r["path"] for r in data["results"]]
+    assert len(data["results"]) == 10
+
+
+def test_subprocess_errors(lib, tmp_path):
+    p = cli("query", tmp_path / "missing.bvh", "--library", lib)
+    assert p.returncode == 2
+    assert "Traceback" not in p.stderr
+    assert p.stderr.count("\n") == 1 and p.stderr.startswith("mocapsearch: error:")
+    p = cli("query", tmp_path / "missing.bvh", "--library", lib, "--level", "7")
+    assert p.returncode == 2 and "Traceback" not in p.stderr and "usage:" in p.stderr
+
+
+def test_subprocess_help():
+    p = cli("--help")
+    assert p.returncode == 0 and p.stdout.startswith("usage: mocapsearch")

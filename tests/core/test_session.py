@@ -1,0 +1,167 @@
+"""The Qt-free models behind the window: search session, playback clock, export, explanation."""
+
+import json
+import os
+
+import numpy as np
+import pytest
+
+from mocapsearch.core.errors import MotionFileError
+from mocapsearch.core.explain import explain_pair
+from mocapsearch.core.export import ExportError, plan_export, run_export
+from mocapsearch.core.library import Library
+from mocapsearch.core.playback import Playback, display_clip
+from mocapsearch.core.search import SearchSession, run_query
+
+
+@pytest.fixture
+def session(small_library):
+    lib = Library.open(small_library, jobs=1)[0]
+    s = SearchSession()
+    s.set_library(lib)
+    return s
+
+
+def test_query_ranks_as_the_library_and_controls_rerank(session):
+    lib = session.library
+    seen = []
+    session.events.ranking.connect(lambda rows: seen.append([r.path for r in rows]))
+    path = os.path.join(lib.root, lib.paths[0])
+    q = run_query(lib, path, session.next_request_id())
+    assert session.set_query(q)
+    assert q.library_row == 0
+    assert [r.path for r in session.rows] == [lib.paths[i] for i in q.scores.rank(0.5, 4, exclude=0)]
+    assert lib.paths[0] not in seen[-1]  # the query itself is not a result
+    for t, L in ((0.0, 0), (1.0, 6), (0.25, 2)):
+        session.set_controls(t=t, level=L)
+        assert seen[-1] == [lib.paths[i] for i in q.scores.rank(t, L, exclude=0)]
+    n = len(seen)
+    session.set_controls(t=0.25, level=2)  # no change: no re-rank
+    assert len(seen) == n
+    session.set_controls(top=3)
+    assert len(session.rows) == 3
+
+
+def test_a_stale_query_is_discarded(session):
+    lib = session.library
+    old_id = session.next_request_id()
+    new_id = session.next_request_id()
+    old = run_query(lib, os.path.join(lib.root, lib.paths[1]), old_id)
+    new = run_query(lib, os.path.join(lib.root, lib.paths[2]), new_id)
+    assert session.set_query(new)
+    assert not session.set_query(old)
+    assert session.query is new
+
+
+def test_a_broken_query_raises_and_leaves_the_session(session, tmp_path):
+    lib = session.library
+    q = run_query(lib, os.path.join(lib.root, lib.paths[0]), session.next_request_id())
+    session.set_query(q)
+    before = [r.path for r in session.rows]
+    bad = tmp_path / "bad.bvh"
+    bad.write_text("HIERARCHY\nROOT x\n{\n")
+    with pytest.raises(MotionFileError):
+        run_query(lib, bad, session.next_request_id())
+    assert session.query is q and [r.path for r in session.rows] == before
+
+
+def test_mirror_toggle_marks_rows_won_by_the_mirror_image(session):
+    lib = session.library
+    wave = next(i for i, p in enumerate(lib.paths) if "wave-right-hand" in p)
+    session.find_similar(wave)
+    plain = {r.path: r.sim for r in session.rows}
+    session.set_controls(mirror=True)
+    for r in session.rows:
+        assert r.sim >= plain[r.path] - 1e-12
+        assert r.mirrored == (r.sim > plain[r.path])
+
+
+def test_playback_clock():
+    from mocapsearch.core.playback import DisplayClip
+
+    a = DisplayClip(np.zeros((31, 2, 3), np.float32), np.array([[0, 1]]), np.zeros(5, int), 1 / 30, "a")
+    b = DisplayClip(np.zeros((61, 2, 3), np.float32), np.array([[0, 1]]), np.zeros(5, int), 1 / 60, "b")
+    p = Playback()
+    p.set_clips([a, b])
+    assert p.duration == pytest.approx(1.0)
+    p.play()
+    p.advance(0.5)
+    assert p.frame_of(0) == 15 and p.frame_of(1) == 30
+    p.set_speed(2.0)
+    p.advance(0.4)  # 0.5 + 0.8 = 1.3 -> loops to 0.3
+    assert p.time == pytest.approx(0.3)
+    p.set_loop(False)
+    p.advance(1.0)
+    assert p.time == pytest.approx(1.0) and not p.playing
+    assert p.frame_of(0) == 30
+    p.step(-1)
+    assert p.frame == 29
+    p.set_speed(10)
+    assert p.speed == 4.0
+    p.set_speed(0.01)
+    assert p.speed == 0.25
+
+
+def test_display_positions_are_normalised(session):
+    lib = session.library
+    from mocapsearch.core.features import compute_features
+    from mocapsearch.core.loading import load_clip
+
+    clip = load_clip(os.path.join(lib.root, lib.paths[0]))
+    f = compute_features(clip)
+    d = display_clip(clip, f)
+    pelvis = d.positions[:, f.roles.joints["pelvis"]]
+    np.testing.assert_allclose(pelvis[0, :2], 0, atol=1e-6)  # starts over the origin
+    assert d.positions[..., 2].min() == pytest.approx(0, abs=1e-6)  # on the floor
+    head = d.positions[:, f.roles.joints["head"], 2]
+    assert 1.5 < head.mean() < 3.0  # z up, in leg lengths
+    assert d.bones.shape == (clip.skeleton.n_joints - 1, 2)
+
+
+def test_export_copies_keeps_names_never_overwrites_and_writes_a_manifest(session, tmp_path):
+    lib = session.library
+    session.find_similar(0)
+    rows = session.rows[:3]
+    dest = tmp_path / "out dir ü"
+    dest.mkdir()
+    first = os.path.basename(rows[0].path)
+    (dest / first).write_text("already here")
+    plan = plan_export(lib.root, rows, dest, session.query.path, session.t, session.level)
+    names = [it.name for it in plan.items]
+    assert names[0] == first.replace(".bvh", " (2).bvh")
+    assert names[1:] == [os.path.basename(r.path) for r in rows[1:]]
+    written = run_export(plan)
+    assert (dest / first).read_text() == "already here"
+    for r, name in zip(rows, names):
+        assert (dest / name).read_bytes() == open(os.path.join(lib.root, r.path), "rb").read()
+    manifest = json.loads((dest / plan.manifest_name).read_text())
+    assert manifest["t"] == session.t and manifest["level"] == session.level
+    assert [c["file"] for c in manifest["clips"]] == names
+    assert manifest["clips"][0]["sim"] == pytest.approx(rows[0].sim)
+    assert len(written) == 4
+    again = run_export(plan_export(lib.root, rows, dest, "q", 0.5, 4))
+    assert len(set(written) & set(again)) == 0  # a second export adds, never replaces
+
+
+def test_a_failed_export_leaves_nothing(session, tmp_path):
+    lib = session.library
+    session.find_similar(0)
+    rows = session.rows[:3]
+    dest = tmp_path / "dest"
+    plan = plan_export(lib.root, rows, dest, "q", 0.5, 4)
+    plan.items[2].source = str(tmp_path / "vanished.bvh")
+    with pytest.raises(ExportError, match="nothing was left behind"):
+        run_export(plan)
+    assert os.listdir(dest) == []
+
+
+def test_explanation_adds_up(session):
+    lib = session.library
+    t_ = lib.table
+    for j in range(1, 4):
+        e = explain_pair(t_["ap"][0], t_["sd"][0], t_["gsd"][0], t_["ap"][j], t_["sd"][j], t_["gsd"][j], 0.5, 4)
+        q = lib.score_row(0)
+        np.testing.assert_allclose(e.effector_level.sum(axis=0), q.ls[j], atol=1e-9)
+        assert e.effector_lsim.sum() == pytest.approx(e.lsim)
+        assert e.csim == pytest.approx(q.cs[j]) and e.global_ratios.mean() == pytest.approx(e.csim)
+        assert e.sim == pytest.approx(q.scores(0.5, 4)[0][j])
