@@ -116,6 +116,14 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--mirror", action="store_true", help="score each pair by the better of a clip and its mirror image")
     library_opts(s)
 
+    s = sub.add_parser("gui", help="open the window (the default with no command)",
+                       description="Open the MocapSearch window. With no library: the last one used, "
+                                   "else the bundled demo library.")
+    s.add_argument("--library", "-l", metavar="DIR", help="library folder to open")
+    s.add_argument("--query", metavar="CLIP", help="clip to search for once the library is open")
+    s.add_argument("--screenshot", metavar="FILE",
+                   help="open, load, run the query, let the player draw, save a PNG of the window and exit")
+
     s = sub.add_parser("info", help="frames, rate, joints, up axis and role mapping of a clip",
                        description="Read a clip and show what the search sees of it.")
     s.add_argument("clip", metavar="CLIP", help=".bvh or .amc file")
@@ -296,13 +304,26 @@ def _cmd_info(args) -> int:
     return 0
 
 
+def _cmd_gui(args) -> int:
+    for p, what in ((args.library, "library folder"), (args.query, "query clip")):
+        if p and not os.path.exists(p):
+            raise MocapSearchError(f"{p}: no such {what}")
+    try:
+        from mocapsearch.app.main import run_gui
+    except ImportError as exc:
+        raise MocapSearchError(
+            f"the window needs PySide6, vispy and pyqtgraph ({exc}); install them with "
+            "pip install 'mocapsearch[gui]'") from None
+    return run_gui(library=args.library, query=args.query, screenshot=args.screenshot)
+
+
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.command is None:
-        parser.print_help()
-        return 0
-    handler = {"index": _cmd_index, "query": _cmd_query, "evaluate": _cmd_evaluate, "info": _cmd_info}[args.command]
+        args = parser.parse_args(["gui"])
+    handler = {"index": _cmd_index, "query": _cmd_query, "evaluate": _cmd_evaluate, "info": _cmd_info,
+               "gui": _cmd_gui}[args.command]
     try:
         return handler(args)
     except MocapSearchError as exc:

@@ -43,7 +43,7 @@ import numpy as np
 
 from .errors import IndexFileError, MocapSearchError, MotionFileError
 from .features import FEATURE_VERSION, N_REGIONS, compute_features
-from .labels import ContentLabels
+from .labels import ContentLabels, label_from_name
 from .loading import is_motion_file, load_clip_bytes
 from .bvh import read_bytes
 
@@ -496,10 +496,11 @@ def index_library(root, index_path: str | None = None, jobs: int | None = None,
             base.columns["mtime_ns"][len(rows) + k] = e.mtime_ns
             base.columns["size"][len(rows) + k] = e.size
         table = IndexTable.concat([base, IndexTable.from_rows(new_rows)]).sorted()
+        # Labels: a sidecar's, else the file name's (the same rule ``evaluate`` uses).
         labels = ContentLabels(root)
         table.columns["label"] = np.array(
-            [lab if lab else labels.label(os.path.join(root, p)) for p, lab in zip(table["path"], table["label"])],
-            dtype=object)
+            [lab or labels.label(os.path.join(root, p)) or label_from_name(p)
+             for p, lab in zip(table["path"], table["label"])], dtype=object)
         return table
 
     def handle(result):

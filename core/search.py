@@ -20,7 +20,7 @@ from .loading import load_clip
 from .similarity import DEFAULT_LEVEL, DEFAULT_T, QueryScores
 from .skeleton import Clip
 
-__all__ = ["Query", "ResultRow", "SearchSession", "run_query", "DEFAULT_TOP"]
+__all__ = ["Query", "ResultRow", "SearchSession", "run_query", "run_library_query", "DEFAULT_TOP"]
 
 DEFAULT_TOP = 100
 
@@ -59,6 +59,19 @@ def run_query(library: Library, path: str, request_id: int = 0,
     rel = library.relpath_of(path)
     row = library.row_of(rel) if rel else None
     return Query(path, clip, feats, scores, row, request_id)
+
+
+def run_library_query(library: Library, row: int, request_id: int = 0,
+                      cancelled=lambda: False) -> Query | None:
+    """Query with clip ``row`` of the library ("find similar"); its scores come from the index."""
+    path = os.path.join(library.root, library.paths[row])
+    clip = load_clip(path)
+    if cancelled():
+        return None
+    feats = compute_features(clip)
+    if cancelled():
+        return None
+    return Query(path, clip, feats, library.score_row(row, mirror=True), row, request_id)
 
 
 @dataclass
@@ -109,14 +122,11 @@ class SearchSession:
         return True
 
     def find_similar(self, row: int) -> Query:
-        """Query with a library clip (its features are in the index; no worker needed)."""
+        """Query with a library clip, here and now (the window runs :func:`run_library_query`
+        on a worker and hands the result to :meth:`set_query`)."""
         if self.library is None:
             raise MocapSearchError("no library is open")
-        lib = self.library
-        path = os.path.join(lib.root, lib.paths[row])
-        clip = load_clip(path)
-        feats = compute_features(clip)
-        q = Query(path, clip, feats, lib.score_row(row, mirror=True), row, self.next_request_id())
+        q = run_library_query(self.library, row, self.next_request_id())
         self.set_query(q)
         return q
 

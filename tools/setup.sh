@@ -56,7 +56,12 @@ if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
   spec="$MS_ROOT"
   [ -n "$MS_EXTRAS" ] && spec="$MS_ROOT[$MS_EXTRAS]"
   echo "setup: installing MocapSearch and its dependencies into .venv" >&2
-  "$MS_VENV/bin/python" -m pip install -q -e "$spec" >&2
+  log="$MS_VENV/pip-install.log"
+  if ! "$MS_VENV/bin/python" -m pip install -q -e "$spec" >"$log" 2>&1; then
+    cat "$log" >&2
+    echo "setup: installing the Python packages failed (log above, kept in $log)" >&2
+    exit 1
+  fi
   echo "$want" > "$stamp"
 fi
 export PATH="$MS_VENV/bin:$PATH"

@@ -1,0 +1,762 @@
+"""The MocapSearch main window: library browser, results that re-rank live, skeleton player.
+
+The window mirrors :class:`mocapsearch.core.search.SearchSession` (library, query, controls,
+ranking) and :class:`mocapsearch.core.playback.Playback`; it decides nothing itself. Long
+work (indexing, a query, loading clips to play) runs on :class:`Worker` threads; a newer
+job of a kind cancels the older one and stale results are dropped by request id.
+"""
+
+from __future__ import annotations
+
+import os
+from collections import OrderedDict
+
+from PySide6.QtCore import QItemSelectionModel, QSettings, Qt, QTimer, Signal
+from PySide6.QtGui import QAction, QKeySequence
+from PySide6.QtWidgets import (
+    QAbstractItemView, QCheckBox, QDockWidget, QFileDialog, QFormLayout, QFrame, QHBoxLayout,
+    QHeaderView, QLabel, QLineEdit, QMainWindow, QMessageBox, QProgressBar, QPushButton, QSlider,
+    QSpinBox, QTableView, QToolButton, QVBoxLayout, QWidget,
+)
+
+from mocapsearch import __version__
+from mocapsearch.core.explain import explain_pair
+from mocapsearch.core.export import plan_export, run_export
+from mocapsearch.core.features import compute_features
+from mocapsearch.core.index import index_library, read_index
+from mocapsearch.core.library import Library
+from mocapsearch.core.loading import is_motion_file, load_clip
+from mocapsearch.core.playback import display_clip
+from mocapsearch.core.search import SearchSession, run_library_query, run_query
+
+from .qt_explain import QtExplainPanel
+from .qt_models import (
+    PATH_ROLE, ROW_ROLE, LibraryFilterModel, LibraryTableModel, ResultsTableModel, SimBarDelegate,
+)
+from .qt_player import QtPlayer
+from .qt_workers import Worker
+
+__all__ = ["QtMainWindow", "MAX_PLAYED_RESULTS"]
+
+#: Results shown in the player beside the query.
+MAX_PLAYED_RESULTS = 4
+_RECENT_MAX = 8
+
+
+class QtMessageBar(QFrame):
+    """An inline, dismissable message above the player: errors never block the window."""
+
+    def __init__(self, parent=None):
+        super().__init__(parent)
+        self.setObjectName("messageBar")
+        self.label = QLabel()
+        self.label.setWordWrap(True)
+        self.label.setTextInteractionFlags(Qt.TextSelectableByMouse)
+        close = QToolButton()
+        close.setText("✕")
+        close.setAutoRaise(True)
+        close.clicked.connect(self.hide)
+        lay = QHBoxLayout(self)
+        lay.setContentsMargins(8, 4, 4, 4)
+        lay.addWidget(self.label, 1)
+        lay.addWidget(close)
+        self.level = ""
+        self.hide()
+
+    def show_message(self, text: str, level: str = "info") -> None:
+        colours = {"error": ("#fdecea", "#c0392b"), "info": ("#eaf2fb", "#1f618d"),
+                   "ok": ("#e9f7ef", "#1e8449")}
+        bg, fg = colours.get(level, colours["info"])
+        self.setStyleSheet(f"#messageBar {{ background: {bg}; border: 1px solid {fg}; border-radius: 4px; }}"
+                           f" QLabel {{ color: {fg}; }}")
+        self.level = level
+        self.label.setText(text)
+        self.show()
+
+
+class QtMainWindow(QMainWindow):
+    """The application window.
+
+    Signals
+    -------
+    library_loaded(object) : a library finished opening (the Library)
+    query_failed(str) : a query could not be run (the message shown)
+    ranking_shown() : the results list shows a new ranking
+    """
+
+    library_loaded = Signal(object)
+    library_failed = Signal(str)
+    query_failed = Signal(str)
+    ranking_shown = Signal()
+    players_loaded = Signal()
+
+    def __init__(self, settings: QSettings | None = None, parent=None):
+        super().__init__(parent)
+        self.settings = settings or QSettings()
+        self.session = SearchSession()
+        self._workers: dict[str, Worker] = {}
+        self._pending_open_query: str | None = None
+        self._display_cache: OrderedDict[str, object] = OrderedDict()
+        self._play_request = 0
+        self.setWindowTitle("MocapSearch")
+        self.setAcceptDrops(True)
+        self.resize(1400, 860)
+        self._build_player()
+        self._build_library_dock()
+        self._build_results_dock()
+        self._build_explain_dock()
+        self._build_status_bar()
+        self._build_menus()
+        self._connect_session()
+        self.resizeDocks([self.library_dock, self.results_dock], [380, 560], Qt.Horizontal)
+        self.resizeDocks([self.results_dock, self.explain_dock], [520, 240], Qt.Vertical)
+        self._restore_settings()
+
+    # ------------------------------------------------------------------ construction
+    def _build_player(self):
+        central = QWidget()
+        lay = QVBoxLayout(central)
+        lay.setContentsMargins(4, 4, 4, 4)
+        self.message_bar = QtMessageBar()
+        self.query_label = QLabel("Drop a BVH or AMC clip here to search the library for similar motions.")
+        self.query_label.setObjectName("queryLabel")
+        self.query_label.setStyleSheet("#queryLabel { font-size: 13pt; padding: 2px; }")
+        self.player = QtPlayer()
+        lay.addWidget(self.message_bar)
+        lay.addWidget(self.query_label)
+        lay.addWidget(self.player, 1)
+        self.setCentralWidget(central)
+
+    def _build_library_dock(self):
+        dock = QDockWidget("Library", self)
+        dock.setObjectName("libraryDock")
+        w = QWidget()
+        lay = QVBoxLayout(w)
+        lay.setContentsMargins(4, 4, 4, 4)
+        self.library_label = QLabel("No library open")
+        self.library_label.setWordWrap(True)
+        row = QHBoxLayout()
+        self.library_filter = QLineEdit()
+        self.library_filter.setPlaceholderText("Filter by name, folder or label")
+        self.library_filter.setClearButtonEnabled(True)
+        self.failed_only = QCheckBox("Failed only")
+        row.addWidget(self.library_filter, 1)
+        row.addWidget(self.failed_only)
+        self.library_model = LibraryTableModel(self)
+        self.library_proxy = LibraryFilterModel(self)
+        self.library_proxy.setSourceModel(self.library_model)
+        self.library_view = QTableView()
+        self.library_view.setModel(self.library_proxy)
+        self.library_view.setSortingEnabled(True)
+        self.library_view.sortByColumn(0, Qt.AscendingOrder)
+        self.library_view.setSelectionBehavior(QAbstractItemView.SelectRows)
+        self.library_view.setSelectionMode(QAbstractItemView.SingleSelection)
+        self.library_view.verticalHeader().hide()
+        self.library_view.verticalHeader().setDefaultSectionSize(22)
+        self.library_view.horizontalHeader().setSectionResizeMode(QHeaderView.Interactive)
+        self.library_view.horizontalHeader().setStretchLastSection(True)
+        self.library_view.setColumnWidth(0, 230)
+        self.library_view.setContextMenuPolicy(Qt.ActionsContextMenu)
+        self.library_view.doubleClicked.connect(lambda idx: self.find_similar(self._library_row(idx)))
+        self.find_similar_button = QPushButton("Find similar")
+        self.find_similar_button.setToolTip("Search the library for clips like the selected one (Ctrl+F)")
+        self.find_similar_button.clicked.connect(lambda: self.find_similar())
+        self.library_filter.textChanged.connect(self.library_proxy.set_text)
+        self.failed_only.toggled.connect(self.library_proxy.set_failed_only)
+        lay.addWidget(self.library_label)
+        lay.addLayout(row)
+        lay.addWidget(self.library_view, 1)
+        lay.addWidget(self.find_similar_button)
+        dock.setWidget(w)
+        self.addDockWidget(Qt.LeftDockWidgetArea, dock)
+        self.library_dock = dock
+
+    def _build_results_dock(self):
+        dock = QDockWidget("Results", self)
+        dock.setObjectName("resultsDock")
+        w = QWidget()
+        lay = QVBoxLayout(w)
+        lay.setContentsMargins(4, 4, 4, 4)
+        form = QFormLayout()
+        self.t_slider = QSlider(Qt.Horizontal)
+        self.t_slider.setRange(0, 100)
+        self.t_slider.setToolTip("t: weight of the local (pose) similarity against the global (travel) one")
+        self.t_label = QLabel()
+        self.t_label.setMinimumWidth(70)
+        trow = QHBoxLayout()
+        trow.addWidget(QLabel("global"))
+        trow.addWidget(self.t_slider, 1)
+        trow.addWidget(QLabel("local"))
+        trow.addWidget(self.t_label)
+        form.addRow("t", trow)
+        self.level_slider = QSlider(Qt.Horizontal)
+        self.level_slider.setRange(0, 6)
+        self.level_slider.setPageStep(1)
+        self.level_slider.setTickPosition(QSlider.TicksBelow)
+        self.level_slider.setTickInterval(1)
+        self.level_slider.setToolTip("Level L: how finely the sphere around each limb is divided (0 coarse, 6 fine)")
+        self.level_label = QLabel()
+        self.level_label.setMinimumWidth(70)
+        lrow = QHBoxLayout()
+        lrow.addWidget(self.level_slider, 1)
+        lrow.addWidget(self.level_label)
+        form.addRow("Level", lrow)
+        orow = QHBoxLayout()
+        self.mirror_check = QCheckBox("Mirror (left ⇋ right)")
+        self.mirror_check.setToolTip("Also match the query's mirror image; rows won by it are marked ⇋")
+        self.top_spin = QSpinBox()
+        self.top_spin.setRange(1, 1_000_000)
+        self.top_spin.setSingleStep(10)
+        self.top_spin.setPrefix("top ")
+        orow.addWidget(self.mirror_check)
+        orow.addStretch(1)
+        orow.addWidget(self.top_spin)
+        form.addRow("", orow)
+        lay.addLayout(form)
+        self.results_model = ResultsTableModel(self)
+        self.results_view = QTableView()
+        self.results_view.setModel(self.results_model)
+        self.results_view.setSelectionBehavior(QAbstractItemView.SelectRows)
+        self.results_view.setSelectionMode(QAbstractItemView.ExtendedSelection)
+        self.results_view.setItemDelegateForColumn(2, SimBarDelegate(self.results_view))
+        self.results_view.verticalHeader().hide()
+        self.results_view.verticalHeader().setDefaultSectionSize(22)
+        hh = self.results_view.horizontalHeader()
+        hh.setSectionResizeMode(1, QHeaderView.Stretch)
+        for c, wdt in ((0, 36), (2, 90), (3, 56), (4, 56), (5, 120)):
+            self.results_view.setColumnWidth(c, wdt)
+        self.results_view.doubleClicked.connect(self._on_result_double_click)
+        self.results_view.selectionModel().selectionChanged.connect(self._on_result_selection_change)
+        self.results_count = QLabel("")
+        lay.addWidget(self.results_view, 1)
+        lay.addWidget(self.results_count)
+        dock.setWidget(w)
+        self.addDockWidget(Qt.RightDockWidgetArea, dock)
+        self.results_dock = dock
+        # Slider bursts are coalesced: the newest values are applied once per event-loop pass.
+        self._controls_timer = QTimer(self)
+        self._controls_timer.setSingleShot(True)
+        self._controls_timer.setInterval(0)
+        self._controls_timer.timeout.connect(self._apply_controls)
+        self.t_slider.valueChanged.connect(self._controls_changed)
+        self.level_slider.valueChanged.connect(self._controls_changed)
+        self.mirror_check.toggled.connect(self._controls_changed)
+        self.top_spin.valueChanged.connect(self._controls_changed)
+
+    def _build_explain_dock(self):
+        dock = QDockWidget("Why this result", self)
+        dock.setObjectName("explainDock")
+        self.explain_panel = QtExplainPanel()
+        dock.setWidget(self.explain_panel)
+        self.addDockWidget(Qt.RightDockWidgetArea, dock)
+        self.explain_dock = dock
+
+    def _build_status_bar(self):
+        sb = self.statusBar()
+        self.status_label = QLabel("")
+        self.progress_bar = QProgressBar()
+        self.progress_bar.setMaximumWidth(260)
+        self.progress_bar.setTextVisible(True)
+        self.cancel_button = QPushButton("Cancel")
+        self.cancel_button.setToolTip("Stop indexing; what is done so far is kept")
+        self.cancel_button.clicked.connect(self.cancel_indexing)
+        sb.addWidget(self.status_label, 1)
+        sb.addPermanentWidget(self.progress_bar)
+        sb.addPermanentWidget(self.cancel_button)
+        self.progress_bar.hide()
+        self.cancel_button.hide()
+
+    def _action(self, text, slot, shortcut=None, menu=None, tip=None, checkable=False):
+        a = QAction(text, self)
+        if shortcut:
+            a.setShortcut(QKeySequence(shortcut))
+        if tip:
+            a.setStatusTip(tip)
+        a.setCheckable(checkable)
+        a.triggered.connect(slot)
+        if menu is not None:
+            menu.addAction(a)
+        self.addAction(a)  # shortcuts work whichever dock has the focus
+        return a
+
+    def _build_menus(self):
+        mb = self.menuBar()
+        m = mb.addMenu("&File")
+        self.open_action = self._action("&Open Query Clip…", lambda: self.open_query_dialog(), QKeySequence.Open, m,
+                                        "Search the library for clips like a BVH or AMC file")
+        self._action("Open &Library Folder…", lambda: self.open_library_dialog(), "Ctrl+Shift+O", m,
+                     "Index and open a folder of motion files")
+        self.recent_menu = m.addMenu("Open &Recent Library")
+        self._action("Open &Demo Library", lambda: self.open_library(demo_library_path()), None, m)
+        m.addSeparator()
+        self.export_action = self._action("&Export Selected Results…", lambda: self.export_selected(), "Ctrl+E", m,
+                                          "Copy the selected result clips and a manifest to a folder")
+        m.addSeparator()
+        self._action("&Quit", self.close, QKeySequence.Quit, m)
+
+        m = mb.addMenu("&Edit")
+        self._action("&Find Similar to Library Clip", lambda: self.find_similar(), "Ctrl+F", m)
+        self._action("Select &All Results", self.results_view.selectAll, None, m)
+        self._action("&Copy Selected Paths", self.copy_selected_paths, QKeySequence.Copy, m)
+        self._action("Filter &Library", lambda: self.library_filter.setFocus(), "Ctrl+L", m)
+
+        m = mb.addMenu("&View")
+        for dock in (self.library_dock, self.results_dock, self.explain_dock):
+            m.addAction(dock.toggleViewAction())
+        m.addSeparator()
+        self.play_action = self._action("&Play / Pause", self.player.toggle_play, Qt.Key_Space, m)
+        self._action("Step &Forward", lambda: self.player.step(1), Qt.Key_Right, m)
+        self._action("Step &Back", lambda: self.player.step(-1), Qt.Key_Left, m)
+        self._action("&Reset Camera", self.player.canvas.fit, "Ctrl+0", m)
+
+        m = mb.addMenu("&Help")
+        self._action("&About MocapSearch", self.show_about, None, m)
+
+    def _connect_session(self):
+        self.session.events.ranking.connect(self._on_ranking_change)
+        self.session.events.query.connect(self._on_query_change)
+        self.session.events.library.connect(self._on_library_change)
+
+    # ------------------------------------------------------------------ settings
+    def _restore_settings(self):
+        s = self.settings
+        geo = s.value("window/geometry")
+        if geo is not None:
+            self.restoreGeometry(geo)
+        state = s.value("window/state")
+        if state is not None:
+            self.restoreState(state)
+        self.t_slider.setValue(int(round(float(s.value("search/t", 0.5)) * 100)))
+        self.level_slider.setValue(int(s.value("search/level", 4)))
+        self.mirror_check.setChecked(s.value("search/mirror", False) in (True, "true"))
+        self.top_spin.setValue(int(s.value("search/top", 100)))
+        self._apply_controls()
+        p = self.player
+        p.restore_settings(s) if hasattr(p, "restore_settings") else None
+        self._update_recent_menu()
+
+    def save_settings(self):
+        s = self.settings
+        s.setValue("window/geometry", self.saveGeometry())
+        s.setValue("window/state", self.saveState())
+        s.setValue("search/t", self.session.t)
+        s.setValue("search/level", self.session.level)
+        s.setValue("search/mirror", self.session.mirror)
+        s.setValue("search/top", self.session.top)
+        if self.session.library is not None:
+            s.setValue("library/last", self.session.library.root)
+        if hasattr(self.player, "save_settings"):
+            self.player.save_settings(s)
+        s.sync()
+
+    def recent_libraries(self) -> list[str]:
+        v = self.settings.value("library/recent", [])
+        if isinstance(v, str):
+            v = [v]
+        return [p for p in (v or []) if p]
+
+    def _remember_library(self, root: str):
+        recent = [root] + [p for p in self.recent_libraries() if p != root]
+        self.settings.setValue("library/recent", recent[:_RECENT_MAX])
+        self.settings.setValue("library/last", root)
+        self._update_recent_menu()
+
+    def _update_recent_menu(self):
+        self.recent_menu.clear()
+        recent = self.recent_libraries()
+        for p in recent:
+            a = self.recent_menu.addAction(p)
+            a.triggered.connect(lambda checked=False, p=p: self.open_library(p))
+        self.recent_menu.setEnabled(bool(recent))
+
+    # ------------------------------------------------------------------ library
+    def open_library_dialog(self):
+        d = QFileDialog.getExistingDirectory(self, "Open a library folder",
+                                             self.settings.value("library/last", os.path.expanduser("~")))
+        if d:
+            self.open_library(d)
+
+    def open_library(self, root: str, then_query: str | None = None) -> None:
+        """Index ``root`` in the background (status bar progress, cancellable), then open it."""
+        root = os.path.abspath(root)
+        if not os.path.isdir(root):
+            self.show_error(f"{root}: no such folder")
+            return
+        self._pending_open_query = then_query
+        self._stop_worker("index")
+
+        def job(worker):
+            report = index_library(root, progress=worker.report, cancel=worker.cancelled)
+            table, _ = read_index(report.index_path)
+            return Library(root, table, report.index_path), report
+
+        w = Worker(job, "index", self)
+        self._start_worker("index", w, self._on_library_opened, self._on_library_failed, self._on_index_progress)
+        self.status_label.setText(f"Indexing {root}…")
+        self.progress_bar.setRange(0, 0)
+        self.progress_bar.show()
+        self.cancel_button.show()
+
+    def cancel_indexing(self):
+        w = self._workers.get("index")
+        if w is not None:
+            w.cancel()
+            self.status_label.setText("Cancelling… (what is done is kept)")
+
+    def _on_index_progress(self, ev):
+        if ev.phase == "index" and ev.total:
+            self.progress_bar.setRange(0, ev.total)
+            self.progress_bar.setValue(ev.done)
+            self.progress_bar.setFormat(f"{ev.done}/{ev.total}")
+        elif ev.phase == "write":
+            self.status_label.setText("Writing the index…")
+
+    def _on_library_opened(self, result):
+        lib, report = result
+        self._hide_progress()
+        self.session.set_library(lib)
+        self._remember_library(lib.root)
+        failed = len(lib.failures()) + len(report.scan_errors)
+        parts = [f"{len(lib)} clips", f"{failed} failed" if failed else "", "indexing cancelled: "
+                 "the rest is indexed next time" if report.cancelled else "", report.note or ""]
+        self.status_label.setText(f"{lib.root}: " + ", ".join(p for p in parts if p))
+        if failed:
+            self.message_bar.show_message(
+                f"{failed} file(s) of this library could not be indexed; tick “Failed only” in the "
+                "library to see them and why.", "error")
+        if report.note:
+            self.message_bar.show_message(report.note, "info")
+        self.library_loaded.emit(lib)
+        q, self._pending_open_query = self._pending_open_query, None
+        if q:
+            self.open_query(q)
+
+    def _on_library_failed(self, message):
+        self._hide_progress()
+        self.status_label.setText("")
+        self.show_error(message)
+        self.library_failed.emit(message)
+
+    def _hide_progress(self):
+        self.progress_bar.hide()
+        self.cancel_button.hide()
+
+    def _on_library_change(self, lib):
+        self.library_model.set_library(lib)
+        self.results_model.set_rows([])
+        self.explain_panel.clear()
+        if lib is None:
+            self.library_label.setText("No library open")
+            return
+        ok = int(lib.valid.sum())
+        self.library_label.setText(f"<b>{os.path.basename(lib.root) or lib.root}</b> — {ok} clips"
+                                   f"{f', {len(lib) - ok} failed' if ok < len(lib) else ''}<br>"
+                                   f"<small>{lib.root}</small>")
+        self.setWindowTitle(f"MocapSearch — {os.path.basename(lib.root) or lib.root}")
+
+    def _library_row(self, proxy_index=None) -> int | None:
+        if proxy_index is None:
+            sel = self.library_view.selectionModel().selectedRows()
+            if not sel:
+                return None
+            proxy_index = sel[0]
+        return self.library_proxy.mapToSource(proxy_index).row()
+
+    # ------------------------------------------------------------------ query
+    def open_query_dialog(self):
+        start = self.session.library.root if self.session.library else os.path.expanduser("~")
+        path, _ = QFileDialog.getOpenFileName(self, "Open a query clip", start,
+                                              "Motion files (*.bvh *.BVH *.amc *.AMC);;All files (*)")
+        if path:
+            self.open_query(path)
+
+    def open_query(self, path: str) -> None:
+        """Search the library for clips like the file at ``path`` (on a worker)."""
+        lib = self.session.library
+        if lib is None:
+            self.show_error("Open a library first: File → Open Library Folder, or drop a folder here.")
+            return
+        rid = self.session.next_request_id()
+        self._stop_worker("query")
+        self._run_query_worker(lambda worker: run_query(lib, path, rid, worker.cancelled), os.path.basename(path))
+
+    def find_similar(self, row: int | None = None) -> None:
+        """Query with a library clip (the selected one by default)."""
+        lib = self.session.library
+        if row is None:
+            row = self._library_row()
+        if lib is None or row is None:
+            self.show_error("Select a clip of the library first.")
+            return
+        if not lib.valid[row]:
+            self.show_error(f"{lib.paths[row]} could not be indexed: {lib.table['error'][row]}")
+            return
+        rid = self.session.next_request_id()
+        self._stop_worker("query")
+        self._run_query_worker(lambda worker: run_library_query(lib, row, rid, worker.cancelled), lib.paths[row])
+
+    def _run_query_worker(self, fn, name):
+        def job(worker):
+            q = fn(worker)
+            if q is None:
+                return None
+            # The query's skeleton for the player is made here too, off the UI thread.
+            return q, display_clip(q.clip, q.features, "query: " + os.path.basename(name))
+
+        w = Worker(job, "query", self)
+        self.status_label.setText(f"Searching for clips like {name}…")
+        self._start_worker("query", w, self._on_query_done, self._on_query_failed)
+
+    def _on_query_done(self, result):
+        if result is None:
+            return
+        query, self._query_display = result
+        if self.session.set_query(query):
+            self.status_label.setText(f"{len(self.session.library)} clips ranked")
+
+    def _on_query_failed(self, message):
+        # The previous query, ranking and player stay as they were.
+        self.status_label.setText("The query could not be run")
+        self.show_error(message)
+        self.query_failed.emit(message)
+
+    def _on_query_change(self, query):
+        lib = self.session.library
+        name = lib.paths[query.library_row] if query.library_row is not None else query.path
+        self.query_label.setText(f"Query: <b>{os.path.basename(name)}</b> "
+                                 f"<small>({query.clip.n_frames} frames, {query.clip.duration:.1f} s)</small>")
+        self.message_bar.hide()
+        self._play([])
+
+    # ------------------------------------------------------------------ controls and ranking
+    def _controls_changed(self, *_):
+        self.t_label.setText(f"t = {self.t_slider.value() / 100:.2f}")
+        self.level_label.setText(f"L = {self.level_slider.value()}")
+        self._controls_timer.start()
+
+    def _apply_controls(self):
+        self.t_label.setText(f"t = {self.t_slider.value() / 100:.2f}")
+        self.level_label.setText(f"L = {self.level_slider.value()}")
+        self.session.set_controls(t=self.t_slider.value() / 100, level=self.level_slider.value(),
+                                  mirror=self.mirror_check.isChecked(), top=self.top_spin.value())
+
+    def _on_ranking_change(self, rows):
+        selected = set(self.selected_result_paths())
+        current = self.results_view.currentIndex().data(PATH_ROLE)
+        self.results_model.set_rows(rows)
+        # Keep the user's selection across a re-rank: same clips, new places.
+        sm = self.results_view.selectionModel()
+        sm.blockSignals(True)
+        for k, r in enumerate(rows):
+            if r.path in selected:
+                sm.select(self.results_model.index(k, 0),
+                          QItemSelectionModel.Select | QItemSelectionModel.Rows)
+            if r.path == current:
+                sm.setCurrentIndex(self.results_model.index(k, 0), QItemSelectionModel.NoUpdate)
+        sm.blockSignals(False)
+        lib = self.session.library
+        n = int(lib.valid.sum()) - (1 if self.session.query and self.session.query.library_row is not None else 0) \
+            if lib is not None else 0
+        self.results_count.setText(f"{len(rows)} of {n} clips shown" if rows else "")
+        self._update_explanation()
+        self.ranking_shown.emit()
+
+    def selected_result_rows(self):
+        rows = sorted(i.row() for i in self.results_view.selectionModel().selectedRows())
+        return [self.results_model.rows[i] for i in rows]
+
+    def selected_result_paths(self) -> list[str]:
+        return [r.path for r in self.selected_result_rows()]
+
+    def select_results(self, ranks: list[int]) -> None:
+        """Select result rows by 0-based position (used by --screenshot and tests)."""
+        sm = self.results_view.selectionModel()
+        ranks = [k for k in ranks if k < self.results_model.rowCount()]
+        if ranks:
+            sm.setCurrentIndex(self.results_model.index(ranks[0], 0), QItemSelectionModel.NoUpdate)
+        sm.clearSelection()
+        for k in ranks:
+            sm.select(self.results_model.index(k, 0), QItemSelectionModel.Select | QItemSelectionModel.Rows)
+
+    def _on_result_selection_change(self, *_):
+        self._update_explanation()
+        self._play(self.selected_result_rows()[:MAX_PLAYED_RESULTS])
+
+    def _on_result_double_click(self, index):
+        row = self.results_model.rows[index.row()]
+        self._play([row], autoplay=True)
+
+    def _update_explanation(self):
+        q, lib = self.session.query, self.session.library
+        idx = self.results_view.currentIndex()
+        if q is None or lib is None or not idx.isValid() or not self.results_view.selectionModel().isRowSelected(idx.row()):
+            self.explain_panel.clear()
+            return
+        r = self.results_model.rows[idx.row()]
+        t = lib.table
+        e = explain_pair(q.features.ap, q.features.sd, q.features.gsd, t["ap"][r.row], t["sd"][r.row],
+                         t["gsd"][r.row], self.session.t, self.session.level, self.session.mirror)
+        self.explain_panel.show_explanation(os.path.basename(r.path), e)
+
+    # ------------------------------------------------------------------ player
+    def _play(self, rows, autoplay=False):
+        """Show the query and ``rows`` in the player; result clips load on a worker."""
+        if self.session.query is None:
+            return
+        lib = self.session.library
+        self._play_request += 1
+        rid = self._play_request
+        wanted = [(r.path, os.path.join(lib.root, r.path)) for r in rows]
+        cache = self._display_cache
+
+        def job(worker):
+            out = []
+            for rel, full in wanted:
+                d = cache.get(full)
+                if d is None:
+                    clip = load_clip(full)
+                    d = display_clip(clip, compute_features(clip), os.path.basename(rel))
+                out.append((full, d))
+            return rid, out
+
+        def done(result):
+            got_id, out = result
+            for full, d in out:
+                cache[full] = d
+                cache.move_to_end(full)
+            while len(cache) > 32:
+                cache.popitem(last=False)
+            if got_id != self._play_request:
+                return  # a newer selection is on its way
+            self.player.set_clips([self._query_display] + [d for _, d in out])
+            if autoplay:
+                self.player.playback.play()
+            self.players_loaded.emit()
+
+        self._stop_worker("play")
+        w = Worker(job, "play", self)
+        self._start_worker("play", w, done, lambda msg: self.show_error(f"cannot play: {msg}"))
+
+    # ------------------------------------------------------------------ export
+    def export_selected(self, destination: str | None = None) -> list[str]:
+        rows = self.selected_result_rows()
+        q = self.session.query
+        if q is None or not rows:
+            self.show_error("Select the results to export first (Ctrl+A selects them all).")
+            return []
+        if destination is None:
+            destination = QFileDialog.getExistingDirectory(
+                self, f"Export {len(rows)} clip(s) to…", self.settings.value("export/last", os.path.expanduser("~")))
+            if not destination:
+                return []
+        self.settings.setValue("export/last", destination)
+        lib = self.session.library
+        plan = plan_export(lib.root, rows, destination, q.path, self.session.t, self.session.level,
+                           self.session.mirror)
+        try:
+            written = run_export(plan)
+        except Exception as exc:  # noqa: BLE001 - ExportError or a surprise: say it, lose nothing
+            self.show_error(str(exc))
+            return []
+        renamed = [it.name for it, r in zip(plan.items, rows) if it.name != os.path.basename(r.path)]
+        msg = f"Exported {len(written) - 1} file(s) and {plan.manifest_name} to {destination}"
+        if renamed:
+            msg += f"; renamed to avoid overwriting: {', '.join(renamed)}"
+        self.message_bar.show_message(msg, "ok")
+        self.status_label.setText(msg)
+        return written
+
+    def copy_selected_paths(self):
+        from PySide6.QtWidgets import QApplication
+
+        lib = self.session.library
+        if lib is None:
+            return
+        paths = [os.path.join(lib.root, p) for p in self.selected_result_paths()]
+        if paths:
+            QApplication.clipboard().setText("\n".join(paths))
+
+    # ------------------------------------------------------------------ drag and drop
+    def dragEnterEvent(self, event):
+        if event.mimeData().hasUrls() and any(u.isLocalFile() for u in event.mimeData().urls()):
+            event.acceptProposedAction()
+        else:
+            event.ignore()
+
+    dragMoveEvent = dragEnterEvent
+
+    def dropEvent(self, event):
+        paths = [u.toLocalFile() for u in event.mimeData().urls() if u.isLocalFile()]
+        event.acceptProposedAction()
+        self.open_paths(paths)
+
+    def open_paths(self, paths: list[str]) -> None:
+        """What a drop does: a folder opens as a library, a motion file queries it."""
+        if not paths:
+            return
+        p = paths[0]
+        if os.path.isdir(p) and not is_motion_file(p):
+            self.open_library(p)
+        elif os.path.isfile(p) or is_motion_file(p):
+            if not is_motion_file(p) and not p.lower().endswith(".asf"):
+                self.show_error(f"{p}: not a motion file (MocapSearch reads .bvh, and .amc with its .asf)")
+                return
+            self.open_query(p)
+        else:
+            self.show_error(f"{p}: no such file or folder")
+
+    # ------------------------------------------------------------------ misc
+    def show_error(self, text: str) -> None:
+        self.message_bar.show_message(text, "error")
+
+    def show_about(self):
+        QMessageBox.about(self, "About MocapSearch",
+                          f"<h3>MocapSearch {__version__}</h3>"
+                          "<p>Finds similar motions in a motion-capture library (BVH, ASF/AMC).</p>"
+                          "<p>Ranking: Takebayashi, Nishio and Kobori, <i>Similarity Retrieval for "
+                          "Motion Capture Data</i>: Sim = t·LSim + (1−t)·CSim.</p><p>MIT licence.</p>")
+
+    def _start_worker(self, kind, w, on_success, on_failure, on_progress=None):
+        """Start ``w`` as the current job of ``kind``; results of a replaced job are dropped."""
+        self._workers[kind] = w
+
+        def current():
+            return self._workers.get(kind) is w
+
+        w.succeeded.connect(lambda result: current() and on_success(result))
+        w.failed.connect(lambda msg: current() and on_failure(msg))
+        if on_progress is not None:
+            w.progress.connect(lambda ev: current() and on_progress(ev))
+        w.finished.connect(lambda: self._worker_finished(kind, w))
+        w.start()
+
+    def _worker_finished(self, kind, w):
+        # Queued after succeeded/failed, so the result was handled while still current.
+        if self._workers.get(kind) is w:
+            del self._workers[kind]
+        w.deleteLater()
+
+    def _stop_worker(self, kind):
+        w = self._workers.pop(kind, None)
+        if w is not None:
+            w.cancel()
+
+    def active_workers(self) -> list[Worker]:
+        return [w for w in self.findChildren(Worker) if w.isRunning()]
+
+    def closeEvent(self, event):
+        self.save_settings()
+        for kind in list(self._workers):
+            self._stop_worker(kind)
+        for w in self.findChildren(Worker):
+            w.cancel()
+            w.wait(30000)
+        self.player.shutdown()
+        super().closeEvent(event)
+
+
+def demo_library_path() -> str:
+    """The bundled demo library folder."""
+    from importlib.resources import files
+
+    return str(files("mocapsearch.resources") / "demo")
