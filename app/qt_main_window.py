@@ -108,8 +108,8 @@ class QtMainWindow(QMainWindow):
         self._build_status_bar()
         self._build_menus()
         self._connect_session()
-        self.resizeDocks([self.library_dock, self.results_dock], [380, 560], Qt.Horizontal)
-        self.resizeDocks([self.results_dock, self.explain_dock], [520, 240], Qt.Vertical)
+        self.resizeDocks([self.library_dock, self.results_dock], [330, 560], Qt.Horizontal)
+        self.resizeDocks([self.results_dock, self.explain_dock], [540, 250], Qt.Vertical)
         self._restore_settings()
 
     # ------------------------------------------------------------------ construction
@@ -156,6 +156,7 @@ class QtMainWindow(QMainWindow):
         self.library_view.horizontalHeader().setSectionResizeMode(QHeaderView.Interactive)
         self.library_view.horizontalHeader().setStretchLastSection(True)
         self.library_view.setColumnWidth(0, 230)
+        self.library_view.setTextElideMode(Qt.ElideMiddle)
         self.library_view.setContextMenuPolicy(Qt.ActionsContextMenu)
         self.library_view.doubleClicked.connect(lambda idx: self.find_similar(self._library_row(idx)))
         self.find_similar_button = QPushButton("Find similar")
@@ -221,9 +222,10 @@ class QtMainWindow(QMainWindow):
         self.results_view.setItemDelegateForColumn(2, SimBarDelegate(self.results_view))
         self.results_view.verticalHeader().hide()
         self.results_view.verticalHeader().setDefaultSectionSize(22)
+        self.results_view.setTextElideMode(Qt.ElideMiddle)  # variants differ at the end of names
         hh = self.results_view.horizontalHeader()
         hh.setSectionResizeMode(1, QHeaderView.Stretch)
-        for c, wdt in ((0, 36), (2, 90), (3, 56), (4, 56), (5, 120)):
+        for c, wdt in ((0, 36), (2, 90), (3, 52), (4, 52), (5, 100)):
             self.results_view.setColumnWidth(c, wdt)
         self.results_view.doubleClicked.connect(self._on_result_double_click)
         self.results_view.selectionModel().selectionChanged.connect(self._on_result_selection_change)
@@ -501,7 +503,7 @@ class QtMainWindow(QMainWindow):
             if q is None:
                 return None
             # The query's skeleton for the player is made here too, off the UI thread.
-            return q, display_clip(q.clip, q.features, "query: " + os.path.basename(name))
+            return q, display_clip(q.clip, q.features, os.path.basename(name))
 
         w = Worker(job, "query", self)
         self.status_label.setText(f"Searching for clips like {name}…")
@@ -524,7 +526,8 @@ class QtMainWindow(QMainWindow):
         lib = self.session.library
         name = lib.paths[query.library_row] if query.library_row is not None else query.path
         self.query_label.setText(f"Query: <b>{os.path.basename(name)}</b> "
-                                 f"<small>({query.clip.n_frames} frames, {query.clip.duration:.1f} s)</small>")
+                                 f"<small>({query.clip.n_frames} frames, {query.clip.duration:.1f} s; "
+                                 f"orange, leftmost in the player)</small>")
         self.message_bar.hide()
         self._play([])
 

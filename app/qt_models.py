@@ -32,9 +32,9 @@ class LibraryTableModel(QAbstractTableModel):
         self._lib = lib
         if lib is not None:
             self._names = [os.path.basename(p) for p in lib.paths]
-            self._folders = [os.path.dirname(p) or "." for p in lib.paths]
+            self._folders = [os.path.dirname(p) for p in lib.paths]
             t = lib.table
-            self._duration = t["frames"] * t["frame_time"]
+            self._duration = t["duration"]
             self._rate = np.where(t["frame_time"] > 0, 1.0 / np.where(t["frame_time"] > 0, t["frame_time"], 1), 0)
         self.endResetModel()
 

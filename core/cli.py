@@ -194,7 +194,7 @@ def args_dir(args) -> str:
 def _cmd_index(args) -> int:
     lib, r = _open_library(args)
     ok = r.clips - len(r.failures)
-    motion = float((lib.table["frames"] * lib.table["frame_time"]).sum())
+    motion = float(lib.table["duration"].sum())
     print(f"{r.clips} clips ({ok} indexed, {len(r.failures)} failed), {r.frames} frames, "
           f"{motion:.1f} s of motion; {r.indexed} read, {r.reused} unchanged, {r.removed} removed, "
           f"in {r.seconds:.2f} s")

@@ -9,6 +9,7 @@ Layout (columns: a few large datasets, one row per clip, rows sorted by path)::
     /clips/hash       (N,) S32         blake2b-128 of the file's bytes, hex
     /clips/frames     (N,) int64
     /clips/frame_time (N,) float64     seconds
+    /clips/duration   (N,) float64     seconds (frames × frame time)
     /clips/joints     (N,) int32
     /clips/up         (N,) S2          up axis used ('+y', ...)
     /clips/roles      (N,) utf-8 str   JSON {role: [joint, how]}
@@ -53,13 +54,13 @@ __all__ = [
 ]
 
 INDEX_FORMAT = "mocapsearch-index"
-INDEX_FORMAT_VERSION = 1
+INDEX_FORMAT_VERSION = 2
 INDEX_DIRNAME = ".mocapsearch"
 
 _STR_COLUMNS = ("path", "roles", "label", "error")
 _NUM_COLUMNS = {
     "size": np.int64, "mtime_ns": np.int64, "frames": np.int64, "frame_time": np.float64,
-    "joints": np.int32,
+    "duration": np.float64, "joints": np.int32,
 }
 _BYTES_COLUMNS = {"hash": "S32", "up": "S2"}
 _FEATURE_COLUMNS = {
@@ -351,7 +352,7 @@ def scan_library(root: str) -> tuple[list[ScanEntry], list[tuple[str, str]]]:
 def _empty_row(relpath, size, mtime_ns, digest, error) -> dict:
     return {
         "path": relpath, "size": size, "mtime_ns": mtime_ns, "hash": digest, "frames": 0,
-        "frame_time": 0.0, "joints": 0, "up": "", "roles": "", "label": "", "error": error,
+        "frame_time": 0.0, "duration": 0.0, "joints": 0, "up": "", "roles": "", "label": "", "error": error,
         "ap": np.zeros((5, N_REGIONS), np.float32), "sd": np.zeros((5, N_REGIONS, 3), np.float32),
         "gsd": np.zeros(3), "radii": np.zeros(5), "scale": 0.0,
     }
@@ -377,7 +378,8 @@ def index_file(root: str, entry: ScanEntry, options: dict, old_hash: bytes | Non
                                  f"unexpected error: {type(exc).__name__}: {exc}")
     return "row", {
         "path": entry.relpath, "size": entry.size, "mtime_ns": entry.mtime_ns, "hash": digest,
-        "frames": clip.n_frames, "frame_time": clip.frame_time, "joints": clip.skeleton.n_joints,
+        "frames": clip.n_frames, "frame_time": clip.frame_time, "duration": clip.duration,
+        "joints": clip.skeleton.n_joints,
         "up": feats.up, "roles": feats.roles.to_json(), "label": "", "error": "",
         "ap": feats.ap.astype(np.float32), "sd": feats.sd.astype(np.float32), "gsd": feats.gsd,
         "radii": feats.radii, "scale": feats.scale,

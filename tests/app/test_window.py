@@ -275,7 +275,7 @@ def test_selected_results_play_beside_the_query(qtbot, make_window, demo_lib):
     with qtbot.waitSignal(w.players_loaded, timeout=WAIT):
         w.select_results([0, 1])
     pb = w.player.playback
-    assert len(pb.clips) == 3 and pb.clips[0].name.startswith("query")
+    assert len(pb.clips) == 3 and pb.clips[0].name == "walk_slow-large.bvh"
     start = pb.frame
     with qtbot.waitSignal(w.player.frame_drawn, timeout=5000):
         w.player.toggle_play()
@@ -300,3 +300,27 @@ def test_settings_persist(qtbot, make_window, demo_lib):
     w2 = make_window()
     assert w2.t_slider.value() == 30 and w2.level_slider.value() == 2
     assert w2.recent_libraries()[0] == str(demo_lib)
+
+
+def test_gui_screenshot_command(tmp_path, demo_lib):
+    """`mocapsearch gui --screenshot` opens, loads, queries, draws, saves the whole window, exits 0."""
+    import subprocess
+    import sys
+
+    from PySide6.QtGui import QImage
+
+    out = tmp_path / "shot.png"
+    env = dict(os.environ, XDG_CONFIG_HOME=str(tmp_path / "config"), XDG_CACHE_HOME=str(tmp_path / "cache"))
+    p = subprocess.run([sys.executable, "-m", "mocapsearch.core.cli", "gui", "--library", str(demo_lib),
+                        "--query", str(demo_lib / "wave-both-hands_slow-large.bvh"), "--screenshot", str(out)],
+                       capture_output=True, text=True, timeout=120, env=env)
+    assert p.returncode == 0, p.stderr
+    img = QImage(str(out))
+    assert img.width() >= 800 and img.height() >= 500
+    # Not blank: the dark player area and the light panels are both there, and many colours.
+    colours = {img.pixel(x, y) for x in range(0, img.width(), 7) for y in range(0, img.height(), 7)}
+    assert len(colours) > 50
+    bad = subprocess.run([sys.executable, "-m", "mocapsearch.core.cli", "gui", "--library", str(demo_lib),
+                          "--query", str(demo_lib / "README.md"), "--screenshot", str(tmp_path / "x.png")],
+                         capture_output=True, text=True, timeout=120, env=env)
+    assert bad.returncode == 2 and "Traceback" not in bad.stderr

@@ -457,7 +457,7 @@ def test_info_with_a_bad_roles_file(capsys, lib, tmp_path):
 # --------------------------------------------------------------------------- help
 
 
-@pytest.mark.parametrize("command", [None, "index", "query", "evaluate", "info"])
+@pytest.mark.parametrize("command", [None, "index", "query", "evaluate", "info", "gui"])
 def test_help(capsys, command):
     argv = ["--help"] if command is None else [command, "--help"]
     code, out, err = run_exit(capsys, *argv)
@@ -468,9 +468,19 @@ def test_help(capsys, command):
     assert err == ""
 
 
-def test_no_command_prints_help(capsys):
+def test_no_command_opens_the_window(capsys, monkeypatch):
+    pytest.importorskip("PySide6")
+    import mocapsearch.app.main as gui_main
+
+    calls = []
+    monkeypatch.setattr(gui_main, "run_gui", lambda **kw: calls.append(kw) or 0)
     rc, out, err = run(capsys)
-    assert rc == 0 and "usage: mocapsearch" in out
+    assert rc == 0 and calls == [{"library": None, "query": None, "screenshot": None}]
+
+
+def test_gui_rejects_a_missing_library(capsys):
+    rc, out, err = run(capsys, "gui", "--library", "/nonexistent/lib")
+    assert rc == 2 and err.startswith("mocapsearch: error: /nonexistent/lib: no such library folder")
 
 
 def test_unknown_command(capsys):
