@@ -48,8 +48,10 @@ def run_gui(library: str | None = None, query: str | None = None, screenshot: st
     if library is None:
         last = settings.value("library/last")
         library = last if last and os.path.isdir(last) and screenshot is None else demo_library_path()
-        if query is None and os.path.samefile(library, demo_library_path()):
-            query = os.path.join(demo_library_path(), "wave-right-hand_slow-large.bvh")
+    demo = demo_library_path()
+    if query is None and os.path.isdir(demo) and os.path.samefile(library, demo):
+        # A newcomer sees the whole flow at once: the demo library with a query run.
+        query = os.path.join(demo, "wave-right-hand_slow-large.bvh")
     win.show()
     result = {"code": 0}
 

@@ -28,10 +28,13 @@ class QtExplainPanel(QWidget):
         super().__init__(parent)
         pg.setConfigOptions(antialias=True)
         self.title = QLabel(self.HINT)
+        self.setToolTip("LSim by effector: each effector's similarity (their mean is LSim)\n"
+                        "by level: LS_k, the local similarity at each level (blue: the levels averaged)\n"
+                        "CSim ratios: min/max of the pelvis spreads, right / up / forward")
         self.title.setWordWrap(True)
-        self._eff = self._hbars("LSim by effector", _EFFECTORS, _BLUE)
-        self._lvl = self._columns("LS_k by level", 7)
-        self._glb = self._hbars("CSim: σ ratios", _GLOBAL, _ORANGE)
+        self._eff = self._hbars("by effector", _EFFECTORS, _BLUE)
+        self._lvl = self._columns("by level", 7)
+        self._glb = self._hbars("CSim ratios", _GLOBAL, _ORANGE)
         row = QHBoxLayout()
         row.setSpacing(2)
         for w, stretch in ((self._eff, 5), (self._lvl, 4), (self._glb, 4)):

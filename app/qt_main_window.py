@@ -100,7 +100,7 @@ class QtMainWindow(QMainWindow):
         self._play_request = 0
         self.setWindowTitle("MocapSearch")
         self.setAcceptDrops(True)
-        self.resize(1400, 860)
+        self._size_to_screen()
         self._build_player()
         self._build_library_dock()
         self._build_results_dock()
@@ -108,8 +108,6 @@ class QtMainWindow(QMainWindow):
         self._build_status_bar()
         self._build_menus()
         self._connect_session()
-        self.resizeDocks([self.library_dock, self.results_dock], [330, 560], Qt.Horizontal)
-        self.resizeDocks([self.results_dock, self.explain_dock], [540, 250], Qt.Vertical)
         self._restore_settings()
 
     # ------------------------------------------------------------------ construction
@@ -120,6 +118,8 @@ class QtMainWindow(QMainWindow):
         self.message_bar = QtMessageBar()
         self.query_label = QLabel("Drop a BVH or AMC clip here to search the library for similar motions.")
         self.query_label.setObjectName("queryLabel")
+        self.query_label.setWordWrap(True)  # a long name must not widen the player's minimum
+        self.query_label.setMinimumWidth(200)
         self.query_label.setStyleSheet("#queryLabel { font-size: 13pt; padding: 2px; }")
         self.player = QtPlayer()
         lay.addWidget(self.message_bar)
@@ -326,16 +326,34 @@ class QtMainWindow(QMainWindow):
         if geo is not None:
             self.restoreGeometry(geo)
         state = s.value("window/state")
-        if state is not None:
-            self.restoreState(state)
+        if state is None or not self.restoreState(state):
+            # First start: room for names in both lists; the player takes the rest.
+            QTimer.singleShot(0, self._default_dock_sizes)
         self.t_slider.setValue(int(round(float(s.value("search/t", 0.5)) * 100)))
         self.level_slider.setValue(int(s.value("search/level", 4)))
         self.mirror_check.setChecked(s.value("search/mirror", False) in (True, "true"))
         self.top_spin.setValue(int(s.value("search/top", 100)))
         self._apply_controls()
-        p = self.player
-        p.restore_settings(s) if hasattr(p, "restore_settings") else None
+        pb = self.player.playback
+        pb.set_speed(float(s.value("player/speed", 1.0)))
+        pb.set_loop(s.value("player/loop", True) in (True, "true"))
+        self.player.trails_box.setChecked(s.value("player/trails", False) in (True, "true"))
+        self.player.follow_box.setChecked(s.value("player/follow", False) in (True, "true"))
         self._update_recent_menu()
+
+    def _size_to_screen(self):
+        from PySide6.QtGui import QGuiApplication
+
+        screen = QGuiApplication.primaryScreen()
+        avail = screen.availableGeometry() if screen is not None else None
+        w, h = 1560, 940
+        if avail is not None:
+            w, h = min(w, int(avail.width() * 0.95)), min(h, int(avail.height() * 0.92))
+        self.resize(w, h)
+
+    def _default_dock_sizes(self):
+        self.resizeDocks([self.library_dock, self.results_dock], [290, 560], Qt.Horizontal)
+        self.resizeDocks([self.results_dock, self.explain_dock], [560, 230], Qt.Vertical)
 
     def save_settings(self):
         s = self.settings
@@ -347,8 +365,10 @@ class QtMainWindow(QMainWindow):
         s.setValue("search/top", self.session.top)
         if self.session.library is not None:
             s.setValue("library/last", self.session.library.root)
-        if hasattr(self.player, "save_settings"):
-            self.player.save_settings(s)
+        s.setValue("player/speed", self.player.playback.speed)
+        s.setValue("player/loop", self.player.playback.loop)
+        s.setValue("player/trails", self.player.trails_box.isChecked())
+        s.setValue("player/follow", self.player.follow_box.isChecked())
         s.sync()
 
     def recent_libraries(self) -> list[str]:
@@ -416,6 +436,7 @@ class QtMainWindow(QMainWindow):
     def _on_library_opened(self, result):
         lib, report = result
         self._hide_progress()
+        previous = self.session.query.path if self.session.query is not None else None
         self.session.set_library(lib)
         self._remember_library(lib.root)
         failed = len(lib.failures()) + len(report.scan_errors)
@@ -428,8 +449,14 @@ class QtMainWindow(QMainWindow):
                 "library to see them and why.", "error")
         if report.note:
             self.message_bar.show_message(report.note, "info")
+        if report.cancelled:
+            self.message_bar.show_message(
+                f"Indexing was cancelled: {len(lib)} clips are searchable now; the rest are indexed "
+                "the next time this library is opened.", "info")
         self.library_loaded.emit(lib)
         q, self._pending_open_query = self._pending_open_query, None
+        if q is None and previous and os.path.isfile(previous):
+            q = previous  # the library changed under the query: search it again
         if q:
             self.open_query(q)
 
@@ -447,6 +474,8 @@ class QtMainWindow(QMainWindow):
         self.library_model.set_library(lib)
         self.results_model.set_rows([])
         self.explain_panel.clear()
+        self.player.set_clips([])
+        self.query_label.setText("Drop a BVH or AMC clip here to search the library for similar motions.")
         if lib is None:
             self.library_label.setText("No library open")
             return
@@ -528,7 +557,8 @@ class QtMainWindow(QMainWindow):
         self.query_label.setText(f"Query: <b>{os.path.basename(name)}</b> "
                                  f"<small>({query.clip.n_frames} frames, {query.clip.duration:.1f} s; "
                                  f"orange, leftmost in the player)</small>")
-        self.message_bar.hide()
+        if self.message_bar.level == "error":  # a successful query answers the old error
+            self.message_bar.hide()
         self._play([])
 
     # ------------------------------------------------------------------ controls and ranking

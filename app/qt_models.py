@@ -16,6 +16,16 @@ PATH_ROLE = Qt.UserRole + 2
 ROW_ROLE = Qt.UserRole + 3
 
 
+def _reason(error: str, path: str) -> str:
+    """An index error without the file name it starts with (the row already names it);
+    a line number stays (``line 12: ...``)."""
+    if error.startswith(path + ":"):
+        rest = error[len(path) + 1:].lstrip()
+        line, sep, why = rest.partition(": ")
+        return f"line {line}: {why}" if sep and line.isdigit() else rest
+    return error
+
+
 class LibraryTableModel(QAbstractTableModel):
     """Every clip of the open library: name, folder, duration, frames, rate, joints, label, status."""
 
@@ -65,8 +75,9 @@ class LibraryTableModel(QAbstractTableModel):
             if c == 1:
                 return self._folders[r]
             if err:
-                return ("—" if role == Qt.DisplayRole else -1.0) if c in (2, 3, 4, 5) else (
-                    t["label"][r] if c == 6 else "failed")
+                if c in (2, 3, 4, 5):
+                    return "—" if role == Qt.DisplayRole else -1.0
+                return t["label"][r] if c == 6 else "failed: " + _reason(err, self._lib.paths[r])
             if c == 2:
                 v = float(self._duration[r])
                 return f"{v:.2f} s" if role == Qt.DisplayRole else v

@@ -1,0 +1,136 @@
+"""Drive the window through its states and save a screenshot of each (for review).
+
+Run under a virtual screen:
+
+    xvfb-run -a -s "-screen 0 1600x1000x24" .venv/bin/python tools/take_screenshots.py OUT_DIR [--big LIB]
+
+States: the demo library with a query and three results playing; mirror on; a library
+holding broken files (failed-only filter); a broken dropped file; an export; indexing a
+large library in progress (with ``--big``, e.g. ../shared/data).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import sys
+import tempfile
+import time
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("out", help="folder for the PNG files")
+    p.add_argument("--big", help="a large library folder to show indexing in progress")
+    args = p.parse_args(argv)
+    os.makedirs(args.out, exist_ok=True)
+
+    import vispy
+
+    vispy.use(app="pyside6")
+    from PySide6.QtCore import QCoreApplication, QSettings
+    from PySide6.QtWidgets import QApplication
+
+    from mocapsearch.app.qt_main_window import QtMainWindow, demo_library_path
+
+    app = QApplication.instance() or QApplication(sys.argv[:1])
+    tmp = tempfile.mkdtemp(prefix="mocapsearch-shots-")
+    QCoreApplication.setOrganizationName("MocapSearchScreenshots")
+    settings = QSettings(os.path.join(tmp, "settings.ini"), QSettings.IniFormat)
+    os.environ["XDG_CACHE_HOME"] = os.path.join(tmp, "cache")
+
+    def wait(pred, timeout=60.0):
+        end = time.monotonic() + timeout
+        while not pred():
+            app.processEvents()
+            time.sleep(0.01)
+            if time.monotonic() > end:
+                raise SystemExit(f"timed out waiting at line {sys._getframe(1).f_lineno}")
+
+    def pause(seconds):
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            app.processEvents()
+            time.sleep(0.01)
+
+    def shot(w, name):
+        pause(0.3)
+        path = os.path.join(args.out, name)
+        w.grab().save(path)
+        print(path)
+
+    lib_dir = os.path.join(tmp, "demo")
+    shutil.copytree(demo_library_path(), lib_dir, ignore=shutil.ignore_patterns(".mocapsearch"))
+    w = QtMainWindow(settings)
+    w.show()
+    loaded = []
+    w.library_loaded.connect(loaded.append)
+    w.open_library(lib_dir)
+    wait(lambda: loaded)
+    ranked = []
+    w.ranking_shown.connect(lambda: ranked.append(1))
+    w.open_query(os.path.join(lib_dir, "wave-right-hand_slow-large.bvh"))
+    wait(lambda: ranked)
+    played = []
+    w.players_loaded.connect(lambda: played.append(1))
+    w.select_results([0, 1, 2])
+    wait(lambda: played)
+    w.player.trails_box.setChecked(True)
+    w.player.playback.play()
+    pause(1.5)
+    shot(w, "1-query-and-results-playing.png")
+
+    w.mirror_check.setChecked(True)
+    pause(0.5)
+    shot(w, "2-mirror-on.png")
+    w.mirror_check.setChecked(False)
+
+    bad = os.path.join(tmp, "broken take.bvh")
+    text = open(os.path.join(lib_dir, "run_fast-small.bvh")).read().splitlines()
+    text[-3] += " 12.5"
+    open(bad, "w").write("\n".join(text) + "\n")
+    failed = []
+    w.query_failed.connect(failed.append)
+    w.open_paths([bad])
+    wait(lambda: failed)
+    shot(w, "3-broken-file-dropped.png")
+
+    dest = os.path.join(tmp, "export")
+    os.makedirs(dest)
+    shutil.copy2(os.path.join(lib_dir, w.results_model.rows[0].path), dest)
+    w.export_selected(dest)
+    shot(w, "4-export-done.png")
+
+    open(os.path.join(lib_dir, "empty.bvh"), "wb").close()
+    open(os.path.join(lib_dir, "cut.bvh"), "w").write(open(os.path.join(lib_dir, "bow_fast-small.bvh")).read()[:5000])
+    loaded.clear()
+    w.open_library(lib_dir)
+    wait(lambda: loaded)
+    w.failed_only.setChecked(True)
+    shot(w, "5-library-with-failed-files.png")
+    w.failed_only.setChecked(False)
+
+    if args.big:
+        # A fresh view of the big library (links to its files), so it is indexed from scratch.
+        big = os.path.join(tmp, "big")
+        for folder, _, files in os.walk(args.big):
+            for f in files:
+                if f.lower().endswith((".bvh", ".amc", ".asf")):
+                    rel = os.path.relpath(os.path.join(folder, f), args.big)
+                    os.makedirs(os.path.dirname(os.path.join(big, rel)), exist_ok=True)
+                    os.symlink(os.path.abspath(os.path.join(folder, f)), os.path.join(big, rel))
+        loaded.clear()
+        w.open_library(big)
+        wait(lambda: w.progress_bar.maximum() > 0 and w.progress_bar.value() > 30)
+        shot(w, "6-indexing-in-progress.png")
+        w.cancel_indexing()
+        wait(lambda: loaded, timeout=120)
+        shot(w, "7-indexing-cancelled.png")
+    w.close()
+    shutil.rmtree(tmp, ignore_errors=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
