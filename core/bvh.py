@@ -19,6 +19,8 @@ from .skeleton import CHANNEL_NAMES, Clip, Skeleton
 __all__ = ["read_bvh", "parse_bvh", "write_bvh", "decode_text"]
 
 _CHANNEL_LOOKUP = {c.lower(): c for c in CHANNEL_NAMES}
+# The end of the header: the Frame Time line after MOTION (CR, LF or CRLF lines).
+_HEADER_END = re.compile(rb"(?ims)^[ \t]*MOTION\b.*?^[ \t]*Frame[ \t]*Time[^\n]*")
 _NUMBER = re.compile(r"^[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?$")
 _NON_FINITE = re.compile(r"(?i)^[+-]?(nan|inf|infinity)$")
 
@@ -86,18 +88,22 @@ def _text(raw: bytes) -> str:
 def parse_bvh(data: bytes, path: str = "<memory>") -> Clip:
     """Parse the bytes of a BVH file. See :func:`read_bvh`."""
     data = decode_text(data, path)
-    pos = 0
+    # The header is split into lines once: up to the Frame Time line when it can be found
+    # (the motion block after it is converted as a whole), else the whole file.
+    m = _HEADER_END.search(data)
+    head = data[: m.end()] if m else data
+    lines = head.split(b"\n")
+    if lines and not lines[-1]:
+        lines.pop()  # the text after a final newline is not a line
+    n_lines = len(lines)
+    pos = 0  # byte offset of the next unread line
     lineno = 0
-    size = len(data)
 
     def next_line():
         nonlocal pos, lineno
-        while pos < size:
-            end = data.find(b"\n", pos)
-            if end < 0:
-                end = size
-            raw = data[pos:end]
-            pos = end + 1
+        while lineno < n_lines:
+            raw = lines[lineno]
+            pos += len(raw) + 1
             lineno += 1
             text = _text(raw).strip()
             if text:

@@ -6,7 +6,7 @@ Layout (columns: a few large datasets, one row per clip, rows sorted by path)::
     /clips/path       (N,) utf-8 str   library-relative path, '/'-separated
     /clips/size       (N,) int64       bytes
     /clips/mtime_ns   (N,) int64
-    /clips/hash       (N,) S32         blake2b-128 of the file's bytes, hex
+    /clips/hash       (N,) S32         first 128 bits of the SHA-256 of the file's bytes, hex
     /clips/frames     (N,) int64
     /clips/frame_time (N,) float64     seconds
     /clips/duration   (N,) float64     seconds (frames × frame time)
@@ -365,7 +365,8 @@ def index_file(root: str, entry: ScanEntry, options: dict, old_hash: bytes | Non
         data = read_bytes(full)
     except MotionFileError as exc:
         return "row", _empty_row(entry.relpath, entry.size, entry.mtime_ns, b"", _short(exc, root))
-    digest = hashlib.blake2b(data, digest_size=16).hexdigest().encode()
+    # SHA-256 has hardware support on current CPUs: faster here than blake2b (bench_core).
+    digest = hashlib.sha256(data).hexdigest()[:32].encode()
     if old_hash is not None and digest == old_hash:
         return "same", entry.relpath
     try:

@@ -26,7 +26,7 @@ CHANNEL_NAMES = (
 _AXIS = {"X": 0, "Y": 1, "Z": 2}
 
 #: Frames computed at once by forward kinematics; bounds memory on very long clips.
-FK_CHUNK = 65536
+FK_CHUNK = 65536  # frames at once; lowered for rigs with many joints (see positions)
 
 
 @dataclass
@@ -146,8 +146,10 @@ class Clip:
         motion = self.motion if frames is None else self.motion[frames]
         n = motion.shape[0]
         out = np.empty((n, len(wanted), 3))
-        for start in range(0, max(n, 1), FK_CHUNK):
-            block = motion[start:start + FK_CHUNK]
+        # Frames per step: the batched temporaries are (frames, needed joints, 3, 3).
+        chunk = max(256, min(FK_CHUNK, 400_000 // max(_plan(sk, wanted).K, 1)))
+        for start in range(0, max(n, 1), chunk):
+            block = motion[start:start + chunk]
             if block.shape[0]:
                 out[start:start + block.shape[0]] = _forward_kinematics(sk, block, wanted)
         return out
@@ -167,77 +169,118 @@ def rotation_matrices(axis: int, degrees: np.ndarray) -> np.ndarray:
     return m
 
 
-def _local(sk: Skeleton, j: int, motion: np.ndarray, with_rotation: bool = True):
-    """Local translation (F, 3) and rotation (F, 3, 3) or None of joint ``j``.
+class _FKPlan:
+    """What FK of some wanted joints needs, worked out once per skeleton and joint set.
 
-    Without ``with_rotation`` only the translation is computed (a joint none of whose
-    children is needed).
+    The needed joints (the wanted ones and their ancestors) are renumbered 0..K-1 and
+    grouped by depth, so FK runs one batched step per depth level rather than one per joint:
+    a handful of numpy calls per clip whatever its joint count.
     """
-    n = motion.shape[0]
-    cols = sk.channel_slice(j)
-    t = np.broadcast_to(sk.offsets[j], (n, 3))
-    rot = None
-    replaced = False
-    for k, name in enumerate(sk.channels[j]):
-        values = motion[:, cols.start + k]
-        axis = _AXIS[name[0]]
-        if name.endswith("position"):
-            if not replaced:
-                t = t.copy()
-                replaced = True
-            t[:, axis] = values
-        elif with_rotation:
-            r = rotation_matrices(axis, values)
-            rot = r if rot is None else rot @ r
-    if not with_rotation:
-        return t, None
-    if sk.pre is not None:
-        pre, post = sk.pre[j], sk.post[j]
-        rot = np.broadcast_to(pre, (n, 3, 3)) if rot is None else pre @ rot
-        rot = rot @ post
-    return t, rot
+
+    def __init__(self, sk: Skeleton, wanted: tuple[int, ...]):
+        need = set()
+        for j in wanted:
+            if j not in need:
+                need.add(j)
+                need.update(sk.ancestors(j))
+        order = sorted(need)  # parents come first (parents[i] < i)
+        compact = {j: k for k, j in enumerate(order)}
+        K = len(order)
+        self.K = K
+        self.parent = np.array([compact.get(int(sk.parents[j]), -1) for j in order], dtype=np.int64)
+        self.wanted = np.array([compact[j] for j in wanted], dtype=np.int64)
+        self.offsets = sk.offsets[order]
+        has_child = np.zeros(K, dtype=bool)
+        has_child[self.parent[self.parent >= 0]] = True
+        depth = np.zeros(K, dtype=np.int64)
+        for k in range(K):
+            if self.parent[k] >= 0:
+                depth[k] = depth[self.parent[k]] + 1
+        self.levels = [np.flatnonzero(depth == d) for d in range(int(depth.max()) + 1)] if K else []
+        # Position channels replace the OFFSET component they name.
+        pos_joint, pos_axis, pos_col = [], [], []
+        # Rotation channels of joints whose children are needed, grouped by channel order.
+        groups: dict[str, tuple[list[int], list[list[int]]]] = {}
+        for k, j in enumerate(order):
+            start = sk.channel_slice(j).start
+            rot_axes, rot_cols = [], []
+            for c, name in enumerate(sk.channels[j]):
+                if name.endswith("position"):
+                    pos_joint.append(k)
+                    pos_axis.append(_AXIS[name[0]])
+                    pos_col.append(start + c)
+                else:
+                    rot_axes.append(name[0])
+                    rot_cols.append(start + c)
+            if has_child[k] and rot_axes:
+                key = "".join(rot_axes)
+                ks, cols = groups.setdefault(key, ([], []))
+                ks.append(k)
+                cols.append(rot_cols)
+        self.pos = (np.array(pos_joint, dtype=np.int64), np.array(pos_axis, dtype=np.int64),
+                    np.array(pos_col, dtype=np.int64))
+        self.rot_groups = [(key, np.array(ks), np.array(cols)) for key, (ks, cols) in groups.items()]
+        self.rotated = has_child
+        self.pre = self.post = None
+        if sk.pre is not None:
+            self.pre, self.post = sk.pre[order], sk.post[order]
+
+
+def _plan(sk: Skeleton, wanted: list[int]) -> _FKPlan:
+    cache = sk.__dict__.setdefault("_fk_plans", {})
+    key = tuple(wanted)
+    plan = cache.get(key)
+    if plan is None:
+        if len(cache) > 8:
+            cache.clear()
+        plan = cache[key] = _FKPlan(sk, key)
+    return plan
+
+
+def _euler(order: str, radians: np.ndarray) -> np.ndarray:
+    """Rotation matrices R = R_a(α)·R_b(β)·... for channel ``order``; radians (..., n) -> (..., 3, 3)."""
+    c, s = np.cos(radians), np.sin(radians)
+    out = None
+    for i, axis in enumerate(order):
+        a = _AXIS[axis]
+        m = np.zeros(radians.shape[:-1] + (3, 3))
+        u, v = [(1, 2), (2, 0), (0, 1)][a]
+        m[..., a, a] = 1.0
+        m[..., u, u] = c[..., i]
+        m[..., v, v] = c[..., i]
+        m[..., u, v] = -s[..., i]
+        m[..., v, u] = s[..., i]
+        out = m if out is None else out @ m
+    return out
 
 
 def _forward_kinematics(sk: Skeleton, motion: np.ndarray, wanted: list[int]) -> np.ndarray:
-    """FK of one block of frames; one loop over joints, vectorised over frames."""
-    wanted_set = set(wanted)
-    need = set()
-    for j in wanted:
-        if j not in need:
-            need.add(j)
-            need.update(sk.ancestors(j))
-    order = sorted(need)  # parents come first (parents[i] < i)
-    # World rotations and positions are kept only while a needed child is pending,
-    # so a rig of hundreds of joints over many frames stays within memory.
-    pending: dict[int, int] = {}
-    for j in order:
-        p = int(sk.parents[j])
-        if p >= 0:
-            pending[p] = pending.get(p, 0) + 1
+    """FK of one block of frames (F, C) -> (F, len(wanted), 3), batched per depth level."""
+    plan = _plan(sk, wanted)
     n = motion.shape[0]
-    pos: dict[int, np.ndarray] = {}
-    rot: dict[int, np.ndarray | None] = {}
-    result = np.empty((n, len(wanted), 3))
-    slots: dict[int, list[int]] = {}
-    for k, j in enumerate(wanted):
-        slots.setdefault(j, []).append(k)
-    for j in order:
-        has_kids = pending.get(j, 0) > 0
-        t, r = _local(sk, j, motion, with_rotation=has_kids)
-        p = int(sk.parents[j])
-        if p < 0:
-            here = np.array(t, dtype=np.float64)
-            world = r
-        else:
-            pr = rot[p]
-            here = pos[p] + (t if pr is None else np.einsum("fij,fj->fi", pr, t))
-            world = None if not has_kids else (r if pr is None else (pr if r is None else pr @ r))
-            pending[p] -= 1
-            if pending[p] == 0:
-                del rot[p], pos[p]
-        for k in slots.get(j, ()):
-            result[:, k] = here
-        if has_kids:
-            rot[j] = world
-            pos[j] = here
-    return result
+    K = plan.K
+    t = np.broadcast_to(plan.offsets, (n, K, 3)).copy()
+    pj, pa, pc = plan.pos
+    if pj.size:
+        t[:, pj, pa] = motion[:, pc]
+    # Local rotations of the joints whose children are needed; identity elsewhere.
+    R = np.zeros((n, K, 3, 3))
+    R[:, :, [0, 1, 2], [0, 1, 2]] = 1.0
+    for order, ks, cols in plan.rot_groups:
+        R[:, ks] = _euler(order, np.radians(motion[:, cols]))
+    if plan.pre is not None:
+        R = plan.pre @ R @ plan.post
+    P = np.empty((n, K, 3))
+    W = np.empty((n, K, 3, 3))
+    for d, idx in enumerate(plan.levels):
+        if d == 0:
+            P[:, idx] = t[:, idx]
+            W[:, idx] = R[:, idx]
+            continue
+        par = plan.parent[idx]
+        Wp = W[:, par]
+        P[:, idx] = P[:, par] + np.einsum("fkij,fkj->fki", Wp, t[:, idx])
+        rot = idx[plan.rotated[idx]]
+        if rot.size:
+            W[:, rot] = W[:, plan.parent[rot]] @ R[:, rot]
+    return P[:, plan.wanted]
