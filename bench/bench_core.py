@@ -23,6 +23,8 @@ import time
 
 import numpy as np
 
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
 from mocapsearch.core.index import index_library, read_index
 from mocapsearch.core.similarity import score_library
 
@@ -77,7 +79,27 @@ def bench_index(data_dir, tmp):
         print(f"{label:<34}{t:9.3f}{frames / t:11.0f}{size / t / 1e6:8.1f}{t / t_floor:16.2f}")
     if len(rows) > 1:
         print(f"speed-up {rows[-1][0]} processes over 1: {rows[0][1] / rows[-1][1]:.2f}x")
+    bench_peers(files, frames / rows[0][1])
     return os.path.join(tmp, "index-1.h5")
+
+
+def bench_peers(files, ours_fps, n_files=24):
+    """Peer libraries reading the same files to world positions, one core (a subset: they are slow)."""
+    import peers
+
+    found = peers.available()
+    if not found:
+        print("(peers bvh and bvhio not installed: pip install -e '.[bench]')")
+        return
+    subset = files[:: max(1, len(files) // n_files)][:n_files]
+    print(f"\nPeers: read + forward kinematics to world positions, 1 core, {len(subset)} of the files")
+    print(f"{'library':<22}{'frames/s':>11}{'mocapsearch is faster by':>27}")
+    for name, fn in found.items():
+        t0 = time.perf_counter()
+        n = sum(fn(f) for f in subset)
+        fps = n / (time.perf_counter() - t0)
+        print(f"{name:<22}{fps:11.0f}{ours_fps / fps:26.1f}x")
+    print(f"{'mocapsearch (index)':<22}{ours_fps:11.0f}  (read + FK + features + hash + HDF5)")
 
 
 def bench_query(index_path, n_rows_synthetic):
