@@ -37,6 +37,15 @@ class Query:
     request_id: int = 0
 
 
+def _read(path: str, cancelled):
+    """A clip and its features, or None when ``cancelled()`` turns True between the steps."""
+    clip = load_clip(path)
+    if cancelled():
+        return None
+    feats = compute_features(clip)
+    return None if cancelled() else (clip, feats)
+
+
 def run_query(library: Library, path: str, request_id: int = 0,
               cancelled=lambda: False) -> Query | None:
     """Read a query clip and score it against ``library`` (long: run it on a worker).
@@ -49,28 +58,23 @@ def run_query(library: Library, path: str, request_id: int = 0,
         If the clip cannot be read or mapped.
     """
     path = os.path.abspath(os.fspath(path))
-    clip = load_clip(path)
-    if cancelled():
+    got = _read(path, cancelled)
+    if got is None:
         return None
-    feats = compute_features(clip)
-    if cancelled():
-        return None
-    scores = library.score(feats, mirror=True)
+    clip, feats = got
     rel = library.relpath_of(path)
     row = library.row_of(rel) if rel else None
-    return Query(path, clip, feats, scores, row, request_id)
+    return Query(path, clip, feats, library.score(feats, mirror=True), row, request_id)
 
 
 def run_library_query(library: Library, row: int, request_id: int = 0,
                       cancelled=lambda: False) -> Query | None:
     """Query with clip ``row`` of the library ("find similar"); its scores come from the index."""
     path = os.path.join(library.root, library.paths[row])
-    clip = load_clip(path)
-    if cancelled():
+    got = _read(path, cancelled)
+    if got is None:
         return None
-    feats = compute_features(clip)
-    if cancelled():
-        return None
+    clip, feats = got
     return Query(path, clip, feats, library.score_row(row, mirror=True), row, request_id)
 
 
