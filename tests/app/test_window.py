@@ -253,6 +253,8 @@ def test_failed_files_are_listed_in_the_library(qtbot, make_window, demo_lib):
     assert names == {"empty.bvh", "cut.bvh"}
     reasons = {w.library_proxy.index(r, 0).data(Qt.ToolTipRole) for r in range(2)}
     assert any("empty" in r for r in reasons) and any("MOTION" in r or "ends" in r for r in reasons)
+    status = {w.library_proxy.index(r, 7).data() for r in range(2)}
+    assert all(s.startswith("failed: ") for s in status) and any("empty" in s for s in status)
 
 
 def test_find_similar_from_the_library_browser(qtbot, make_window, demo_lib):
@@ -324,3 +326,67 @@ def test_gui_screenshot_command(tmp_path, demo_lib):
                           "--query", str(demo_lib / "README.md"), "--screenshot", str(tmp_path / "x.png")],
                          capture_output=True, text=True, timeout=120, env=env)
     assert bad.returncode == 2 and "Traceback" not in bad.stderr
+
+
+def test_player_settings_persist(qtbot, make_window, demo_lib):
+    w = make_window()
+    w.player.speed_combo.setCurrentIndex(w.player.speed_combo.findData(2.0))
+    w.player.trails_box.setChecked(True)
+    w.player.loop_box.setChecked(False)
+    w.close()
+    w2 = make_window()
+    assert w2.player.playback.speed == 2.0 and not w2.player.playback.loop
+    assert w2.player.trails_box.isChecked() and w2.player.loop_box.isChecked() is False
+
+
+def test_first_start_opens_the_demo_library_with_a_query(tmp_path):
+    import subprocess
+    import sys
+
+    from mocapsearch.app.qt_main_window import demo_library_path
+
+    env = dict(os.environ, XDG_CONFIG_HOME=str(tmp_path / "config"), XDG_CACHE_HOME=str(tmp_path / "cache"))
+    p = subprocess.run([sys.executable, "-m", "mocapsearch.core.cli", "gui", "--screenshot", str(tmp_path / "s.png")],
+                       capture_output=True, text=True, timeout=120, env=env)
+    assert p.returncode == 0, p.stderr
+    assert f"library: {demo_library_path()};" in p.stdout
+    assert "wave-right-hand_slow-large.bvh" in p.stdout and "43 results shown" in p.stdout
+
+
+def test_keyboard_shortcuts_drive_the_player(qtbot, make_window, demo_lib):
+    w = make_window()
+    open_library(qtbot, w, demo_lib)
+    run_query(qtbot, w, demo_lib / "run_slow-large.bvh")
+    with qtbot.waitSignal(w.players_loaded, timeout=WAIT):
+        w.select_results([0])
+    w.activateWindow()
+    qtbot.waitUntil(lambda: QApplication.activeWindow() is w, timeout=5000)
+    w.results_view.setFocus()
+    pb = w.player.playback
+    assert not pb.playing
+    qtbot.keyClick(w.results_view, Qt.Key_Space)
+    assert pb.playing
+    qtbot.keyClick(w.results_view, Qt.Key_Space)
+    assert not pb.playing
+    f = pb.frame
+    qtbot.keyClick(w.results_view, Qt.Key_Right)
+    assert pb.frame == f + 1
+    qtbot.keyClick(w.results_view, Qt.Key_Left)
+    assert pb.frame == f
+    shortcuts = {a.shortcut().toString() for a in w.actions()}
+    assert {"Ctrl+O", "Ctrl+E", "Ctrl+Q", "Ctrl+F", "Space", "Right", "Left"} <= shortcuts
+
+
+def test_double_click_plays_that_result_beside_the_query(qtbot, make_window, demo_lib):
+    w = make_window()
+    open_library(qtbot, w, demo_lib)
+    run_query(qtbot, w, demo_lib / "kick_slow-small.bvh")
+    view = w.results_view
+    rect = view.visualRect(w.results_model.index(2, 1))
+    # A real double-click arrives as a click, then the double-click event.
+    qtbot.mouseClick(view.viewport(), Qt.LeftButton, pos=rect.center())
+    with qtbot.waitSignal(view.doubleClicked, timeout=5000):
+        qtbot.mouseDClick(view.viewport(), Qt.LeftButton, pos=rect.center())
+    qtbot.waitUntil(lambda: w.player.playback.playing, timeout=5000)
+    names = [c.name for c in w.player.playback.clips]
+    assert names == ["kick_slow-small.bvh", os.path.basename(w.results_model.rows[2].path)]
