@@ -246,3 +246,26 @@ def test_an_unwritable_index_location_names_the_index(small_library, tmp_path):
     with pytest.raises(IndexFileError) as err:
         index_library(small_library, index_path=target, jobs=1)
     assert str(target) in str(err.value) and "cannot write" in str(err.value)
+
+
+def test_a_pool_that_cannot_start_falls_back_to_indexing_here(small_library, monkeypatch):
+    import concurrent.futures as cf
+
+    import mocapsearch.core.index as index_mod
+
+    class BrokenPool:
+        def __init__(self, *a, **k):
+            pass
+
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *exc):
+            return False
+
+        def submit(self, *a, **k):
+            raise cf.process.BrokenProcessPool("a child process terminated abruptly")
+
+    monkeypatch.setattr(index_mod.cf, "ProcessPoolExecutor", BrokenPool)
+    rep = index_library(small_library, jobs=2)
+    assert rep.clips == len(list((small_library / "data").glob("*.bvh"))) and not rep.failures
