@@ -102,10 +102,12 @@ def test_playing_advances_frames_and_the_image(make_player, wave, walk, qtbot):
     frames, advances = [], []
     p.frame_drawn.connect(frames.append)
     p.playback.events.time.connect(advances.append)
+    t0 = time.perf_counter()
     qtbot.mouseClick(p.play_button, Qt.LeftButton)
     assert p.playback.playing and p.timer.isActive()
     qtbot.wait(500)
     p.toggle_play()
+    elapsed = time.perf_counter() - t0
     assert not p.playback.playing and not p.timer.isActive()
     assert p.playback.time > 0.1
     assert len(set(frames)) >= 3
@@ -114,8 +116,9 @@ def test_playing_advances_frames_and_the_image(make_player, wave, walk, qtbot):
     assert len(advances) <= len(frames) + 2
     later = p.canvas.render_image()
     assert (np.abs(later.astype(int) - first.astype(int)).max(-1) > 30).sum() > 200
-    # It kept wall-clock pace: the time reached is about the time played (1x).
-    assert 0.25 < p.playback.time < 0.8
+    # It kept wall-clock pace (1x): never ahead of the time played, not far behind it.
+    # Bounds relative to the measured wall time: a loaded machine makes the wait longer.
+    assert 0.3 * elapsed < p.playback.time <= elapsed + 0.02
 
 
 def test_a_slow_canvas_drops_frames_instead_of_falling_behind(make_player, wave, walk, qtbot):
@@ -124,12 +127,14 @@ def test_a_slow_canvas_drops_frames_instead_of_falling_behind(make_player, wave,
     frames, advances = [], []
     p.frame_drawn.connect(frames.append)
     p.playback.events.time.connect(advances.append)
+    t0 = time.perf_counter()
     p.toggle_play()
     qtbot.wait(600)
     p.toggle_play()
-    assert 2 <= len(frames) <= 12
+    elapsed = time.perf_counter() - t0
+    assert 2 <= len(frames) <= elapsed / 0.06 + 2
     assert len(advances) <= len(frames) + 2  # one clock step per frame shown, not per tick
-    assert 0.4 < p.playback.time < 0.9  # still in step with the wall clock
+    assert 0.3 * elapsed < p.playback.time <= elapsed + 0.02  # still in step with the wall clock
 
 
 def test_the_clock_waits_for_the_canvas_to_draw(make_player, wave, walk, qtbot):

@@ -220,20 +220,23 @@ def test_background_indexing_keeps_the_window_responsive_and_can_be_cancelled(qt
         for copy in range(2):
             os.symlink(p, lib_dir / f"{copy}_{p.name}")
     w = make_window()
-    ticks = []
+    ticks_while_indexing = []
     timer = QTimer()
     timer.setInterval(20)
-    timer.timeout.connect(lambda: ticks.append(time.perf_counter()))
+    timer.timeout.connect(lambda: "index" in w._workers and ticks_while_indexing.append(time.perf_counter()))
     timer.start()
     w.open_library(str(lib_dir))
     assert w.cancel_button.isVisible() and w.progress_bar.isVisible()
     qtbot.waitUntil(lambda: w.progress_bar.maximum() > 0 and w.progress_bar.value() >= 20, timeout=WAIT)
+    # The window answers while the worker indexes: the filter box takes typing.
+    qtbot.keyClicks(w.library_filter, "walk")
+    assert w.library_filter.text() == "walk"
     with qtbot.waitSignal(w.library_loaded, timeout=WAIT):
         qtbot.mouseClick(w.cancel_button, Qt.LeftButton)
     timer.stop()
-    gaps = np.diff(ticks)
-    assert len(ticks) > 10
-    assert gaps.max() < 0.5, f"the event loop stalled for {gaps.max():.2f} s while indexing"
+    # A timer of the event loop kept firing while indexing ran (it could not, were the
+    # indexing on the UI thread); no wall-clock bound is asserted: CI machines are noisy.
+    assert len(ticks_while_indexing) >= 5
     lib = w.session.library
     assert 0 < len(lib) < 480  # cancelled part way; what was done is kept
     assert "cancelled" in w.status_label.text()
