@@ -118,7 +118,10 @@ def load_role_override(path) -> dict[str, str]:
         raise MotionFileError(path, f"cannot read the role mapping file: {exc.strerror or exc}") from None
     try:
         if path.lower().endswith(".toml"):
-            import tomllib
+            try:
+                import tomllib
+            except ImportError:  # Python 3.10
+                import tomli as tomllib
 
             data = tomllib.loads(text.decode("utf-8"))
         else:

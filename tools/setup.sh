@@ -51,7 +51,7 @@ if [ ! -x "$MS_VENV/bin/python" ]; then
 fi
 
 stamp="$MS_VENV/.mocapsearch-installed"
-want="$(cat "$MS_ROOT/pyproject.toml" | sha256sum | cut -c1-16) extras=$MS_EXTRAS"
+want="$(cat "$MS_ROOT/pyproject.toml" "$MS_ROOT/mocapsearch_pkg/__init__.py" | sha256sum | cut -c1-16) extras=$MS_EXTRAS"
 if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
   spec="$MS_ROOT"
   [ -n "$MS_EXTRAS" ] && spec="$MS_ROOT[$MS_EXTRAS]"
