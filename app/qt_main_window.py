@@ -23,7 +23,7 @@ from mocapsearch import __version__
 from mocapsearch.core.explain import explain_pair
 from mocapsearch.core.export import plan_export, run_export
 from mocapsearch.core.features import compute_features
-from mocapsearch.core.index import index_library, read_index
+from mocapsearch.core.index import index_library, read_index, with_scan_errors
 from mocapsearch.core.library import Library
 from mocapsearch.core.loading import is_motion_file, load_clip
 from mocapsearch.core.playback import display_clip
@@ -31,7 +31,7 @@ from mocapsearch.core.search import SearchSession, run_library_query, run_query
 
 from .qt_explain import QtExplainPanel
 from .qt_models import (
-    PATH_ROLE, ROW_ROLE, LibraryFilterModel, LibraryTableModel, ResultsTableModel, SimBarDelegate,
+    ROW_ROLE, LibraryFilterModel, LibraryTableModel, ResultsTableModel, SimBarDelegate,
 )
 from .qt_player import QtPlayer
 from .qt_workers import Worker
@@ -162,8 +162,8 @@ class QtMainWindow(QMainWindow):
         self.find_similar_button = QPushButton("Find similar")
         self.find_similar_button.setToolTip("Search the library for clips like the selected one (Ctrl+F)")
         self.find_similar_button.clicked.connect(lambda: self.find_similar())
-        self.library_filter.textChanged.connect(self.library_proxy.set_text)
-        self.failed_only.toggled.connect(self.library_proxy.set_failed_only)
+        self.library_filter.textChanged.connect(lambda text: self._filter_library(text=text))
+        self.failed_only.toggled.connect(lambda on: self._filter_library(failed_only=on))
         lay.addWidget(self.library_label)
         lay.addLayout(row)
         lay.addWidget(self.library_view, 1)
@@ -407,10 +407,15 @@ class QtMainWindow(QMainWindow):
         self._pending_open_query = then_query
         self._stop_worker("index")
 
+        model = self.library_model
+
         def job(worker):
             report = index_library(root, progress=worker.report, cancel=worker.cancelled)
             table, _ = read_index(report.index_path)
-            return Library(root, table, report.index_path), report
+            # What the scan could not use (a folder named x.bvh, a symlink loop) is listed too.
+            lib = Library(root, with_scan_errors(table, report.scan_errors), report.index_path)
+            # The library list's names, statuses and order are made here, off the UI thread.
+            return lib, report, model.prepare(lib)
 
         w = Worker(job, "index", self)
         self._start_worker("index", w, self._on_library_opened, self._on_library_failed, self._on_index_progress)
@@ -434,25 +439,28 @@ class QtMainWindow(QMainWindow):
             self.status_label.setText("Writing the index…")
 
     def _on_library_opened(self, result):
-        lib, report = result
+        lib, report, prepared = result
+        self.library_model.expect(prepared)
         self._hide_progress()
         previous = self.session.query.path if self.session.query is not None else None
         self.session.set_library(lib)
         self._remember_library(lib.root)
-        failed = len(lib.failures()) + len(report.scan_errors)
+        failed = len(lib.failures())  # scan errors included
         parts = [f"{len(lib)} clips", f"{failed} failed" if failed else "", "indexing cancelled: "
                  "the rest is indexed next time" if report.cancelled else "", report.note or ""]
         self.status_label.setText(f"{lib.root}: " + ", ".join(p for p in parts if p))
+        # One bar says all of it: a read-only library's note must not hide the failures.
+        messages = []
         if failed:
-            self.message_bar.show_message(
-                f"{failed} file(s) of this library could not be indexed; tick “Failed only” in the "
-                "library to see them and why.", "error")
+            messages.append(f"{failed} file(s) of this library could not be indexed; tick “Failed only” "
+                            "in the library to see them and why.")
         if report.note:
-            self.message_bar.show_message(report.note, "info")
+            messages.append(report.note[:1].upper() + report.note[1:] + ".")
         if report.cancelled:
-            self.message_bar.show_message(
-                f"Indexing was cancelled: {len(lib)} clips are searchable now; the rest are indexed "
-                "the next time this library is opened.", "info")
+            messages.append(f"Indexing was cancelled: {len(lib)} clips are searchable now; the rest are "
+                            "indexed the next time this library is opened.")
+        if messages:
+            self.message_bar.show_message(" ".join(messages), "error" if failed else "info")
         self.library_loaded.emit(lib)
         q, self._pending_open_query = self._pending_open_query, None
         if q is None and previous and os.path.isfile(previous):
@@ -491,7 +499,18 @@ class QtMainWindow(QMainWindow):
             if not sel:
                 return None
             proxy_index = sel[0]
-        return self.library_proxy.mapToSource(proxy_index).row()
+        return proxy_index.data(ROW_ROLE)
+
+    def _filter_library(self, text=None, failed_only=None):
+        """Apply the library filter; the selected clip stays selected if it is still shown."""
+        row = self._library_row()
+        if text is not None:
+            self.library_proxy.set_text(text)
+        if failed_only is not None:
+            self.library_proxy.set_failed_only(failed_only)
+        shown = self.library_model.view_row(row) if row is not None else None
+        if shown is not None:
+            self.library_view.selectRow(shown)
 
     # ------------------------------------------------------------------ query
     def open_query_dialog(self):
@@ -575,7 +594,7 @@ class QtMainWindow(QMainWindow):
 
     def _on_ranking_change(self, rows):
         selected = set(self.selected_result_paths())
-        current = self.results_view.currentIndex().data(PATH_ROLE)
+        current = self.results_view.currentIndex().data(ROW_ROLE)  # (a path may not survive Qt's strings)
         self.results_model.set_rows(rows)
         # Keep the user's selection across a re-rank: same clips, new places.
         sm = self.results_view.selectionModel()
@@ -584,7 +603,7 @@ class QtMainWindow(QMainWindow):
             if r.path in selected:
                 sm.select(self.results_model.index(k, 0),
                           QItemSelectionModel.Select | QItemSelectionModel.Rows)
-            if r.path == current:
+            if r.row == current:
                 sm.setCurrentIndex(self.results_model.index(k, 0), QItemSelectionModel.NoUpdate)
         sm.blockSignals(False)
         lib = self.session.library

@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 
 import numpy as np
-from PySide6.QtCore import QAbstractTableModel, QModelIndex, QRectF, QSortFilterProxyModel, Qt
+from PySide6.QtCore import QAbstractTableModel, QIdentityProxyModel, QModelIndex, QRectF, Qt
 from PySide6.QtGui import QBrush, QColor, QPalette
 from PySide6.QtWidgets import QStyle, QStyledItemDelegate
 
@@ -14,6 +14,16 @@ __all__ = ["LibraryTableModel", "LibraryFilterModel", "ResultsTableModel", "SimB
 SORT_ROLE = Qt.UserRole + 1
 PATH_ROLE = Qt.UserRole + 2
 ROW_ROLE = Qt.UserRole + 3
+
+
+def _display(text: str) -> str:
+    """Text for Qt: a file name that is not UTF-8 (lone surrogates) shows its bytes as UTF-8
+    with replacement characters instead of failing to convert."""
+    try:
+        text.encode("utf-8")
+        return text
+    except UnicodeEncodeError:
+        return text.encode("utf-8", "surrogateescape").decode("utf-8", "replace")
 
 
 def _reason(error: str, path: str) -> str:
@@ -27,7 +37,13 @@ def _reason(error: str, path: str) -> str:
 
 
 class LibraryTableModel(QAbstractTableModel):
-    """Every clip of the open library: name, folder, duration, frames, rate, joints, label, status."""
+    """Every clip of the open library: name, folder, duration, frames, rate, joints, label, status.
+
+    The model sorts and filters itself, with whole-column operations: a library of 100,000
+    files sorts in a fraction of a second, where a QSortFilterProxyModel would call ``data``
+    from Python millions of times on the UI thread. Row ``k`` shows library row
+    ``self.library_row(k)`` (also given by ``ROW_ROLE``).
+    """
 
     COLUMNS = ("Name", "Folder", "Duration", "Frames", "Rate", "Joints", "Label", "Status")
 
@@ -36,20 +52,129 @@ class LibraryTableModel(QAbstractTableModel):
         self._lib = None
         self._names: list[str] = []
         self._folders: list[str] = []
+        self._order = np.zeros(0, dtype=np.int64)  # library rows in sort order
+        self._shown = np.zeros(0, dtype=np.int64)  # the part of _order that passes the filter
+        self._sort = (0, Qt.AscendingOrder)
+        self._needle = ""
+        self._failed_only = False
+        self._haystack: list[str] | None = None
+        self._prepared: dict | None = None
+        self._status: list[str] = []
+        self._duration = self._rate = np.zeros(0)
 
-    def set_library(self, lib) -> None:
+    def prepare(self, lib) -> dict:
+        """What showing ``lib`` needs, computed from it alone: safe to call on a worker thread
+        (a library of 100,000 files takes a few tenths of a second), see :meth:`set_library`."""
+        t = lib.table
+        prepared = {
+            "lib": lib,
+            "names": [_display(os.path.basename(p)) for p in lib.paths],
+            "folders": [_display(os.path.dirname(p)) for p in lib.paths],
+            "duration": t["duration"],
+            "rate": np.where(t["frame_time"] > 0, 1.0 / np.where(t["frame_time"] > 0, t["frame_time"], 1), 0),
+            "status": ["failed: " + _display(_reason(e, p)) if e else "indexed" for p, e in zip(lib.paths, t["error"])],
+            "sort": self._sort,
+        }
+        prepared["order"] = self._sorted_rows(*prepared["sort"], prepared)
+        return prepared
+
+    def set_library(self, lib, prepared: dict | None = None) -> None:
+        """Show ``lib``; ``prepared`` is :meth:`prepare`'s result for it, if it was made beforehand."""
+        if lib is not None and (prepared is None or prepared["lib"] is not lib):
+            kept = self._prepared
+            prepared = kept if kept is not None and kept["lib"] is lib else self.prepare(lib)
+        self._prepared = None
         self.beginResetModel()
         self._lib = lib
+        self._haystack = None
         if lib is not None:
-            self._names = [os.path.basename(p) for p in lib.paths]
-            self._folders = [os.path.dirname(p) for p in lib.paths]
-            t = lib.table
-            self._duration = t["duration"]
-            self._rate = np.where(t["frame_time"] > 0, 1.0 / np.where(t["frame_time"] > 0, t["frame_time"], 1), 0)
+            self._names, self._folders = prepared["names"], prepared["folders"]
+            self._duration, self._rate, self._status = prepared["duration"], prepared["rate"], prepared["status"]
+            self._order = prepared["order"] if prepared["sort"] == self._sort else self._sorted_rows(*self._sort)
+        else:
+            self._order = np.zeros(0, dtype=np.int64)
+        self._shown = self._filtered(self._order)
         self.endResetModel()
 
+    def expect(self, prepared: dict) -> None:
+        """Keep ``prepared`` for the next :meth:`set_library` of its library."""
+        self._prepared = prepared
+
+    # -- sorting and filtering, whole columns at once ------------------------------------
+    def _sort_keys(self, column: int, d: dict):
+        lib = d["lib"]
+        t = lib.table
+        if column == 0:
+            return d["names"]
+        if column == 1:
+            return d["folders"]
+        if column == 6:
+            return [str(x) for x in t["label"]]
+        if column == 7:
+            return d["status"]
+        values = {2: d["duration"], 3: t["frames"], 4: d["rate"], 5: t["joints"]}[column]
+        return np.where(lib.valid, np.asarray(values, dtype=np.float64), -1.0)
+
+    def _sorted_rows(self, column: int, order, d: dict | None = None) -> np.ndarray:
+        d = d or {"lib": self._lib, "names": self._names, "folders": self._folders, "status": self._status,
+                  "duration": self._duration, "rate": self._rate}
+        n = len(d["lib"])
+        keys = self._sort_keys(column, d)
+        descending = order == Qt.DescendingOrder
+        if isinstance(keys, np.ndarray):
+            rows = np.argsort(-keys if descending else keys, kind="stable")
+        else:  # Python's sort is stable; ties keep the library (path) order
+            rows = np.array(sorted(range(n), key=keys.__getitem__, reverse=descending), dtype=np.int64)
+        return rows.astype(np.int64)
+
+    def _filtered(self, rows: np.ndarray) -> np.ndarray:
+        if self._lib is None or not (self._needle or self._failed_only):
+            return rows
+        keep = np.ones(len(self._lib), dtype=bool)
+        if self._failed_only:
+            keep &= ~self._lib.valid
+        if self._needle:
+            if self._haystack is None:
+                labels = self._lib.table["label"]
+                self._haystack = [f"{a} {b} {c}".lower() for a, b, c in zip(self._names, self._folders, labels)]
+            words = self._needle.split()
+            keep &= np.fromiter((all(w in h for w in words) for h in self._haystack), bool, len(self._haystack))
+        return rows[keep[rows]]
+
+    def sort(self, column, order=Qt.AscendingOrder):
+        self._sort = (int(column), order)
+        if self._lib is None:
+            return
+        self.layoutAboutToBeChanged.emit()
+        old = self.persistentIndexList()
+        old_rows = [int(self._shown[i.row()]) for i in old]
+        self._order = self._sorted_rows(*self._sort)
+        self._shown = self._filtered(self._order)
+        where = np.empty(len(self._lib), dtype=np.int64)
+        where[self._shown] = np.arange(len(self._shown))
+        self.changePersistentIndexList(old, [self.index(int(where[r]), i.column()) for r, i in zip(old_rows, old)])
+        self.layoutChanged.emit()
+
+    def set_filter(self, text: str | None = None, failed_only: bool | None = None) -> None:
+        if text is not None:
+            self._needle = text.strip().lower()
+        if failed_only is not None:
+            self._failed_only = bool(failed_only)
+        self.beginResetModel()
+        self._shown = self._filtered(self._order)
+        self.endResetModel()
+
+    def library_row(self, row: int) -> int:
+        return int(self._shown[row])
+
+    def view_row(self, library_row: int) -> int | None:
+        """Where a library row is shown, or None if the filter hides it."""
+        hits = np.flatnonzero(self._shown == library_row)
+        return int(hits[0]) if hits.size else None
+
+    # -- the Qt model ------------------------------------------------------------------
     def rowCount(self, parent=QModelIndex()):
-        return 0 if parent.isValid() or self._lib is None else len(self._lib)
+        return 0 if parent.isValid() or self._lib is None else len(self._shown)
 
     def columnCount(self, parent=QModelIndex()):
         return len(self.COLUMNS)
@@ -60,9 +185,9 @@ class LibraryTableModel(QAbstractTableModel):
         return None
 
     def data(self, index, role=Qt.DisplayRole):
-        if not index.isValid() or self._lib is None:
+        if not index.isValid() or self._lib is None or index.row() >= len(self._shown):
             return None
-        r, c = index.row(), index.column()
+        r, c = int(self._shown[index.row()]), index.column()
         t = self._lib.table
         err = t["error"][r]
         if role == PATH_ROLE:
@@ -74,10 +199,12 @@ class LibraryTableModel(QAbstractTableModel):
                 return self._names[r]
             if c == 1:
                 return self._folders[r]
+            if c == 7:
+                return self._status[r]
             if err:
                 if c in (2, 3, 4, 5):
                     return "—" if role == Qt.DisplayRole else -1.0
-                return t["label"][r] if c == 6 else "failed: " + _reason(err, self._lib.paths[r])
+                return t["label"][r]
             if c == 2:
                 v = float(self._duration[r])
                 return f"{v:.2f} s" if role == Qt.DisplayRole else v
@@ -90,10 +217,9 @@ class LibraryTableModel(QAbstractTableModel):
                 return int(t["joints"][r])
             if c == 6:
                 return t["label"][r]
-            if c == 7:
-                return "indexed"
         if role == Qt.ToolTipRole:
-            return f"{self._lib.paths[r]}\n{err}" if err else self._lib.paths[r]
+            path = _display(self._lib.paths[r])
+            return f"{path}\n{_display(err)}" if err else path
         if role == Qt.ForegroundRole and err:
             return QBrush(QColor("#c0392b"))
         if role == Qt.TextAlignmentRole and c in (2, 3, 4, 5):
@@ -101,43 +227,18 @@ class LibraryTableModel(QAbstractTableModel):
         return None
 
     def is_valid(self, row: int) -> bool:
-        return self._lib is not None and not self._lib.table["error"][row]
+        return self._lib is not None and not self._lib.table["error"][self.library_row(row)]
 
 
-class LibraryFilterModel(QSortFilterProxyModel):
-    """Sorts by the numeric sort role; filters on name, folder and label (case-insensitive)."""
-
-    def __init__(self, parent=None):
-        super().__init__(parent)
-        self.setSortRole(SORT_ROLE)
-        self.setFilterCaseSensitivity(Qt.CaseInsensitive)
-        self._needle = ""
-        self._failed_only = False
-
-    def _refilter(self, change) -> None:
-        # Qt 6.10 deprecates invalidateFilter() for begin/endFilterChange(); 6.8 has only the former.
-        if hasattr(self, "beginFilterChange"):
-            self.beginFilterChange()
-            change()
-            self.endFilterChange()
-        else:
-            change()
-            self.invalidateFilter()
+class LibraryFilterModel(QIdentityProxyModel):
+    """The library view's model: sorting and the name/failed filters are forwarded to the
+    LibraryTableModel, which does them a column at a time."""
 
     def set_text(self, text: str) -> None:
-        self._refilter(lambda: setattr(self, "_needle", text.strip().lower()))
+        self.sourceModel().set_filter(text=text)
 
     def set_failed_only(self, on: bool) -> None:
-        self._refilter(lambda: setattr(self, "_failed_only", bool(on)))
-
-    def filterAcceptsRow(self, row, parent):
-        m = self.sourceModel()
-        if self._failed_only and m.is_valid(row):
-            return False
-        if not self._needle:
-            return True
-        hay = " ".join(str(m.index(row, c, parent).data()) for c in (0, 1, 6)).lower()
-        return all(word in hay for word in self._needle.split())
+        self.sourceModel().set_filter(failed_only=on)
 
 
 class ResultsTableModel(QAbstractTableModel):
@@ -174,7 +275,7 @@ class ResultsTableModel(QAbstractTableModel):
         r = self.rows[index.row()]
         c = index.column()
         if role == Qt.DisplayRole:
-            return (str(r.rank), os.path.basename(r.path) + ("  ⇋" if r.mirrored else ""),
+            return (str(r.rank), _display(os.path.basename(r.path)) + ("  ⇋" if r.mirrored else ""),
                     f"{r.sim:.3f}", f"{r.lsim:.3f}", f"{r.csim:.3f}", r.label)[c]
         if role == SORT_ROLE and c == 2:
             return r.sim
@@ -183,7 +284,7 @@ class ResultsTableModel(QAbstractTableModel):
         if role == ROW_ROLE:
             return r.row
         if role == Qt.ToolTipRole:
-            tip = r.path
+            tip = _display(r.path)
             if r.mirrored:
                 tip += "\n(matched by the query's mirror image)"
             return tip

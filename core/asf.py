@@ -65,7 +65,12 @@ _SINGLE_SECTIONS = (":units", ":root", ":bonedata", ":hierarchy")
 # --------------------------------------------------------------------------- reading
 
 
-def read_asf_amc(asf_path, amc_path, frame_time: float = CMU_FRAME_TIME) -> Clip:
+def _q(text: str, limit: int = 40) -> str:
+    """A word of the file quoted for a message, cut to ``limit`` characters (a line may be huge)."""
+    return repr(text) if len(text) <= limit else repr(text[:limit]) + "…"
+
+
+def read_asf_amc(asf_path, amc_path, frame_time: float = CMU_FRAME_TIME, amc_data: bytes | None = None) -> Clip:
     """Read an ASF skeleton and an AMC motion of it.
 
     Parameters
@@ -74,6 +79,8 @@ def read_asf_amc(asf_path, amc_path, frame_time: float = CMU_FRAME_TIME) -> Clip
         The skeleton and the motion file.
     frame_time : float, optional
         Seconds per frame (AMC files do not say); CMU's 1/120 by default.
+    amc_data : bytes, optional
+        The AMC file's bytes, when they are already read.
 
     Returns
     -------
@@ -93,7 +100,7 @@ def read_asf_amc(asf_path, amc_path, frame_time: float = CMU_FRAME_TIME) -> Clip
     asf_path = os.fspath(asf_path)
     amc_path = os.fspath(amc_path)
     asf = parse_asf(read_bytes(asf_path), asf_path)
-    motion = parse_amc(read_bytes(amc_path), amc_path, asf)
+    motion = parse_amc(read_bytes(amc_path) if amc_data is None else amc_data, amc_path, asf)
     return Clip(asf.skeleton, motion, seconds, path=amc_path, source_format="asf")
 
 
@@ -158,6 +165,7 @@ def parse_asf(data: bytes, path: str = "<memory>") -> AsfSkeleton:
     bones: dict[str, _Bone] = {}
     block: dict | None = None  # the bone being read, between ``begin`` and ``end``
     hierarchy: list[tuple[int, str, list[str]]] = []
+    hierarchy_open: int | None = None  # line of the :hierarchy's 'begin' until its 'end'
     last = 0
 
     for lineno, raw in enumerate(lines, 1):
@@ -215,7 +223,7 @@ def parse_asf(data: bytes, path: str = "<memory>") -> AsfSkeleton:
                 bone = _finish_bone(block, path, lineno)
                 if bone.name in bones:
                     raise MotionFileError(
-                        path, f"bone {bone.name!r} is defined twice (first on line {bones[bone.name].line})",
+                        path, f"bone {_q(bone.name)} is defined twice (first on line {bones[bone.name].line})",
                         block["name_line"])
                 bones[bone.name] = bone
                 block = None
@@ -223,11 +231,15 @@ def parse_asf(data: bytes, path: str = "<memory>") -> AsfSkeleton:
                 _bone_field(block, key, tokens, path, lineno)
         elif section == ":hierarchy":
             if key in ("begin", "end") and len(tokens) == 1:
+                hierarchy_open = lineno if key == "begin" else None
                 continue
             hierarchy.append((lineno, tokens[0], tokens[1:]))
 
     if block is not None:
         raise MotionFileError(path, f"the file ends inside the bone block opened on line {block['line']}", last)
+    if hierarchy_open is not None:
+        raise MotionFileError(
+            path, f"the :hierarchy block opened on line {hierarchy_open} is not closed with 'end' (truncated?)", last)
     for needed in (":root", ":bonedata"):
         if needed not in section_lines:
             raise MotionFileError(path, f"not a complete ASF file: it has no {needed} section", last or 1)
@@ -244,14 +256,14 @@ def _dof_tokens(tokens, path, lineno, root=False) -> tuple[str, ...]:
         t = raw.lower()
         if t in _POSITION_DOF and not root:
             raise MotionFileError(
-                path, f"translation dof {raw!r} on a bone is not supported (only root may translate)", lineno)
+                path, f"translation dof {_q(raw)} on a bone is not supported (only root may translate)", lineno)
         if t == "l":
             raise MotionFileError(path, "length dof 'l' (a bone that stretches) is not supported", lineno)
         if t not in _ROTATION_DOF and t not in _POSITION_DOF:
             allowed = "TX TY TZ RX RY RZ" if root else "rx ry rz"
-            raise MotionFileError(path, f"unknown degree of freedom {raw!r} (expected {allowed})", lineno)
+            raise MotionFileError(path, f"unknown degree of freedom {_q(raw)} (expected {allowed})", lineno)
         if t in out:
-            raise MotionFileError(path, f"degree of freedom {raw!r} listed twice", lineno)
+            raise MotionFileError(path, f"degree of freedom {_q(raw)} listed twice", lineno)
         out.append(t)
     return tuple(out)
 
@@ -303,15 +315,15 @@ def _hierarchy_children(hierarchy, bones: dict[str, _Bone], path: str) -> dict[s
     parent_line: dict[str, int] = {}
     for lineno, parent, kids in hierarchy:
         if parent != _ROOT and parent not in bones:
-            raise MotionFileError(path, f"the :hierarchy names {parent!r}, which :bonedata does not define", lineno)
+            raise MotionFileError(path, f"the :hierarchy names {_q(parent)}, which :bonedata does not define", lineno)
         for kid in kids:
             if kid == _ROOT:
                 raise MotionFileError(path, "root cannot be the child of a bone", lineno)
             if kid not in bones:
-                raise MotionFileError(path, f"the :hierarchy names {kid!r}, which :bonedata does not define", lineno)
+                raise MotionFileError(path, f"the :hierarchy names {_q(kid)}, which :bonedata does not define", lineno)
             if kid in parent_line:
                 raise MotionFileError(
-                    path, f"bone {kid!r} is given a second parent (the first on line {parent_line[kid]})", lineno)
+                    path, f"bone {_q(kid)} is given a second parent (the first on line {parent_line[kid]})", lineno)
             parent_line[kid] = lineno
             children.setdefault(parent, []).append(kid)
     reached = set()
@@ -323,7 +335,7 @@ def _hierarchy_children(hierarchy, bones: dict[str, _Bone], path: str) -> dict[s
     for name, bone in bones.items():
         if name not in reached:
             raise MotionFileError(
-                path, f"bone {name!r} is not connected to root by the :hierarchy", bone.line)
+                path, f"bone {_q(name)} is not connected to root by the :hierarchy", bone.line)
     return children
 
 
@@ -421,12 +433,15 @@ def parse_amc(data: bytes, path: str, asf: AsfSkeleton) -> np.ndarray:
         As :func:`read_asf_amc`.
     """
     lines = _text(decode_text(data, path)).split("\n")
+    final = max((k for k, ln in enumerate(lines, 1) if ln.split("#", 1)[0].strip()), default=0)  # last line
     amc_unit = None
     n_values = np.array([len(c) for c in asf.value_columns], dtype=np.int64)
     n_frames = 0
     frame_number = None
     frame_line = 0
     seen: dict[int, int] = {}  # joint -> line, within the current frame
+    previous: dict[int, int] = {}  # the same of the frame before
+    fully_specified = False
     # One entry per bone line: frame, joint, line number, start in ``tokens``.
     line_frame: list[int] = []
     line_joint: list[int] = []
@@ -443,18 +458,22 @@ def parse_amc(data: bytes, path: str, asf: AsfSkeleton) -> np.ndarray:
         head = parts[0]
         if head.startswith(":"):
             if n_frames:
-                raise MotionFileError(path, f"header keyword {head!r} after the first frame", lineno)
+                raise MotionFileError(path, f"header keyword {_q(head)} after the first frame", lineno)
+            if head.upper() == ":FULLY-SPECIFIED":
+                fully_specified = True
             if head.upper() == ":DEGREES":
                 amc_unit = "deg"
             elif head.upper() == ":RADIANS":
                 amc_unit = "rad"
-            continue  # :FULLY-SPECIFIED and others do not change how we read
+            continue  # others do not change how we read
         joint = asf.joint_index.get(head)
         if joint is None:
             if len(parts) == 1 and _looks_numeric(head):
                 if not (head.isascii() and head.isdigit()):
                     raise MotionFileError(
-                        path, f"frame number {head!r} is not a whole number of 0 or more", lineno)
+                        path, f"frame number {_q(head)} is not a whole number of 0 or more", lineno)
+                if len(head) > 18:  # int() refuses very long numbers; no file has 10^18 frames
+                    raise MotionFileError(path, f"frame number {_q(head)} is too large", lineno)
                 number = int(head)
                 if frame_number is not None and number != frame_number + 1:
                     raise MotionFileError(
@@ -462,22 +481,32 @@ def parse_amc(data: bytes, path: str, asf: AsfSkeleton) -> np.ndarray:
                               f"the frame sequence is broken, expected {frame_number + 1}", lineno)
                 frame_number, frame_line = number, lineno
                 n_frames += 1
+                previous = dict(seen)
                 seen.clear()
                 continue
             if not n_frames:
                 raise MotionFileError(
                     path, f"not an AMC file of this skeleton: expected a frame number, found {raw.strip()[:40]!r}",
                     lineno)
-            raise MotionFileError(path, f"unknown bone {head!r}: {asf.path} defines no such bone", lineno)
+            if lineno == final and any(name.startswith(head) for name in asf.joint_index):
+                raise MotionFileError(
+                    path, f"the file ends in the middle of frame {frame_number} (truncated?): {_q(head)} is "
+                          "the start of a bone name", lineno)
+            raise MotionFileError(
+                path, f"unknown bone {_q(head)}: {os.path.basename(asf.path)} defines no such bone", lineno)
         if not n_frames:
-            raise MotionFileError(path, f"values of {head!r} before the first frame number", lineno)
+            raise MotionFileError(path, f"values of {_q(head)} before the first frame number", lineno)
+        if len(parts) - 1 < n_values[joint] and lineno == final:
+            raise MotionFileError(
+                path, f"the file ends in the middle of frame {frame_number} (truncated?): {_q(head)} has "
+                      f"{len(parts) - 1} of its {n_values[joint]} values", lineno)
         if len(parts) - 1 != n_values[joint]:
             raise MotionFileError(
-                path, f"frame {frame_number}: {head!r} has {len(parts) - 1} values, its dof line declares "
+                path, f"frame {frame_number}: {_q(head)} has {len(parts) - 1} values, its dof line declares "
                       f"{n_values[joint]} ({asf.dof_text[joint] or 'none'})", lineno)
         if joint in seen:
             raise MotionFileError(
-                path, f"frame {frame_number}: {head!r} appears twice (also on line {seen[joint]})", lineno)
+                path, f"frame {frame_number}: {_q(head)} appears twice (also on line {seen[joint]})", lineno)
         seen[joint] = lineno
         line_frame.append(n_frames - 1)
         line_joint.append(joint)
@@ -487,6 +516,15 @@ def parse_amc(data: bytes, path: str, asf: AsfSkeleton) -> np.ndarray:
 
     if not n_frames:
         raise MotionFileError(path, "the motion file holds no frames", last or 1)
+    # An AMC has no frame count: a file cut at a line end is only seen by its last frame
+    # lacking bones. A frame may leave bones out, but in a :FULLY-SPECIFIED file the last
+    # one losing bones the frame before had, or having no values at all, is a cut.
+    missing = [asf.skeleton.names[j] for j in previous if j not in seen]
+    if fully_specified and (missing or (not seen and bool(np.any(n_values > 0)))):
+        what = (f"it has {len(seen)} of the {len(previous)} bones of frame {frame_number - 1}, "
+                f"{_q(missing[0])} and {len(missing) - 1} more missing" if missing else "it has no values")
+        raise MotionFileError(path, f"the file ends in the middle of frame {frame_number} (truncated?): {what}",
+                              last)
 
     starts = np.array(line_start, dtype=np.int64)
     try:

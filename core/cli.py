@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import os
 import re
@@ -68,13 +69,20 @@ def _regex(text: str) -> re.Pattern:
 _UP_CHOICES = ["+x", "-x", "+y", "-y", "+z", "-z"]
 
 
+class _Parser(argparse.ArgumentParser):
+    """Argument errors as one line (the usage is one --help away)."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = _Parser(
         prog=PROG,
         description="Find similar motions in a motion-capture library (BVH, ASF/AMC).",
         epilog="Run 'mocapsearch COMMAND --help' for the options of a command.")
     p.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
-    sub = p.add_subparsers(dest="command", metavar="COMMAND")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
 
     def library_opts(sp):
         sp.add_argument("--cache", metavar="FILE",
@@ -175,11 +183,23 @@ def _override(args):
 def _open_library(args, quiet=False):
     from .library import Library
 
-    if not os.path.isdir(args_dir(args)):
-        raise MocapSearchError(f"{args_dir(args)}: no such library folder")
+    d = args_dir(args)
+    if not os.path.isdir(d):
+        raise MocapSearchError(f"{d}: not a folder (a library is a folder of motion files)"
+                               if os.path.exists(d) else f"{d}: no such library folder")
     bar = _ProgressBar(not (quiet or args.quiet))
-    lib, report = Library.open(args_dir(args), index_path=args.cache, jobs=args.jobs, progress=bar,
-                               role_override=_override(args), up=args.up)
+    override = _override(args)
+    index_path = args.cache
+    if index_path is None and (override or args.up):
+        # Other options, other features: their own index beside the default one, so trying
+        # --up or --roles never throws away (and rebuilds) the library's main index.
+        from .index import default_index_path
+
+        key = json.dumps({"roles": override or {}, "up": args.up or ""}, sort_keys=True)
+        base = default_index_path(args_dir(args))[0]
+        index_path = base[:-3] + "-" + hashlib.sha256(key.encode()).hexdigest()[:10] + ".h5"
+    lib, report = Library.open(args_dir(args), index_path=index_path, jobs=args.jobs, progress=bar,
+                               role_override=override, up=args.up)
     if report.note:
         print(f"note: {report.note}", file=sys.stderr)
     if report.rebuilt:
@@ -194,16 +214,19 @@ def args_dir(args) -> str:
 def _cmd_index(args) -> int:
     lib, r = _open_library(args)
     ok = r.clips - len(r.failures)
+    problems = r.failures + r.scan_errors
     motion = float(lib.table["duration"].sum())
-    print(f"{r.clips} clips ({ok} indexed, {len(r.failures)} failed), {r.frames} frames, "
+    print(f"{r.clips + len(r.scan_errors)} files: {ok} indexed, {len(problems)} failed; {r.frames} frames, "
           f"{motion:.1f} s of motion; {r.indexed} read, {r.reused} unchanged, {r.removed} removed, "
           f"in {r.seconds:.2f} s")
     print(f"index: {r.index_path}")
-    problems = r.failures + r.scan_errors
     if problems:
         print(f"{len(problems)} file(s) could not be indexed:")
         for path, why in problems:
             print(f"  {why if why.startswith(path) else path + ': ' + why}")
+    if problems and ok == 0:
+        print(f"{PROG}: error: no file of {args.dir} could be indexed", file=sys.stderr)
+        return 2
     return 0
 
 
@@ -227,8 +250,8 @@ def _cmd_query(args) -> int:
     if args.json:
         out = {
             "query": args.clip, "t": args.t, "level": args.level, "mirror": args.mirror,
-            "results": [{"rank": r.rank, "path": r.path, "sim": r.sim, "lsim": r.lsim, "csim": r.csim}
-                        for r in rows],
+            "results": [{"rank": r.rank, "path": r.path, "sim": r.sim, "lsim": r.lsim, "csim": r.csim,
+                         "mirrored": r.mirrored} for r in rows],
         }
         print(json.dumps(out, indent=1))
         return 0
@@ -237,7 +260,8 @@ def _cmd_query(args) -> int:
           f"({int(lib.valid.sum())} clips)")
     print(f"{'rank':>4}  {'clip':<{width}}  {'Sim':>6}  {'LSim':>6}  {'CSim':>6}")
     for r in rows:
-        print(f"{r.rank:>4}  {r.path:<{width}}  {r.sim:6.3f}  {r.lsim:6.3f}  {r.csim:6.3f}")
+        mark = "  (mirror image)" if r.mirrored else ""
+        print(f"{r.rank:>4}  {r.path:<{width}}  {r.sim:6.3f}  {r.lsim:6.3f}  {r.csim:6.3f}{mark}")
     if self_row is not None:
         print("(the query itself, a clip of this library, is left out)")
     return 0

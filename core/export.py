@@ -91,12 +91,14 @@ def plan_export(library_root: str, rows, destination: str, query: str, t: float,
     return ExportPlan(destination, items, manifest, query, t, level, mirror)
 
 
-def _manifest(plan: ExportPlan) -> str:
+def _manifest(plan: ExportPlan) -> bytes:
+    """The manifest as UTF-8 JSON. A file name that is not UTF-8 (its bytes arrive as lone
+    surrogates) is written as its JSON ``\\udcXX`` escapes, which read back to the same name."""
     return json.dumps({
         "query": plan.query, "t": plan.t, "level": plan.level, "mirror": plan.mirror,
         "exported": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         "clips": [dict(it.scores, file=it.name, source=it.source) for it in plan.items],
-    }, indent=1, ensure_ascii=False)
+    }, indent=1, ensure_ascii=False).encode("utf-8", "backslashreplace")
 
 
 def manifest_csv(plan: ExportPlan) -> str:
@@ -121,7 +123,11 @@ def _place(tmp: str, final: str) -> None:
         # File systems without hard links (FAT, some network mounts): exclusive create + rename.
         fd = os.open(final, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
         os.close(fd)
-        os.replace(tmp, final)
+        try:
+            os.replace(tmp, final)
+        except BaseException:
+            os.unlink(final)  # the empty placeholder is ours
+            raise
 
 
 def run_export(plan: ExportPlan, progress=None) -> list[str]:
@@ -139,7 +145,8 @@ def run_export(plan: ExportPlan, progress=None) -> list[str]:
         os.makedirs(plan.destination, exist_ok=True)
         for k, it in enumerate(plan.items):
             final = os.path.join(plan.destination, it.name)
-            tmp = os.path.join(plan.destination, f".{it.name}.{os.getpid()}.partial")
+            # (Not named after the clip: a name near the 255-byte limit must still export.)
+            tmp = os.path.join(plan.destination, f".mocapsearch-export-{os.getpid()}-{k}.partial")
             tmp_files.append(tmp)
             shutil.copyfile(it.source, tmp)
             shutil.copystat(it.source, tmp)
@@ -149,20 +156,22 @@ def run_export(plan: ExportPlan, progress=None) -> list[str]:
             if progress:
                 progress(k + 1, len(plan.items), it.name)
         manifest = os.path.join(plan.destination, plan.manifest_name)
-        tmp = manifest + f".{os.getpid()}.partial"
+        tmp = os.path.join(plan.destination, f".mocapsearch-export-{os.getpid()}-manifest.partial")
         tmp_files.append(tmp)
-        with open(tmp, "w", encoding="utf-8") as fh:
+        with open(tmp, "wb") as fh:
             fh.write(_manifest(plan))
         _place(tmp, manifest)
         tmp_files.remove(tmp)
         written.append(manifest)
         return written
-    except OSError as exc:
+    except BaseException as exc:  # a full disk, a read-only folder, Ctrl-C: take back what was begun
         for p in tmp_files + written:
             try:
                 os.unlink(p)
             except OSError:
                 pass
+        if not isinstance(exc, OSError):
+            raise
         where = exc.filename or plan.destination
         if isinstance(exc, FileExistsError):
             why = "a file of that name appeared meanwhile"

@@ -34,9 +34,11 @@ import hashlib
 import json
 import multiprocessing as mp
 import os
+import stat
 import sys
 import tempfile
 import time
+import zlib
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -50,7 +52,7 @@ from .bvh import read_bytes
 
 __all__ = [
     "INDEX_FORMAT", "INDEX_FORMAT_VERSION", "IndexTable", "IndexReport", "Progress",
-    "index_library", "scan_library", "read_index", "write_index", "default_index_path",
+    "index_library", "scan_library", "read_index", "write_index", "default_index_path", "with_scan_errors",
 ]
 
 INDEX_FORMAT = "mocapsearch-index"
@@ -113,8 +115,13 @@ class IndexTable:
             cols[c] = np.array([r[c] for r in rows], dtype=dt)
         for c, dt in _BYTES_COLUMNS.items():
             cols[c] = np.array([r[c] for r in rows], dtype=dt)
+        # A failed file's row carries no features (None): zeros, allocated once for all rows.
+        good = [k for k, r in enumerate(rows) if r.get("ap") is not None]
         for c, (shape, dt) in _FEATURE_COLUMNS.items():
-            cols[c] = np.array([r[c] for r in rows], dtype=dt).reshape((len(rows),) + shape)
+            col = np.zeros((len(rows),) + shape, dtype=dt)
+            if good:
+                col[good] = np.array([rows[k][c] for k in good], dtype=dt).reshape((len(good),) + shape)
+            cols[c] = col
         return IndexTable(cols)
 
     @staticmethod
@@ -122,15 +129,74 @@ class IndexTable:
         tables = [t for t in tables if len(t)]
         if not tables:
             return IndexTable()
+        if len(tables) == 1:
+            return tables[0]
         return IndexTable({k: np.concatenate([t.columns[k] for t in tables]) for k in tables[0].columns})
 
     def sorted(self) -> "IndexTable":
-        order = sorted(range(len(self)), key=lambda i: self.columns["path"][i])
+        paths = self.columns["path"]
+        order = sorted(range(len(self)), key=paths.__getitem__)
+        if all(i == k for k, i in enumerate(order)):
+            return self
         return self.take(order)
 
 
 def _now() -> float:
     return time.time()
+
+
+#: Rows of a feature dataset per HDF5 chunk (and per read or write call).
+_CHUNK_ROWS = 4096
+#: Temporary files of a write are ``<index name>.<pid>.<random>.tmp``.
+_TMP_SUFFIX = ".tmp"
+
+
+def _encode_strings(values) -> np.ndarray:
+    """UTF-8 bytes of a string column; a file name that is not UTF-8 (a Latin-1 name on
+    Linux arrives as lone surrogates) keeps its bytes (surrogateescape), as the OS has them."""
+    return np.array([str(v).encode("utf-8", "surrogateescape") for v in values], dtype=object)
+
+
+def _stored(name: str, values) -> np.ndarray:
+    """A numeric, bytes or feature column with the dtype it is stored with."""
+    dt = _NUM_COLUMNS.get(name) or _BYTES_COLUMNS.get(name) or _FEATURE_COLUMNS[name][1]
+    return np.ascontiguousarray(values, dtype=dt)
+
+
+def _checksum(name: str, values, crc: int = 0) -> int:
+    """CRC-32 of a column as stored (continuing ``crc``), to detect a damaged file on reading."""
+    if name in _STR_COLUMNS:
+        data = b"\x00".join(str(v).encode("utf-8", "surrogateescape") for v in values)
+    else:
+        data = memoryview(_stored(name, values)).cast("B")
+    return zlib.crc32(data, crc)
+
+
+def _remove_stale_temporaries(folder: str, base: str) -> None:
+    """Delete temporaries of writes whose process is gone (killed while writing)."""
+    if os.name != "posix":
+        return
+    try:
+        names = os.listdir(folder)
+    except OSError:
+        return
+    for name in names:
+        if not (name.startswith(base + ".") and name.endswith(_TMP_SUFFIX)):
+            continue
+        pid = name[len(base) + 1:].split(".", 1)[0]
+        if not pid.isdigit() or int(pid) == os.getpid():
+            continue
+        try:
+            os.kill(int(pid), 0)
+            continue  # that writer still runs
+        except ProcessLookupError:
+            pass
+        except OSError:  # another user's process: alive
+            continue
+        try:
+            os.unlink(os.path.join(folder, name))
+        except OSError:
+            pass
 
 
 def write_index(path: str, table: IndexTable, options: dict | None = None) -> None:
@@ -139,32 +205,52 @@ def write_index(path: str, table: IndexTable, options: dict | None = None) -> No
 
     path = os.path.abspath(path)
     folder = os.path.dirname(path)
+    base = os.path.basename(path)
     try:
         os.makedirs(folder, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=os.path.basename(path) + ".", suffix=".tmp", dir=folder)
+        _remove_stale_temporaries(folder, base)
+        fd, tmp = tempfile.mkstemp(prefix=f"{base}.{os.getpid()}.", suffix=_TMP_SUFFIX, dir=folder)
     except OSError as exc:
         raise IndexFileError(path, f"cannot write the index here: {exc.strerror or exc}") from None
     os.close(fd)
     try:
         str_dt = h5py.string_dtype("utf-8")
+        n = len(table)
+        valid = table.valid
         with h5py.File(tmp, "w") as f:
             f.attrs["format"] = INDEX_FORMAT
             f.attrs["format_version"] = INDEX_FORMAT_VERSION
             f.attrs["feature_version"] = FEATURE_VERSION
             f.attrs["options"] = json.dumps(options or {}, sort_keys=True)
             f.attrs["updated"] = _now()
-            f.attrs["rows"] = len(table)
+            f.attrs["rows"] = n
+            sums = {}
             g = f.create_group("clips")
             for c in _STR_COLUMNS:
-                g.create_dataset(c, data=np.array(table[c], dtype=object), dtype=str_dt)
+                g.create_dataset(c, data=_encode_strings(table[c]), dtype=str_dt)
+                sums[c] = _checksum(c, table[c])
             for c in list(_NUM_COLUMNS) + list(_BYTES_COLUMNS):
-                g.create_dataset(c, data=table[c])
+                g.create_dataset(c, data=_stored(c, table[c]))
+                sums[c] = _checksum(c, table[c])
             h = f.create_group("features")
-            for c in _FEATURE_COLUMNS:
+            for c, (shape, dt) in _FEATURE_COLUMNS.items():
                 data = table[c]
-                # Chunked + no compression: a query reads these whole, at disk speed.
-                h.create_dataset(c, data=data, chunks=(max(1, min(len(data), 4096)),) + data.shape[1:]
-                                 if len(data) else None)
+                # Chunked + no compression: a query reads these whole, at disk speed. Chunks of
+                # failed files only are never written (they read as the fill value, zero), and
+                # each call moves one chunk, so a large index does not hold the GIL for long.
+                rows = max(1, min(n, _CHUNK_ROWS))
+                ds = h.create_dataset(c, shape=(n,) + shape, dtype=dt, fillvalue=0,
+                                      chunks=(rows,) + shape if n else None)
+                crc = 0
+                for start in range(0, n, rows):
+                    block = _stored(c, data[start:start + rows])
+                    if valid[start:start + rows].any():
+                        ds[start:start + rows] = block
+                    else:
+                        block = np.zeros_like(block)
+                    crc = _checksum(c, block, crc)
+                sums[c] = crc
+            f.attrs["checksums"] = json.dumps(sums, sort_keys=True)
         with open(tmp, "rb+") as fh:
             os.fsync(fh.fileno())
         os.replace(tmp, path)
@@ -186,13 +272,28 @@ def write_index(path: str, table: IndexTable, options: dict | None = None) -> No
         raise
 
 
+def _read_features(ds, shape, dt) -> np.ndarray:
+    n = ds.shape[0]
+    try:
+        if ds.chunks is not None and ds.id.get_num_chunks() == 0:
+            return np.zeros((n,) + shape, dtype=dt)  # only failed files: nothing was written
+    except (AttributeError, RuntimeError):  # HDF5 without chunk queries
+        pass
+    out = np.empty(ds.shape, dtype=ds.dtype)
+    step = ds.chunks[0] if ds.chunks else max(n, 1)
+    for start in range(0, n, step):  # one chunk a call: the GIL is free in between
+        out[start:start + step] = ds[start:start + step]
+    return out
+
+
 def read_index(path: str) -> tuple[IndexTable, dict]:
     """Read a whole index. Returns the table and the file's attributes.
 
     Raises
     ------
     IndexFileError
-        If the file is missing, unreadable, truncated, garbled or of another format.
+        If the file is missing, unreadable, truncated, garbled or of another format
+        (each column is checked against the checksum written with it).
     """
     import h5py
 
@@ -209,14 +310,17 @@ def read_index(path: str) -> tuple[IndexTable, dict]:
                                      f"is not the supported {INDEX_FORMAT_VERSION}")
             cols = {}
             for c in _STR_COLUMNS:
-                cols[c] = np.array(f["clips"][c].asstr()[...], dtype=object)
+                cols[c] = np.array(f["clips"][c].asstr(errors="surrogateescape")[...], dtype=object)
             for c in list(_NUM_COLUMNS) + list(_BYTES_COLUMNS):
                 cols[c] = f["clips"][c][...]
-            for c in _FEATURE_COLUMNS:
-                cols[c] = f["features"][c][...]
+            for c, (shape, dt) in _FEATURE_COLUMNS.items():
+                cols[c] = _read_features(f["features"][c], shape, dt)
+        sums = json.loads(attrs["checksums"]) if "checksums" in attrs else None
     except IndexFileError:
         raise
-    except (OSError, KeyError, ValueError, TypeError) as exc:
+    except MemoryError:
+        raise IndexFileError(path, "the index file is damaged (it declares more data than fits in memory)") from None
+    except Exception as exc:  # noqa: BLE001 - whatever a garbled file makes h5py raise
         raise IndexFileError(path, f"the index file is damaged or truncated ({type(exc).__name__}: {exc})") from None
     n = len(cols["path"])
     bad = [c for c, v in cols.items() if len(v) != n]
@@ -225,6 +329,12 @@ def read_index(path: str) -> tuple[IndexTable, dict]:
     for c, (shape, _) in _FEATURE_COLUMNS.items():
         if cols[c].shape[1:] != shape:
             raise IndexFileError(path, f"features/{c} has shape {cols[c].shape}, expected (N, {shape})")
+    if sums is not None:
+        if not isinstance(sums, dict):
+            raise IndexFileError(path, "the index file is damaged (its checksums cannot be read)")
+        for c in ALL_COLUMNS:
+            if sums.get(c) != _checksum(c, cols[c]):
+                raise IndexFileError(path, f"the index file is damaged: column {c} does not match its checksum")
     return IndexTable(cols), attrs
 
 
@@ -239,6 +349,8 @@ def _looks_like_our_index(path: str) -> bool:
             head = fh.read(8)
     except OSError:
         return False
+    if not head:
+        return True  # an empty file (a write cut short at its start) holds nothing to lose
     if head == _HDF5_SIGNATURE:
         try:
             import h5py
@@ -326,7 +438,8 @@ def scan_library(root: str) -> tuple[list[ScanEntry], list[tuple[str, str]]]:
     problems: list[tuple[str, str]] = []
 
     def onerror(exc: OSError):
-        problems.append((os.path.relpath(exc.filename or root, root), exc.strerror or str(exc)))
+        rel = os.path.relpath(exc.filename or root, root).replace(os.sep, "/")
+        problems.append((rel, f"the folder cannot be listed: {exc.strerror or exc}"))
 
     for folder, dirs, files in os.walk(root, onerror=onerror, followlinks=False):
         dirs[:] = sorted(d for d in dirs if not d.startswith("."))
@@ -338,7 +451,14 @@ def scan_library(root: str) -> tuple[list[ScanEntry], list[tuple[str, str]]]:
             try:
                 st = os.stat(full)
             except OSError as exc:
-                problems.append((rel, exc.strerror or str(exc)))
+                if isinstance(exc, FileNotFoundError) and os.path.islink(full):
+                    why = "a symbolic link to a file that does not exist"
+                else:
+                    why = f"cannot be read: {exc.strerror or exc}"
+                problems.append((rel, why))
+                continue
+            if not stat.S_ISREG(st.st_mode):  # a pipe or a device would block or never end
+                problems.append((rel, "not a regular file (a pipe, socket or device)"))
                 continue
             entries.append(ScanEntry(rel, st.st_size, st.st_mtime_ns))
         for d in list(dirs):
@@ -349,12 +469,23 @@ def scan_library(root: str) -> tuple[list[ScanEntry], list[tuple[str, str]]]:
     return entries, problems
 
 
+def with_scan_errors(table: IndexTable, scan_errors: list[tuple[str, str]]) -> IndexTable:
+    """``table`` with a failed row for each path the scan could not use (a folder named like a
+    clip, a symlink loop, a folder that cannot be listed), for showing a library whole. These
+    rows are not stored in the index: every scan finds them again."""
+    if not scan_errors:
+        return table
+    known = set(table["path"])
+    rows = [_empty_row(rel, 0, 0, b"", f"{rel}: {why}") for rel, why in scan_errors if rel not in known]
+    return IndexTable.concat([table, IndexTable.from_rows(rows)]).sorted()
+
+
 def _empty_row(relpath, size, mtime_ns, digest, error) -> dict:
     return {
         "path": relpath, "size": size, "mtime_ns": mtime_ns, "hash": digest, "frames": 0,
         "frame_time": 0.0, "duration": 0.0, "joints": 0, "up": "", "roles": "", "label": "", "error": error,
-        "ap": np.zeros((5, N_REGIONS), np.float32), "sd": np.zeros((5, N_REGIONS, 3), np.float32),
-        "gsd": np.zeros(3), "radii": np.zeros(5), "scale": 0.0,
+        # No features: the table stores zeros (sent between processes, 10 kB a row would add up).
+        "ap": None, "sd": None, "gsd": None, "radii": None, "scale": None,
     }
 
 
@@ -371,12 +502,18 @@ def index_file(root: str, entry: ScanEntry, options: dict, old_hash: bytes | Non
         return "same", entry.relpath
     try:
         clip = load_clip_bytes(full, data)
+        del data  # the file's bytes are not needed for the features (a huge file would hold them twice)
         feats = compute_features(clip, role_override=options.get("roles"), up=options.get("up"))
     except MotionFileError as exc:
         return "row", _empty_row(entry.relpath, entry.size, entry.mtime_ns, digest, _short(exc, root))
     except Exception as exc:  # noqa: BLE001 - one odd file must not end a library's indexing
         return "row", _empty_row(entry.relpath, entry.size, entry.mtime_ns, digest,
-                                 f"unexpected error: {type(exc).__name__}: {exc}")
+                                 f"{entry.relpath}: unexpected error: {type(exc).__name__}: {exc}"[:_MAX_MESSAGE])
+    if not all(np.isfinite(v).all() for v in (feats.ap, feats.sd, feats.gsd, feats.radii, feats.scale)):
+        # A NaN here would make every similarity with this clip NaN.
+        return "row", _empty_row(entry.relpath, entry.size, entry.mtime_ns, digest,
+                                 f"{entry.relpath}: its features are not finite (positions too large "
+                                 "for the skeleton's size?)")
     return "row", {
         "path": entry.relpath, "size": entry.size, "mtime_ns": entry.mtime_ns, "hash": digest,
         "frames": clip.n_frames, "frame_time": clip.frame_time, "duration": clip.duration,
@@ -387,11 +524,16 @@ def index_file(root: str, entry: ScanEntry, options: dict, old_hash: bytes | Non
     }
 
 
+_MAX_MESSAGE = 500
+
+
 def _short(exc: MotionFileError, root: str) -> str:
     """The error message with the file named relative to the library."""
     msg = str(exc)
     prefix = os.path.join(root, "")
-    return msg[len(prefix):] if msg.startswith(prefix) else msg
+    msg = msg[len(prefix):] if msg.startswith(prefix) else msg
+    # A message quoting a huge line of the file is cut, for the index and the window.
+    return msg if len(msg) <= _MAX_MESSAGE else msg[:_MAX_MESSAGE] + "… (cut)"
 
 
 def _index_batch(root, entries, options, old_hashes):
@@ -411,6 +553,50 @@ def _pool_context():
     if "fork" in methods and threading.active_count() == 1 and not gui:
         return mp.get_context("fork")
     return mp.get_context("forkserver" if "forkserver" in methods else "spawn")
+
+
+def _index_in_pool(root, todo, todo_hash, options, jobs, handle, should_cancel, maybe_checkpoint, report) -> bool:
+    """Index ``todo`` on a process pool. False if the pool broke before any result came back."""
+    total = len(todo)
+    received = 0
+    batch = max(1, min(16, total // (jobs * 8) or 1))
+    try:
+        with cf.ProcessPoolExecutor(max_workers=jobs, mp_context=_pool_context()) as pool:
+            futures = set()
+            pos = 0
+
+            def submit_more():
+                nonlocal pos
+                while pos < total and len(futures) < jobs * 4:
+                    futures.add(pool.submit(_index_batch, root, todo[pos:pos + batch], options,
+                                            todo_hash[pos:pos + batch]))
+                    pos += batch
+
+            submit_more()
+            while futures:
+                done, _ = cf.wait(futures, timeout=0.2, return_when=cf.FIRST_COMPLETED)
+                for fut in done:
+                    futures.discard(fut)
+                    results = fut.result()
+                    received += 1
+                    for result in results:
+                        handle(result)
+                if should_cancel():
+                    report.cancelled = True
+                    for fut in futures:
+                        fut.cancel()
+                    break
+                submit_more()
+                maybe_checkpoint()
+    except RuntimeError as exc:  # BrokenProcessPool is one; so is a submit to a broken pool
+        if not isinstance(exc, cf.process.BrokenProcessPool) and "after shutdown" not in str(exc):
+            raise
+        if received == 0:
+            return False
+        raise MocapSearchError(
+            "an indexing worker process died (out of memory, or killed); "
+            "the index keeps what was done so far: run again to continue") from None
+    return True
 
 
 def index_library(root, index_path: str | None = None, jobs: int | None = None,
@@ -472,7 +658,9 @@ def index_library(root, index_path: str | None = None, jobs: int | None = None,
     todo_hash: list[bytes | None] = []
     for e in entries:
         i = old_pos.get(e.relpath)
-        if i is not None and int(old["size"][i]) == e.size and int(old["mtime_ns"][i]) == e.mtime_ns:
+        # A file whose bytes could not be read (no hash: permissions, I/O) is tried again.
+        if (i is not None and int(old["size"][i]) == e.size and int(old["mtime_ns"][i]) == e.mtime_ns
+                and old["hash"][i]):
             keep_rows.append(i)
         else:
             todo.append(e)
@@ -534,37 +722,18 @@ def index_library(root, index_path: str | None = None, jobs: int | None = None,
                 handle(index_file(root, e, options, h))
                 maybe_checkpoint()
         else:
-            batch = max(1, min(16, total // (jobs * 8) or 1))
-            with cf.ProcessPoolExecutor(max_workers=jobs, mp_context=_pool_context()) as pool:
-                futures = set()
-                pos = 0
-
-                def submit_more():
-                    nonlocal pos
-                    while pos < total and len(futures) < jobs * 4:
-                        futures.add(pool.submit(_index_batch, root, todo[pos:pos + batch], options,
-                                                todo_hash[pos:pos + batch]))
-                        pos += batch
-
-                submit_more()
-                while futures:
-                    done, _ = cf.wait(futures, timeout=0.2, return_when=cf.FIRST_COMPLETED)
-                    for fut in done:
-                        futures.discard(fut)
-                        try:
-                            results = fut.result()
-                        except cf.process.BrokenProcessPool:
-                            raise MocapSearchError(
-                                "an indexing worker process died (out of memory, or killed); "
-                                "the index keeps what was done so far: run again to continue") from None
-                        for result in results:
-                            handle(result)
+            if not _index_in_pool(root, todo, todo_hash, options, jobs, handle, should_cancel,
+                                  maybe_checkpoint, report):
+                # The pool could not start (e.g. a script without a main guard under
+                # forkserver): do the work here instead of failing.
+                done_paths = {r["path"] for r in new_rows} | set(same)
+                for e, h in zip(todo, todo_hash):
+                    if e.relpath in done_paths:
+                        continue
                     if should_cancel():
                         report.cancelled = True
-                        for fut in futures:
-                            fut.cancel()
                         break
-                    submit_more()
+                    handle(index_file(root, e, options, h))
                     maybe_checkpoint()
     except (KeyboardInterrupt, MocapSearchError):
         # Keep the work done so far; the next run continues from it.

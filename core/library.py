@@ -109,5 +109,7 @@ def top_results(lib: Library, scores: QueryScores, t: float, level: int, mirror:
     """The ranked results as rows (rank from 1)."""
     s, ls, cs = scores.scores(t, level, mirror)
     order = scores.rank(t, level, mirror, top=top, exclude=exclude)
-    return [ResultRow(k + 1, int(i), lib.paths[i], float(s[i]), float(ls[i]), float(cs[i]))
-            for k, i in enumerate(order)]
+    won = s > scores.scores(t, level, False)[0] if mirror else np.zeros(len(s), bool)
+    labels = lib.table["label"]
+    return [ResultRow(k + 1, int(i), lib.paths[i], float(s[i]), float(ls[i]), float(cs[i]), labels[i],
+                      bool(won[i])) for k, i in enumerate(order)]

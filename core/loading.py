@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import glob
 import os
+import stat
 
 from .bvh import parse_bvh, read_bytes
 from .errors import MotionFileError
@@ -46,14 +47,27 @@ def load_clip(path, frame_time: float | None = None) -> Clip:
 def load_clip_bytes(path: str, data: bytes | None, frame_time: float | None = None) -> Clip:
     """Like :func:`load_clip` for a file whose bytes are already read (they are hashed too)."""
     low = path.lower()
+    if data is None:
+        _check_regular(path)
     if low.endswith(".amc"):
-        from .asf import read_asf_amc
+        from .asf import CMU_FRAME_TIME, read_asf_amc
 
+        if data is None:
+            data = read_bytes(path)  # what is wrong with the AMC itself is said first
         asf = find_asf_for(path)
-        kwargs = {} if frame_time is None else {"frame_time": frame_time}
-        return read_asf_amc(asf, path, **kwargs)
+        return read_asf_amc(asf, path, CMU_FRAME_TIME if frame_time is None else frame_time, amc_data=data)
     if low.endswith(".asf"):
         raise MotionFileError(path, "an .asf file holds a skeleton only; open its .amc motion instead")
     if data is None:
         data = read_bytes(path)
     return parse_bvh(data, path)
+
+
+def _check_regular(path: str) -> None:
+    """A pipe or a device named like a clip would block the reader or never end."""
+    try:
+        st = os.stat(path)
+    except OSError:
+        return  # read_bytes says what is wrong
+    if not (stat.S_ISREG(st.st_mode) or stat.S_ISDIR(st.st_mode)):
+        raise MotionFileError(path, "not a regular file (a pipe, socket or device)")

@@ -15,7 +15,7 @@ import numpy as np
 from .errors import MocapSearchError
 from .events import EventGroup
 from .features import ClipFeatures, compute_features
-from .library import Library, ResultRow
+from .library import Library, ResultRow, top_results
 from .loading import load_clip
 from .similarity import DEFAULT_LEVEL, DEFAULT_T, QueryScores
 from .skeleton import Clip
@@ -167,13 +167,6 @@ class SearchSession:
         if q is None or lib is None:
             self._rows = []
         else:
-            s, ls, cs = q.scores.scores(self.t, self.level, self.mirror)
-            order = q.scores.rank(self.t, self.level, self.mirror, top=self.top, exclude=q.library_row)
-            mirrored = np.zeros(len(s), bool)
-            if self.mirror:
-                plain = q.scores.scores(self.t, self.level, False)[0]
-                mirrored = s > plain
-            labels = lib.table["label"]
-            self._rows = [ResultRow(k + 1, int(i), lib.paths[i], float(s[i]), float(ls[i]), float(cs[i]),
-                                    labels[i], bool(mirrored[i])) for k, i in enumerate(order)]
+            self._rows = top_results(lib, q.scores, self.t, self.level, self.mirror, self.top,
+                                     exclude=q.library_row)
         self.events.ranking.emit(self._rows)

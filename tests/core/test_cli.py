@@ -112,7 +112,7 @@ def test_index_prints_the_summary_and_writes_the_default_cache(capsys, fresh_lib
     assert rc == 0, err
     lines = out.splitlines()
     frames = sum(read_bvh(p).n_frames for p in (fresh_lib / "data").glob("*.bvh"))
-    m = re.match(r"^(\d+) clips \((\d+) indexed, (\d+) failed\), (\d+) frames, .* in (\d+\.\d+) s$", lines[0])
+    m = re.match(r"^(\d+) files: (\d+) indexed, (\d+) failed; (\d+) frames, .* in (\d+\.\d+) s$", lines[0])
     assert m, lines[0]
     assert (int(m[1]), int(m[2]), int(m[3]), int(m[4])) == (N_CLIPS, N_CLIPS, 0, frames)
     cache = fresh_lib / ".mocapsearch" / "index.h5"
@@ -148,7 +148,7 @@ def test_index_lists_broken_files_and_indexes_the_good_ones(capsys, fresh_lib):
     rc, out, err = run(capsys, "index", fresh_lib)
     assert rc == 0, err
     assert "Traceback" not in err
-    assert out.splitlines()[0].startswith(f"{N_CLIPS + 2} clips ({N_CLIPS} indexed, 2 failed)")
+    assert out.splitlines()[0].startswith(f"{N_CLIPS + 2} files: {N_CLIPS} indexed, 2 failed;")
     assert "2 file(s) could not be indexed:" in out
     broken = [ln for ln in out.splitlines() if "broken_take.bvh" in ln]
     assert len(broken) == 1
@@ -169,7 +169,7 @@ def test_index_lists_a_directory_named_like_a_clip(capsys, fresh_lib):
     assert rc == 0, err
     assert "1 file(s) could not be indexed:" in out
     assert any("data/folder.bvh" in ln and "directory" in ln for ln in out.splitlines())
-    assert out.splitlines()[0].startswith(f"{N_CLIPS} clips ({N_CLIPS} indexed, 0 failed)")
+    assert out.splitlines()[0].startswith(f"{N_CLIPS + 1} files: {N_CLIPS} indexed, 1 failed;")
 
 
 def test_index_of_a_missing_folder(capsys, tmp_path):
@@ -271,8 +271,9 @@ def test_query_argument_errors(capsys, lib, argv):
     code, out, err = run_exit(capsys, "query", q, "--library", lib, *argv)
     assert code == 2
     assert "Traceback" not in err
-    assert err.startswith("usage: mocapsearch query")
-    assert err.strip().splitlines()[-1].startswith("mocapsearch query: error: argument")
+    # One line: what is wrong, and where the usage is.
+    assert err.count("\n") == 1 and err.startswith("mocapsearch query: error: argument")
+    assert err.rstrip().endswith("(see mocapsearch query --help)")
 
 
 def test_query_missing_file(capsys, lib, tmp_path):
@@ -523,7 +524,7 @@ def test_subprocess_errors(lib, tmp_path):
     assert "Traceback" not in p.stderr
     assert p.stderr.count("\n") == 1 and p.stderr.startswith("mocapsearch: error:")
     p = cli("query", tmp_path / "missing.bvh", "--library", lib, "--level", "7")
-    assert p.returncode == 2 and "Traceback" not in p.stderr and "usage:" in p.stderr
+    assert p.returncode == 2 and "Traceback" not in p.stderr and p.stderr.count("\n") == 1
 
 
 def test_subprocess_help():
