@@ -21,6 +21,7 @@ __all__ = ["read_bvh", "parse_bvh", "write_bvh", "decode_text"]
 _CHANNEL_LOOKUP = {c.lower(): c for c in CHANNEL_NAMES}
 # The end of the header: the Frame Time line after MOTION (CR, LF or CRLF lines).
 _HEADER_END = re.compile(rb"(?ims)^[ \t]*MOTION\b.*?^[ \t]*Frame[ \t]*Time[^\n]*")
+_COUNT = re.compile(r"[0-9]{1,6}")  # ASCII digits only: str.isdigit() takes '²' too
 _NUMBER = re.compile(r"^[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?$")
 _NON_FINITE = re.compile(r"(?i)^[+-]?(nan|inf|infinity)$")
 
@@ -76,6 +77,11 @@ def decode_text(data: bytes, path: str) -> bytes:
     if b"\n" not in data and b"\r" in data:  # old Mac line ends (CR only)
         data = data.replace(b"\r", b"\n")
     return data
+
+
+def _q(word: str, limit: int = 60) -> str:
+    """A name quoted for a message, shortened: a corrupt file's 10 MB "name" is no message."""
+    return repr(word if len(word) <= limit else word[:limit] + "…")
 
 
 def _text(raw: bytes) -> str:
@@ -140,7 +146,7 @@ def parse_bvh(data: bytes, path: str = "<memory>") -> Clip:
         key = head.upper()
         rest = rest.strip()
         if pending is not None and line != "{":
-            what = "End Site" if pending[0] == "end" else f"joint {names[pending[1]]!r}"
+            what = "End Site" if pending[0] == "end" else f"joint {_q(names[pending[1]])}"
             raise MotionFileError(path, f"expected '{{' to open the block of {what}, found {line[:60]!r}", lineno)
         if key in ("ROOT", "JOINT"):
             if key == "JOINT" and not stack:
@@ -151,7 +157,7 @@ def parse_bvh(data: bytes, path: str = "<memory>") -> Clip:
             if not name:
                 raise MotionFileError(path, f"{key} without a name", lineno)
             if name in seen_names:
-                raise MotionFileError(path, f"duplicate joint name {name!r} (first on line {seen_names[name]})", lineno)
+                raise MotionFileError(path, f"duplicate joint name {_q(name)} (first on line {seen_names[name]})", lineno)
             seen_names[name] = lineno
             parent = -1
             for s in reversed(stack):
@@ -197,12 +203,12 @@ def parse_bvh(data: bytes, path: str = "<memory>") -> Clip:
             if current is None or current < 0:
                 raise MotionFileError(path, "CHANNELS outside of a joint block", lineno)
             parts = rest.split()
-            if not parts or not parts[0].isdigit():
+            if not parts or not _COUNT.fullmatch(parts[0]):
                 raise MotionFileError(path, "CHANNELS must give a count, then the channel names", lineno)
             count = int(parts[0])
             listed = parts[1:]
             if channels[current]:
-                raise MotionFileError(path, f"a second CHANNELS line for joint {names[current]!r}", lineno)
+                raise MotionFileError(path, f"a second CHANNELS line for joint {_q(names[current])}", lineno)
             if len(listed) != count:
                 raise MotionFileError(path, f"CHANNELS says {count} channels but names {len(listed)}", lineno)
             chans = []
@@ -210,7 +216,7 @@ def parse_bvh(data: bytes, path: str = "<memory>") -> Clip:
                 canon = _CHANNEL_LOOKUP.get(c.lower())
                 if canon is None:
                     raise MotionFileError(
-                        path, f"unknown channel {c!r} (expected one of {', '.join(CHANNEL_NAMES)})", lineno)
+                        path, f"unknown channel {_q(c)} (expected one of {', '.join(CHANNEL_NAMES)})", lineno)
                 if canon in chans:
                     raise MotionFileError(path, f"channel {canon} listed twice", lineno)
                 chans.append(canon)

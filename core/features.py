@@ -277,5 +277,8 @@ def compute_features(clip: Clip, roles: RoleMap | None = None, up: str | None = 
     e = np.cross(h, U)
     scale = float((radii[3] + radii[4]) / 2)
     g = np.stack([P["pelvis"] @ e, P["pelvis"] @ U, P["pelvis"] @ h], axis=-1) / scale
-    gsd = g.std(axis=0)
+    with np.errstate(over="ignore", invalid="ignore"):
+        gsd = g.std(axis=0)
+    if not (np.isfinite(gsd).all() and np.isfinite(local).all()):
+        raise MotionFileError(path, "positions so large that their spread overflows: not a usable clip")
     return ClipFeatures(ap, sd, gsd, radii, scale, up_axis, local, roles)

@@ -83,12 +83,13 @@ def level_sums(q_ap: np.ndarray, q_sd: np.ndarray, ap: np.ndarray, sd: np.ndarra
         r = ratio(qs[None], s).mean(axis=-1)
         S = np.where(a > 0, (qa + a) * 0.5 * r, 0.0)
         out[start:stop] = S @ onehot
-    return out
+    # Rounding can put a clip with itself a hair above 1 (1 + 1e-8 against float32 rows).
+    return np.clip(out, 0.0, 1.0, out=out)
 
 
 def csim(q_gsd: np.ndarray, gsd: np.ndarray) -> np.ndarray:
     """CSim of a query's σ (3,) against (N, 3): (N,)."""
-    return ratio(np.asarray(q_gsd)[None], np.asarray(gsd)).mean(axis=-1)
+    return np.clip(ratio(np.asarray(q_gsd)[None], np.asarray(gsd)).mean(axis=-1), 0.0, 1.0)
 
 
 def lsim(ls: np.ndarray, level: int) -> np.ndarray:

@@ -8,13 +8,11 @@
 
 Each test is bounded by ``max_examples`` (the whole file runs in well under a minute). The
 coverage-guided fuzzer for long runs is ``fuzz/`` (atheris). Inputs that broke a rule once are
-kept below as explicit examples; the bugs still open in files this suite may not change are
-strict xfail tests at the end.
+kept below as explicit examples, with the bugs fuzzing found (now fixed) at the end.
 """
 
 from __future__ import annotations
 
-import re
 from functools import lru_cache
 
 import numpy as np
@@ -73,12 +71,6 @@ def asf_seeds() -> tuple[tuple[bytes, bytes], ...]:
 
 # --------------------------------------------------------------------------- invariants
 
-#: parse_bvh's known crash on a CHANNELS count of non-ASCII digits (core/bvh.py, see
-#: test_known_bug_channels_count_of_unicode_digits): skipped here so that this test keeps
-#: looking for new problems; the xfail test below fails the day it is fixed.
-_KNOWN_BVH_BUG = re.compile(r"invalid literal for int\(\) with base 10|Exceeds the limit .* for integer string")
-
-
 def check_clip(clip: Clip) -> None:
     sk = clip.skeleton
     assert clip.n_frames > 0
@@ -112,9 +104,6 @@ def check_parse(data: bytes, path: str = "fuzz.bvh"):
         assert type(exc) is MotionFileError
         assert str(exc).startswith(path) and exc.reason
         return None
-    except ValueError as exc:
-        assume(not _KNOWN_BVH_BUG.search(str(exc)))
-        raise
     check_clip(clip)
     return clip
 
@@ -385,30 +374,23 @@ def test_features_of_generated_skeletons_are_finite_or_refused(gen):
         _check_sim(f, [f] + _library_features()[:1])
 
 
-# --------------------------------------------------------------------------- known bugs (core/bvh.py, core/features.py)
+# --------------------------------------------------------------------------- bugs fuzzing found (fixed)
 
 
-@pytest.mark.xfail(strict=True, raises=ValueError,
-                   reason="core/bvh.py parse_bvh: CHANNELS count '3²' passes str.isdigit() but int() raises "
-                          "ValueError (found by fuzz/fuzz_bvh.py)")
-def test_known_bug_channels_count_of_unicode_digits():
+def test_fixed_bug_channels_count_of_unicode_digits():
     text = "HIERARCHY\nROOT a\n{\nOFFSET 0 0 0\nCHANNELS 3² Xposition Yposition Zposition\n}\n" \
            "MOTION\nFrames: 1\nFrame Time: 1\n1 2 3\n"
     with pytest.raises(MotionFileError):
         parse_bvh(text.encode("utf-8"), "a.bvh")
 
 
-@pytest.mark.xfail(strict=True, raises=ValueError,
-                   reason="core/bvh.py parse_bvh: a CHANNELS count of over 4300 digits: int() raises ValueError")
-def test_known_bug_channels_count_of_5000_digits():
+def test_fixed_bug_channels_count_of_5000_digits():
     text = "HIERARCHY\nROOT a\n{\nOFFSET 0 0 0\nCHANNELS " + "9" * 5000 + " Xposition\n}\n"
     with pytest.raises(MotionFileError):
         parse_bvh(text.encode(), "a.bvh")
 
 
-@pytest.mark.xfail(strict=True, reason="core/bvh.py parse_bvh: joint names are quoted whole in messages "
-                                       "(expected '{' ..., duplicate joint name): a 10 MB name gives a 10 MB message")
-def test_known_bug_messages_quote_huge_joint_names_whole():
+def test_fixed_bug_messages_quote_huge_joint_names_whole():
     name = "x" * 1_000_000
     for text in (f"HIERARCHY\nROOT {name}\nOFFSET 0 0 0\n", f"HIERARCHY\nROOT {name}\n{{\nJOINT {name}\n"):
         with pytest.raises(MotionFileError) as info:
@@ -417,9 +399,7 @@ def test_known_bug_messages_quote_huge_joint_names_whole():
 
 
 @pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning")
-@pytest.mark.xfail(strict=True, reason="core/features.py compute_features: finite but large positions (1e200) "
-                                       "overflow the pelvis σ to inf, so CSim and Sim(A, A) are NaN")
-def test_known_bug_large_positions_give_non_finite_features():
+def test_fixed_bug_large_positions_give_non_finite_features():
     base = spec_clips()[-1]
     motion = base.motion.copy()
     is_pos = np.array([ch.endswith("position") for chans in base.skeleton.channels for ch in chans])
@@ -434,10 +414,7 @@ def test_known_bug_large_positions_give_non_finite_features():
     assert s.scores(0.5, 4)[0][0] == pytest.approx(1.0)
 
 
-@pytest.mark.xfail(strict=True, reason="core/similarity.py: Sim of a clip with itself is 1 + 7e-16 in float64 and "
-                                       "about 1 + 1e-8 against the float32 features the index stores (no clip to "
-                                       "[0, 1] after the level sums)")
-def test_known_bug_sim_exceeds_1_by_rounding():
+def test_fixed_bug_sim_exceeds_1_by_rounding():
     rng = np.random.default_rng(0)
     worst = 0.0
     for k in range(60):
