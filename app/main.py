@@ -40,7 +40,14 @@ def run_gui(library: str | None = None, query: str | None = None, screenshot: st
 
     from .qt_main_window import QtMainWindow, demo_library_path
 
-    settings = QSettings()
+    if screenshot:
+        # A picture for a README or a check: the user's own settings are neither read nor changed.
+        import tempfile
+
+        settings = QSettings(os.path.join(tempfile.mkdtemp(prefix="mocapsearch-shot-"), "settings.ini"),
+                             QSettings.IniFormat)
+    else:
+        settings = QSettings()
     win = QtMainWindow(settings)
     icon = os.path.join(demo_library_path(), "..", "icon.svg")
     if os.path.exists(icon):

@@ -33,7 +33,7 @@ from .qt_explain import QtExplainPanel
 from .qt_models import (
     ROW_ROLE, LibraryFilterModel, LibraryTableModel, ResultsTableModel, SimBarDelegate,
 )
-from .qt_player import QtPlayer
+from .qt_player import QtPlayer, skeleton_color
 from .qt_workers import Worker
 
 __all__ = ["QtMainWindow", "MAX_PLAYED_RESULTS"]
@@ -155,7 +155,7 @@ class QtMainWindow(QMainWindow):
         self.library_view.verticalHeader().setDefaultSectionSize(22)
         self.library_view.horizontalHeader().setSectionResizeMode(QHeaderView.Interactive)
         self.library_view.horizontalHeader().setStretchLastSection(True)
-        self.library_view.setColumnWidth(0, 230)
+        self.library_view.setColumnWidth(0, 190)
         self.library_view.setTextElideMode(Qt.ElideMiddle)
         self.library_view.setContextMenuPolicy(Qt.ActionsContextMenu)
         self.library_view.doubleClicked.connect(lambda idx: self.find_similar(self._library_row(idx)))
@@ -225,7 +225,7 @@ class QtMainWindow(QMainWindow):
         self.results_view.setTextElideMode(Qt.ElideMiddle)  # variants differ at the end of names
         hh = self.results_view.horizontalHeader()
         hh.setSectionResizeMode(1, QHeaderView.Stretch)
-        for c, wdt in ((0, 36), (2, 90), (3, 52), (4, 52), (5, 100)):
+        for c, wdt in ((0, 46), (2, 76), (3, 50), (4, 50), (5, 90)):
             self.results_view.setColumnWidth(c, wdt)
         self.results_view.doubleClicked.connect(self._on_result_double_click)
         self.results_view.selectionModel().selectionChanged.connect(self._on_result_selection_change)
@@ -480,6 +480,7 @@ class QtMainWindow(QMainWindow):
 
     def _on_library_change(self, lib):
         self.library_model.set_library(lib)
+        self._show_failure_columns(self.failed_only.isChecked())
         self.results_model.set_rows([])
         self.explain_panel.clear()
         self.player.set_clips([])
@@ -492,6 +493,13 @@ class QtMainWindow(QMainWindow):
                                    f"{f', {len(lib) - ok} failed' if ok < len(lib) else ''}<br>"
                                    f"<small>{lib.root}</small>")
         self.setWindowTitle(f"MocapSearch — {os.path.basename(lib.root) or lib.root}")
+
+    def _show_failure_columns(self, failed_only: bool) -> None:
+        """With “Failed only”, the name and why it failed; else every column but an empty Folder."""
+        lib = self.session.library
+        flat = lib is None or not any("/" in p for p in lib.paths)
+        for c in range(1, self.library_model.columnCount() - 1):
+            self.library_view.setColumnHidden(c, failed_only or (c == 1 and flat))
 
     def _library_row(self, proxy_index=None) -> int | None:
         if proxy_index is None:
@@ -562,7 +570,9 @@ class QtMainWindow(QMainWindow):
             return
         query, self._query_display = result
         if self.session.set_query(query):
-            self.status_label.setText(f"{len(self.session.library)} clips ranked")
+            lib = self.session.library
+            self.status_label.setText(f"{int(lib.valid.sum())} clips ranked"
+                                      f"{f' ({len(lib) - int(lib.valid.sum())} could not be indexed)' if not lib.valid.all() else ''}")
 
     def _on_query_failed(self, message):
         # The previous query, ranking and player stay as they were.
@@ -681,6 +691,8 @@ class QtMainWindow(QMainWindow):
             if got_id != self._play_request:
                 return  # a newer selection is on its way
             self.player.set_clips([self._query_display] + [d for _, d in out])
+            self.results_model.set_played(
+                {rel: skeleton_color(k + 1) for k, (rel, _) in enumerate(wanted)})
             if autoplay:
                 self.player.playback.play()
             self.players_loaded.emit()

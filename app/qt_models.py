@@ -241,6 +241,21 @@ class LibraryFilterModel(QIdentityProxyModel):
         self.sourceModel().set_filter(failed_only=on)
 
 
+_SWATCHES: dict[str, object] = {}
+
+
+def _swatch(colour: str):
+    """A small square of a skeleton's colour, to tie a result row to its skeleton in the player."""
+    from PySide6.QtGui import QPixmap
+
+    pm = _SWATCHES.get(colour)
+    if pm is None:
+        pm = QPixmap(10, 10)
+        pm.fill(QColor(colour))
+        _SWATCHES[colour] = pm
+    return pm
+
+
 class ResultsTableModel(QAbstractTableModel):
     """The ranked results: rank, clip, Sim (drawn as a bar), LSim, CSim, label."""
 
@@ -249,6 +264,13 @@ class ResultsTableModel(QAbstractTableModel):
     def __init__(self, parent=None):
         super().__init__(parent)
         self.rows = []
+        self.played: dict[str, str] = {}  # path -> colour of its skeleton in the player
+
+    def set_played(self, colours: dict[str, str]) -> None:
+        """Mark the rows shown in the player with their skeleton's colour (in the # column)."""
+        self.played = dict(colours)
+        if self.rows:
+            self.dataChanged.emit(self.index(0, 0), self.index(len(self.rows) - 1, 0))
 
     def set_rows(self, rows) -> None:
         self.beginResetModel()
@@ -275,7 +297,8 @@ class ResultsTableModel(QAbstractTableModel):
         r = self.rows[index.row()]
         c = index.column()
         if role == Qt.DisplayRole:
-            return (str(r.rank), _display(os.path.basename(r.path)) + ("  ⇋" if r.mirrored else ""),
+            # The mirror mark first: eliding a long name must not hide it.
+            return (str(r.rank), ("⇋ " if r.mirrored else "") + _display(os.path.basename(r.path)),
                     f"{r.sim:.3f}", f"{r.lsim:.3f}", f"{r.csim:.3f}", r.label)[c]
         if role == SORT_ROLE and c == 2:
             return r.sim
@@ -290,6 +313,8 @@ class ResultsTableModel(QAbstractTableModel):
             return tip
         if role == Qt.TextAlignmentRole and c in (0, 2, 3, 4):
             return int(Qt.AlignRight | Qt.AlignVCenter)
+        if c == 0 and role == Qt.DecorationRole and r.path in self.played:
+            return _swatch(self.played[r.path])  # a decoration stays visible on a selected row
         return None
 
 

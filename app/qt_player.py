@@ -55,7 +55,7 @@ _TRAIL_WIDTH = 2.0
 _LABEL_GAP = 0.22  # leg lengths between the top of a clip and its label
 
 
-def _short_label(name: str, limit: int = 28) -> str:
+def _short_label(name: str, limit: int = 16) -> str:
     """A clip's name for its label: no extension, long names shortened in the middle."""
     for ext in (".bvh", ".BVH", ".amc", ".AMC"):
         if name.endswith(ext):
@@ -164,7 +164,7 @@ class SkeletonCanvas:
         self._joints.set_gl_state("translucent", depth_test=False)
         self._joints.order = 5
         self._labels = scene.visuals.Text(
-            parent=self.view.scene, font_size=11, bold=True, anchor_x="center", anchor_y="bottom", method="gpu"
+            parent=self.view.scene, font_size=9, bold=True, anchor_x="center", anchor_y="bottom", method="gpu"
         )
         self._labels.order = 10
         for v in (self._grid, self._trails, self._bones, self._joints, self._labels):
@@ -286,7 +286,7 @@ class SkeletonCanvas:
         # Visible height at the centre is scale_factor (when wider than tall); extents seen
         # from the camera's angles, with a margin for the labels above the heads.
         # The name labels stick out sideways beyond the outer skeletons: half a label each side.
-        across = abs(size[0] * math.cos(az)) + abs(size[1] * math.sin(az)) + 2.2
+        across = abs(size[0] * math.cos(az)) + abs(size[1] * math.sin(az)) + 3.0
         deep = abs(size[0] * math.sin(az)) + abs(size[1] * math.cos(az))
         tall = (size[2] + _LABEL_GAP + 0.6) * math.cos(el) + deep * math.sin(el)
         sf = max(across / aspect if aspect > 1 else across, tall * (aspect if aspect < 1 else 1.0))
@@ -333,7 +333,7 @@ class SkeletonCanvas:
     def _label_positions(self) -> np.ndarray:
         p = self._pelvis_positions()
         # Every other label a little higher: neighbours' long names do not overlap.
-        stagger = 0.28 * (np.arange(len(p)) % 2)
+        stagger = 0.3 * (np.arange(len(p)) % 3)
         p[:, 2] = np.array(self._layout.top) + _LABEL_GAP + stagger
         return p
 
