@@ -253,6 +253,15 @@ def write_index(path: str, table: IndexTable, options: dict | None = None) -> No
             f.attrs["checksums"] = json.dumps(sums, sort_keys=True)
         with open(tmp, "rb+") as fh:
             os.fsync(fh.fileno())
+        # mkstemp makes the file private (0600); an index is as readable as a file the user
+        # would create (the umask), or keeps the mode of the index it replaces.
+        try:
+            mode = os.stat(path).st_mode & 0o777
+        except OSError:
+            mask = os.umask(0)
+            os.umask(mask)
+            mode = 0o666 & ~mask
+        os.chmod(tmp, mode)
         os.replace(tmp, path)
         try:  # make the rename itself durable
             dfd = os.open(folder, os.O_RDONLY)

@@ -269,3 +269,16 @@ def test_a_pool_that_cannot_start_falls_back_to_indexing_here(small_library, mon
     monkeypatch.setattr(index_mod.cf, "ProcessPoolExecutor", BrokenPool)
     rep = index_library(small_library, jobs=2)
     assert rep.clips == len(list((small_library / "data").glob("*.bvh"))) and not rep.failures
+
+
+def test_the_index_is_as_readable_as_the_users_other_files(small_library):
+    old = os.umask(0o022)
+    try:
+        rep = index_library(small_library, jobs=1)
+    finally:
+        os.umask(old)
+    assert os.stat(rep.index_path).st_mode & 0o777 == 0o644  # a team's shared library can read it
+    os.chmod(rep.index_path, 0o640)
+    (small_library / "data" / "new.bvh").write_bytes((small_library / "data").glob("*.bvh").__next__().read_bytes())
+    rep = index_library(small_library, jobs=1)
+    assert os.stat(rep.index_path).st_mode & 0o777 == 0o640  # a mode the user chose is kept
