@@ -21,6 +21,7 @@ __all__ = ["read_bvh", "parse_bvh", "write_bvh", "decode_text"]
 _CHANNEL_LOOKUP = {c.lower(): c for c in CHANNEL_NAMES}
 # The end of the header: the Frame Time line after MOTION (CR, LF or CRLF lines).
 _HEADER_END = re.compile(rb"(?ims)^[ \t]*MOTION\b.*?^[ \t]*Frame[ \t]*Time[^\n]*")
+_NON_SPACE = re.compile(rb"\S")
 _COUNT = re.compile(r"[0-9]{1,6}")  # ASCII digits only: str.isdigit() takes '²' too
 _NUMBER = re.compile(r"^[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?$")
 _NON_FINITE = re.compile(r"(?i)^[+-]?(nan|inf|infinity)$")
@@ -70,7 +71,7 @@ def decode_text(data: bytes, path: str) -> bytes:
             raise MotionFileError(path, "invalid UTF-16 text") from None
     elif data[:3] == b"\xef\xbb\xbf":
         data = data[3:]
-    if not data.strip():
+    if not data or data.isspace():  # (no copy: isspace stops at the first other byte)
         raise MotionFileError(path, "the file is empty (it holds only whitespace)" if data else "the file is empty")
     if b"\x00" in data[:65536]:
         raise MotionFileError(path, "binary data, not a text motion file")
@@ -257,7 +258,7 @@ def parse_bvh(data: bytes, path: str = "<memory>") -> Clip:
 
     skeleton = Skeleton(names, np.array(parents), np.array(offsets), channels, end_sites)
     n_channels = skeleton.n_channels
-    motion = _parse_motion(data[pos:], n_frames, n_channels, path, lineno + 1)
+    motion = _parse_motion(data, pos, lineno, n_frames, n_channels, path)
     return Clip(skeleton, motion, frame_time, path=path, source_format="bvh")
 
 
@@ -285,19 +286,26 @@ def _to_float(token) -> float | None:
     return None
 
 
-def _parse_motion(block: bytes, n_frames: int, n_channels: int, path: str, first_line: int) -> np.ndarray:
-    """Convert the motion block (F, C) and check it; ``first_line`` is its first line number."""
+def _parse_motion(data: bytes, pos: int, header_lines: int, n_frames: int, n_channels: int,
+                  path: str) -> np.ndarray:
+    """Convert and check the motion block, which starts at byte ``pos`` after ``header_lines``
+    lines. The file's bytes are handed to loadtxt whole (it skips the header lines): slicing
+    out the block would copy it, and the block is almost all of a large file."""
+    first_line = header_lines + 1
     if n_channels == 0:
         raise MotionFileError(path, "no joint has CHANNELS: the file holds no motion", first_line - 1)
-    if not block or block.isspace():  # (isspace stops at the first data byte: no copy, no scan)
+    if not _NON_SPACE.search(data, pos):
         raise MotionFileError(
             path, f"the file ends before the first of {n_frames} frames (truncated?)", first_line - 1)
     try:
-        motion = np.loadtxt(io.BytesIO(block), dtype=np.float64, comments=None, ndmin=2)
+        motion = np.loadtxt(io.BytesIO(data), dtype=np.float64, comments=None, ndmin=2,
+                            skiprows=header_lines)
     except ValueError:
         motion = None
     if motion is not None and motion.shape == (n_frames, n_channels) and np.isfinite(motion).all():
         return motion
+    del motion
+    block = data[pos:]
     _diagnose_motion(block, n_frames, n_channels, path, first_line)
     raise MotionFileError(path, "the motion data could not be read", first_line)  # pragma: no cover
 

@@ -181,22 +181,37 @@ def region_indices(local: np.ndarray) -> np.ndarray:
     return LEVEL_START[:-1] + b_lat * _N_LON + b_lon
 
 
+#: Above this many frames the region statistics go level by level (7 smaller passes) rather
+#: than over all levels at once, which needs 35 float64 copies of every point.
+_LEVELWISE_FRAMES = 50_000
+
+
 def _region_stats(local: np.ndarray):
     """AP (5, 127) and SD (5, 127, 3) from outward positions (F, 5, 3)."""
     F = local.shape[0]
     regions = region_indices(local)  # (F, 5, 7)
-    cell = (regions + (np.arange(5) * N_REGIONS)[None, :, None]).reshape(F, -1)  # (F, 35)
-    flat = cell.ravel()
     n_cells = 5 * N_REGIONS
-    count = np.bincount(flat, minlength=n_cells).astype(np.float64)
-    # Each point counts once per level: repeat its coordinates over the 7 levels.
-    coords = np.repeat(local, N_LEVELS, axis=1).reshape(-1, 3)  # (F*35, 3)
+    offset = (np.arange(5) * N_REGIONS)[None, :]
+    if F <= _LEVELWISE_FRAMES:
+        # Each point counts once per level: all levels at once (fewest numpy calls).
+        passes = [((regions + offset[..., None]).reshape(-1), np.repeat(local, N_LEVELS, axis=1).reshape(-1, 3))]
+    else:
+        flat_local = local.reshape(-1, 3)
+        passes = [((regions[:, :, k] + offset).reshape(-1), flat_local) for k in range(N_LEVELS)]
+    count = np.zeros(n_cells)
+    total = np.zeros((3, n_cells))
+    for idx, coords in passes:
+        count += np.bincount(idx, minlength=n_cells)
+        for i in range(3):
+            total[i] += np.bincount(idx, weights=coords[:, i], minlength=n_cells)
     safe = np.where(count > 0, count, 1.0)
-    sd = np.empty((n_cells, 3))
-    for i in range(3):  # two-pass variance: no cancellation for tight clusters
-        mean = np.bincount(flat, weights=coords[:, i], minlength=n_cells) / safe
-        dev = coords[:, i] - mean[flat]
-        sd[:, i] = np.sqrt(np.bincount(flat, weights=dev * dev, minlength=n_cells) / safe)
+    mean = total / safe
+    square = np.zeros((3, n_cells))
+    for idx, coords in passes:  # two-pass variance: no cancellation for tight clusters
+        for i in range(3):
+            dev = coords[:, i] - mean[i][idx]
+            square[i] += np.bincount(idx, weights=dev * dev, minlength=n_cells)
+    sd = np.sqrt(square / safe).T
     ap = (count / F).reshape(5, N_REGIONS)
     return ap, sd.reshape(5, N_REGIONS, 3)
 

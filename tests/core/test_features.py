@@ -156,3 +156,14 @@ def test_top_n_ranking_equals_the_head_of_the_full_ranking():
         full = q.rank(t, L, exclude=7)
         for top in (1, 10, 100, 1000):
             assert q.rank(t, L, top=top, exclude=7).tolist() == full[:top].tolist()
+
+
+def test_long_clips_take_the_level_by_level_statistics_with_the_same_result(monkeypatch):
+    import mocapsearch.core.features as features
+
+    clip = read_bvh(need(SPEC / "clips" / "walk_zup_mixamo.bvh"))
+    at_once = compute_features(clip)
+    monkeypatch.setattr(features, "_LEVELWISE_FRAMES", 10)  # this 60-frame clip now counts as long
+    levelwise = compute_features(clip)
+    np.testing.assert_array_equal(levelwise.ap, at_once.ap)
+    np.testing.assert_allclose(levelwise.sd, at_once.sd, atol=1e-12)

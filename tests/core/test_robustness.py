@@ -837,10 +837,11 @@ print(rep.clips, rep.frames, len(rep.failures), time.perf_counter() - t0,
 def test_a_clip_of_a_million_frames_indexes_within_bounded_memory(tmp_path, frames):
     """wave_right_cmu.bvh (31 joints, 60 channels) repeated to a million frames, 562 MB.
 
-    Peak RSS of the indexing process, measured here: 3.3 GB, 5.9 times the file (0.5 GB of
-    it the motion array, the rest copies of the file's bytes in core/bvh.py and the per-frame
-    temporaries of core/features.py). The bound asserted is 7 times the file plus 300 MB:
-    memory grows with the clip's length, it is not constant (see the report of issue 5).
+    Peak RSS of the indexing process, measured here: 2.4 GB, 4.2 times the file (it was 3.3 GB
+    before the level-by-level region statistics and the copy-free motion parse). The file's
+    bytes, loadtxt's growing buffers and the 0.5 GB motion array make most of it. The bound
+    asserted is 7 times the file plus 300 MB: memory grows with the clip's length, it is not
+    constant (a streaming parse is what issue 5 still needs).
     """
     src = (need(SPEC) / "clips" / "wave_right_cmu.bvh").read_bytes()
     lines = src.split(b"\n")
