@@ -102,6 +102,29 @@ def bench_peers(files, ours_fps, n_files=24):
     print(f"{'mocapsearch (index)':<22}{ours_fps:11.0f}  (read + FK + features + hash + HDF5)")
 
 
+def bench_open(index_path, n_rows, tmp):
+    """Opening an index of ``n_rows`` (real rows repeated) against reading its bytes with numpy."""
+    from mocapsearch.core.index import write_index
+
+    table, _ = read_index(index_path)
+    rows = np.random.default_rng(1).integers(0, len(table), n_rows)
+    big = table.take(rows)
+    big.columns["path"] = np.array([f"clips/{k:07d}_{p}" for k, p in enumerate(big["path"])], dtype=object)
+    path = os.path.join(tmp, f"open-{n_rows}.h5")
+    write_index(path, big)
+    size = os.path.getsize(path)
+
+    def floor():
+        return np.fromfile(path, dtype=np.uint8).size
+
+    t_floor, _ = best_of(floor)
+    t_open, _ = best_of(lambda: read_index(path))
+    print(f"\nOpening an index of {n_rows} rows ({size / 1e6:.0f} MB, page cache warm)")
+    print(f"numpy.fromfile of its bytes {t_floor * 1e3:.0f} ms; read_index {t_open * 1e3:.0f} ms "
+          f"({t_open / t_floor:.1f}x)")
+    os.unlink(path)
+
+
 def bench_query(index_path, n_rows_synthetic):
     table, _ = read_index(index_path)
     ok = table.valid
@@ -140,6 +163,7 @@ def main(argv=None):
     print(f"machine: {os.cpu_count()} cores, numpy {np.__version__}, python {sys.version.split()[0]}")
     with tempfile.TemporaryDirectory() as tmp:
         index_path = bench_index(os.path.abspath(args.data), tmp)
+        bench_open(index_path, args.rows, tmp)
         bench_query(index_path, args.rows)
 
 
