@@ -95,6 +95,19 @@ def _text(raw: bytes) -> str:
 def parse_bvh(data: bytes, path: str = "<memory>") -> Clip:
     """Parse the bytes of a BVH file. See :func:`read_bvh`."""
     data = decode_text(data, path)
+    skeleton, n_frames, frame_time, pos, lineno = parse_header(data, path)
+    motion = _parse_motion(data, pos, lineno, n_frames, skeleton.n_channels, path)
+    return Clip(skeleton, motion, frame_time, path=path, source_format="bvh")
+
+
+def parse_header(data: bytes, path: str = "<memory>"):
+    """The HIERARCHY and the MOTION header of (decoded) BVH bytes.
+
+    Returns
+    -------
+    (Skeleton, n_frames, frame_time, pos, lineno)
+        ``pos``: byte offset where the motion lines start; ``lineno``: lines before them.
+    """
     # The header is split into lines once: up to the Frame Time line when it can be found
     # (the motion block after it is converted as a whole), else the whole file.
     m = _HEADER_END.search(data)
@@ -257,9 +270,9 @@ def parse_bvh(data: bytes, path: str = "<memory>") -> Clip:
         raise MotionFileError(path, f"frame time {m.group(1)} must be a positive number of seconds", lineno)
 
     skeleton = Skeleton(names, np.array(parents), np.array(offsets), channels, end_sites)
-    n_channels = skeleton.n_channels
-    motion = _parse_motion(data, pos, lineno, n_frames, n_channels, path)
-    return Clip(skeleton, motion, frame_time, path=path, source_format="bvh")
+    if skeleton.n_channels == 0:
+        raise MotionFileError(path, "no joint has CHANNELS: the file holds no motion", lineno)
+    return skeleton, n_frames, frame_time, pos, lineno
 
 
 def _floats(tokens, count, what, path, lineno):
@@ -310,9 +323,11 @@ def _parse_motion(data: bytes, pos: int, header_lines: int, n_frames: int, n_cha
     raise MotionFileError(path, "the motion data could not be read", first_line)  # pragma: no cover
 
 
-def _diagnose_motion(block: bytes, n_frames, n_channels, path, first_line):
-    """Walk the motion block line by line and raise for the first line that is wrong."""
-    frame = 0
+def _diagnose_motion(block: bytes, n_frames, n_channels, path, first_line, frame_offset: int = 0):
+    """Walk the motion block line by line and raise for the first line that is wrong.
+
+    ``frame_offset``: frames before this block (a chunk of a streamed file)."""
+    frame = frame_offset
     lineno = first_line - 1
     last_data_line = lineno
     lines = block.split(b"\n")

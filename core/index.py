@@ -47,6 +47,7 @@ import numpy as np
 from .errors import IndexFileError, MocapSearchError, MotionFileError
 from .features import FEATURE_VERSION, N_REGIONS, compute_features
 from .labels import ContentLabels, label_from_name
+from .streaming import STREAM_BYTES, stream_bvh_features
 from .loading import is_motion_file, load_clip_bytes
 from .bvh import read_bytes
 
@@ -501,6 +502,10 @@ def _empty_row(relpath, size, mtime_ns, digest, error) -> dict:
 def index_file(root: str, entry: ScanEntry, options: dict, old_hash: bytes | None = None):
     """Index one file. Returns ("same", relpath) if its content hash is ``old_hash``, else ("row", row)."""
     full = os.path.join(root, entry.relpath)
+    if entry.size > STREAM_BYTES and full.lower().endswith(".bvh"):
+        row = _index_streamed(root, entry, full, options, old_hash)
+        if row is not None:
+            return row
     try:
         data = read_bytes(full)
     except MotionFileError as exc:
@@ -534,6 +539,27 @@ def index_file(root: str, entry: ScanEntry, options: dict, old_hash: bytes | Non
 
 
 _MAX_MESSAGE = 500
+
+
+def _index_streamed(root, entry, full, options, old_hash):
+    """Index a huge BVH file chunk by chunk (bounded memory); None: use the whole-file path."""
+    try:
+        got = stream_bvh_features(full, options.get("roles"), options.get("up"))
+    except MotionFileError as exc:
+        return "row", _empty_row(entry.relpath, entry.size, entry.mtime_ns, b"", _short(exc, root))
+    if got is None:
+        return None
+    feats, n_frames, frame_time, n_joints, hexdigest = got
+    digest = hexdigest[:32].encode()
+    if old_hash is not None and digest == old_hash:
+        return "same", entry.relpath
+    return "row", {
+        "path": entry.relpath, "size": entry.size, "mtime_ns": entry.mtime_ns, "hash": digest,
+        "frames": n_frames, "frame_time": frame_time, "duration": n_frames * frame_time,
+        "joints": n_joints, "up": feats.up, "roles": feats.roles.to_json(), "label": "", "error": "",
+        "ap": feats.ap.astype(np.float32), "sd": feats.sd.astype(np.float32), "gsd": feats.gsd,
+        "radii": feats.radii, "scale": feats.scale,
+    }
 
 
 def _short(exc: MotionFileError, root: str) -> str:

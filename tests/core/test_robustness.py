@@ -837,11 +837,10 @@ print(rep.clips, rep.frames, len(rep.failures), time.perf_counter() - t0,
 def test_a_clip_of_a_million_frames_indexes_within_bounded_memory(tmp_path, frames):
     """wave_right_cmu.bvh (31 joints, 60 channels) repeated to a million frames, 562 MB.
 
-    Peak RSS of the indexing process, measured here: 2.4 GB, 4.2 times the file (it was 3.3 GB
-    before the level-by-level region statistics and the copy-free motion parse). The file's
-    bytes, loadtxt's growing buffers and the 0.5 GB motion array make most of it. The bound
-    asserted is 7 times the file plus 300 MB: memory grows with the clip's length, it is not
-    constant (a streaming parse is what issue 5 still needs).
+    Files over 64 MB are indexed by streaming (core/streaming.py): chunks of 8 MB of motion
+    lines, FK and the features' statistics accumulated, nothing kept per frame. Peak RSS of
+    the indexing process, measured here: 190 MB for this 562 MB clip (it was 3.3 GB when the
+    whole clip was held). The bound asserted, 400 MB, does not depend on the clip's length.
     """
     src = (need(SPEC) / "clips" / "wave_right_cmu.bvh").read_bytes()
     lines = src.split(b"\n")
@@ -865,6 +864,6 @@ def test_a_clip_of_a_million_frames_indexes_within_bounded_memory(tmp_path, fram
     peak = int(peak)
     print(f"{frames} frames, {size / 1e6:.0f} MB: indexed in {float(seconds):.1f} s, peak RSS "
           f"{peak / 1e6:.0f} MB = {peak / size:.1f} x the file")
-    assert peak < 7 * size + 300e6, f"peak RSS {peak / 1e6:.0f} MB for a {size / 1e6:.0f} MB clip"
+    assert peak < 400e6, f"peak RSS {peak / 1e6:.0f} MB for a {size / 1e6:.0f} MB clip"
     table, _ = read_index(tmp_path / "index.h5")
     assert table["frames"][0] == frames and np.isfinite(table["ap"]).all()
