@@ -48,7 +48,7 @@ from .errors import IndexFileError, MocapSearchError, MotionFileError
 from .features import FEATURE_VERSION, N_REGIONS, compute_features
 from .labels import ContentLabels, label_from_name
 from .streaming import STREAM_BYTES, stream_bvh_features
-from .loading import is_motion_file, load_clip_bytes
+from .loading import find_asf_for, is_motion_file, load_clip_bytes
 from .bvh import read_bytes
 
 __all__ = [
@@ -470,7 +470,15 @@ def scan_library(root: str) -> tuple[list[ScanEntry], list[tuple[str, str]]]:
             if not stat.S_ISREG(st.st_mode):  # a pipe or a device would block or never end
                 problems.append((rel, "not a regular file (a pipe, socket or device)"))
                 continue
-            entries.append(ScanEntry(rel, st.st_size, st.st_mtime_ns))
+            size, mtime = st.st_size, st.st_mtime_ns
+            if name.lower().endswith(".amc"):
+                # An AMC's features depend on its ASF skeleton too: a changed ASF re-indexes it.
+                try:
+                    ast = os.stat(find_asf_for(full))
+                    size, mtime = size + ast.st_size, max(mtime, ast.st_mtime_ns)
+                except (MotionFileError, OSError):
+                    pass  # indexing it will say what is wrong
+            entries.append(ScanEntry(rel, size, mtime))
         for d in list(dirs):
             if is_motion_file(d):
                 problems.append((os.path.relpath(os.path.join(folder, d), root).replace(os.sep, "/"),
@@ -511,7 +519,14 @@ def index_file(root: str, entry: ScanEntry, options: dict, old_hash: bytes | Non
     except MotionFileError as exc:
         return "row", _empty_row(entry.relpath, entry.size, entry.mtime_ns, b"", _short(exc, root))
     # SHA-256 has hardware support on current CPUs: faster here than blake2b (bench_core).
-    digest = hashlib.sha256(data).hexdigest()[:32].encode()
+    h = hashlib.sha256(data)
+    if full.lower().endswith(".amc"):
+        try:  # the skeleton is part of the content of an AMC clip
+            with open(find_asf_for(full), "rb") as fh:
+                h.update(fh.read())
+        except (MotionFileError, OSError):
+            pass
+    digest = h.hexdigest()[:32].encode()
     if old_hash is not None and digest == old_hash:
         return "same", entry.relpath
     try:

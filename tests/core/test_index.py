@@ -282,3 +282,33 @@ def test_the_index_is_as_readable_as_the_users_other_files(small_library):
     (small_library / "data" / "new.bvh").write_bytes((small_library / "data").glob("*.bvh").__next__().read_bytes())
     rep = index_library(small_library, jobs=1)
     assert os.stat(rep.index_path).st_mode & 0o777 == 0o640  # a mode the user chose is kept
+
+
+def test_a_changed_asf_reindexes_its_amc(tmp_path):
+    from mocapsearch.core.asf import write_asf_amc
+    from mocapsearch.core.bvh import read_bvh
+
+    from ..conftest import SPEC
+
+    lib = tmp_path / "cmu"
+    lib.mkdir()
+    write_asf_amc(read_bvh(need(SPEC / "clips" / "wave_right_cmu.bvh")), lib / "01.asf", lib / "01_01.amc")
+    first = index_library(lib, jobs=1)
+    assert first.clips == 1 and not first.failures
+    before = read_index(first.index_path)[0]["radii"][0].copy()
+    again = index_library(lib, jobs=1)
+    assert again.indexed == 0 and again.reused == 1
+    # Longer bones in the skeleton only: the AMC is untouched, its clip is not.
+    out = []
+    for ln in (lib / "01.asf").read_text().splitlines():
+        parts = ln.split()
+        if parts[:1] == ["length"]:
+            ln = ln.replace(parts[1], repr(float(parts[1]) * 2))
+        out.append(ln)
+    (lib / "01.asf").write_text("\n".join(out) + "\n")
+    st = os.stat(lib / "01.asf")
+    os.utime(lib / "01.asf", ns=(st.st_atime_ns, st.st_mtime_ns + 2_000_000_000))
+    third = index_library(lib, jobs=1)
+    assert third.indexed == 1
+    after = read_index(third.index_path)[0]["radii"][0]
+    np.testing.assert_allclose(after, before * 2, rtol=1e-6)
