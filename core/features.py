@@ -186,8 +186,12 @@ def region_indices(local: np.ndarray) -> np.ndarray:
 _LEVELWISE_FRAMES = 50_000
 
 
-def _region_stats(local: np.ndarray):
-    """AP (5, 127) and SD (5, 127, 3) from outward positions (F, 5, 3)."""
+def cell_moments(local: np.ndarray):
+    """Per (effector, region) cell: count (C,), mean (C, 3) and M2 (C, 3) of the points.
+
+    ``local`` (F, 5, 3) outward positions; C = 5 × 127. Two passes (mean, then squared
+    deviations): no cancellation for tight clusters. Chunks of a streamed clip merge these.
+    """
     F = local.shape[0]
     regions = region_indices(local)  # (F, 5, 7)
     n_cells = 5 * N_REGIONS
@@ -199,30 +203,103 @@ def _region_stats(local: np.ndarray):
         flat_local = local.reshape(-1, 3)
         passes = [((regions[:, :, k] + offset).reshape(-1), flat_local) for k in range(N_LEVELS)]
     count = np.zeros(n_cells)
-    total = np.zeros((3, n_cells))
+    total = np.zeros((n_cells, 3))
     for idx, coords in passes:
         count += np.bincount(idx, minlength=n_cells)
         for i in range(3):
-            total[i] += np.bincount(idx, weights=coords[:, i], minlength=n_cells)
-    safe = np.where(count > 0, count, 1.0)
-    mean = total / safe
-    square = np.zeros((3, n_cells))
-    for idx, coords in passes:  # two-pass variance: no cancellation for tight clusters
+            total[:, i] += np.bincount(idx, weights=coords[:, i], minlength=n_cells)
+    mean = total / np.where(count > 0, count, 1.0)[:, None]
+    m2 = np.zeros((n_cells, 3))
+    for idx, coords in passes:
         for i in range(3):
-            dev = coords[:, i] - mean[i][idx]
-            square[i] += np.bincount(idx, weights=dev * dev, minlength=n_cells)
-    sd = np.sqrt(square / safe).T
-    ap = (count / F).reshape(5, N_REGIONS)
-    return ap, sd.reshape(5, N_REGIONS, 3)
+            dev = coords[:, i] - mean[idx, i]
+            m2[:, i] += np.bincount(idx, weights=dev * dev, minlength=n_cells)
+    return count, mean, m2
+
+
+def region_features(count: np.ndarray, m2: np.ndarray, n_frames: int):
+    """AP (5, 127) and population SD (5, 127, 3) from cell counts and M2."""
+    sd = np.sqrt(m2 / np.where(count > 0, count, 1.0)[:, None])
+    return (count / n_frames).reshape(5, N_REGIONS), sd.reshape(5, N_REGIONS, 3)
+
+
+def _region_stats(local: np.ndarray):
+    """AP (5, 127) and SD (5, 127, 3) from outward positions (F, 5, 3)."""
+    count, _, m2 = cell_moments(local)
+    return region_features(count, m2, local.shape[0])
+
+
+def outward_positions(P: dict, frames, radii: np.ndarray) -> np.ndarray:
+    """The outward body-frame positions ``p`` (F, 5, 3) of the five effectors (§3).
+
+    ``frames``: ((u, r) upper, (u, r) lower) per frame, from :func:`_body_frames`.
+    """
+    (u_up, r_up), (u_lo, r_lo) = frames
+    local = np.empty((len(P["pelvis"]), 5, 3))
+    for k, (eff, base) in enumerate(zip(EFFECTORS, BASES)):
+        u, r = (u_up, r_up) if _UPPER[k] else (u_lo, r_lo)
+        d = P[eff] - P[base]
+        local[:, k, 0] = np.sum(r * d, axis=-1) * _OUTWARD_SIGN[k] / radii[k]
+        local[:, k, 1] = np.sum(u * d, axis=-1) / radii[k]
+        local[:, k, 2] = np.sum(np.cross(u, r) * d, axis=-1) / radii[k]
+    return local
+
+
+def static_radii(clip: Clip, roles: RoleMap, path: str) -> np.ndarray:
+    """Part radii ρ from the hierarchy's OFFSETs (5,); NaN where they sum below 1e-6 (the
+    radius then comes from the motion: the largest |d|)."""
+    radii = np.empty(5)
+    for k, (eff, base) in enumerate(zip(EFFECTORS, BASES)):
+        rho = part_radius(clip, roles.joints[base], roles.joints[eff])
+        if rho < 0:
+            raise MotionFileError(
+                path, f"the {base} joint {roles.names[base]!r} is not an ancestor of the {eff} "
+                f"joint {roles.names[eff]!r}; check the role mapping")
+        radii[k] = rho if rho >= 1e-6 else np.nan
+    return radii
+
+
+def axis_vector(up_axis: str) -> np.ndarray:
+    a, sign = _AXES[up_axis]
+    U = np.zeros(3)
+    U[a] = sign
+    return U
+
+
+def global_frame(U: np.ndarray, forward) -> tuple[np.ndarray, np.ndarray]:
+    """Heading ``h`` and right ``e`` (§4) from the up axis and the upper-body forward of the
+    first frame not parallel to it (None if there is none)."""
+    if forward is not None:
+        h = forward - (forward @ U) * U
+    else:
+        a_vec = np.array([0.0, 0.0, 1.0]) if abs(U[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
+        h = a_vec - (a_vec @ U) * U
+    h = h / np.linalg.norm(h)
+    return h, np.cross(h, U)
+
+
+def first_not_along(f_up: np.ndarray, U: np.ndarray):
+    """The first row of ``f_up`` (F, 3) whose projection normal to ``U`` is longer than 1e-9."""
+    proj = f_up - (f_up @ U)[:, None] * U
+    ok = np.flatnonzero(np.linalg.norm(proj, axis=-1) > 1e-9)
+    return f_up[ok[0]] if ok.size else None
+
+
+def check_finite(gsd, local, path) -> None:
+    if not (np.isfinite(gsd).all() and np.isfinite(local).all()):
+        raise MotionFileError(path, "positions so large that their spread overflows: not a usable clip")
 
 
 def detect_up_axis(head: np.ndarray, pelvis: np.ndarray) -> str:
     """The signed world axis closest to the mean pelvis-to-head direction."""
     d, n = _normalise(head - pelvis)
     d = d[n > 0]
-    mean = d.mean(axis=0) if len(d) else np.array([0.0, 1.0, 0.0])
-    best = max(_AXES, key=lambda a: _AXES[a][1] * mean[_AXES[a][0]])
-    return best
+    return axis_of(d.sum(axis=0) if len(d) else np.array([0.0, 1.0, 0.0]))
+
+
+def axis_of(direction: np.ndarray) -> str:
+    """The signed world axis with the largest dot product with ``direction``."""
+    return max(_AXES, key=lambda a: _AXES[a][1] * direction[_AXES[a][0]])
 
 
 def compute_features(clip: Clip, roles: RoleMap | None = None, up: str | None = None,
@@ -249,51 +326,26 @@ def compute_features(clip: Clip, roles: RoleMap | None = None, up: str | None = 
     if not np.isfinite(pos).all():
         raise MotionFileError(path, "forward kinematics gives non-finite positions")
     P = {r: pos[:, k] for k, r in enumerate(names)}
-    (u_up, r_up), (u_lo, r_lo) = _body_frames(P, path)
-
-    radii = np.empty(5)
-    local = np.empty((clip.n_frames, 5, 3))
-    for k, (eff, base) in enumerate(zip(EFFECTORS, BASES)):
-        u, r = (u_up, r_up) if _UPPER[k] else (u_lo, r_lo)
-        f = np.cross(u, r)
-        d = P[eff] - P[base]
-        rho = part_radius(clip, roles.joints[base], roles.joints[eff])
-        if rho < 0:
-            raise MotionFileError(
-                path, f"the {base} joint {roles.names[base]!r} is not an ancestor of the {eff} "
-                f"joint {roles.names[eff]!r}; check the role mapping")
-        if rho < 1e-6:
-            rho = float(np.linalg.norm(d, axis=-1).max())
-            if rho == 0:
-                raise MotionFileError(path, f"the {eff} never leaves its base: the part has no length")
-        radii[k] = rho
-        local[:, k, 0] = np.sum(r * d, axis=-1) * _OUTWARD_SIGN[k] / rho
-        local[:, k, 1] = np.sum(u * d, axis=-1) / rho
-        local[:, k, 2] = np.sum(f * d, axis=-1) / rho
+    frames = _body_frames(P, path)
+    radii = static_radii(clip, roles, path)
+    for k in np.flatnonzero(np.isnan(radii)):
+        eff, base = EFFECTORS[k], BASES[k]
+        radii[k] = float(np.linalg.norm(P[eff] - P[base], axis=-1).max())
+        if radii[k] == 0:
+            raise MotionFileError(path, f"the {eff} never leaves its base: the part has no length")
+    local = outward_positions(P, frames, radii)
     ap, sd = _region_stats(local)
 
     # Global features (§4).
     up_axis = up.lower() if up else detect_up_axis(P["head"], P["pelvis"])
     if up_axis not in _AXES:
         raise ValueError(f"up axis must be one of {', '.join(_AXES)}, not {up!r}")
-    a, sign = _AXES[up_axis]
-    U = np.zeros(3)
-    U[a] = sign
-    f_up = np.cross(u_up, r_up)
-    proj = f_up - (f_up @ U)[:, None] * U
-    plen = np.linalg.norm(proj, axis=-1)
-    ok = np.flatnonzero(plen > 1e-9)
-    if ok.size:
-        h = proj[ok[0]] / plen[ok[0]]
-    else:
-        a_vec = np.array([0.0, 0.0, 1.0]) if abs(U[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
-        h = a_vec - (a_vec @ U) * U
-        h /= np.linalg.norm(h)
-    e = np.cross(h, U)
+    U = axis_vector(up_axis)
+    (u_up, r_up), _ = frames
+    h, e = global_frame(U, first_not_along(np.cross(u_up, r_up), U))
     scale = float((radii[3] + radii[4]) / 2)
     g = np.stack([P["pelvis"] @ e, P["pelvis"] @ U, P["pelvis"] @ h], axis=-1) / scale
     with np.errstate(over="ignore", invalid="ignore"):
         gsd = g.std(axis=0)
-    if not (np.isfinite(gsd).all() and np.isfinite(local).all()):
-        raise MotionFileError(path, "positions so large that their spread overflows: not a usable clip")
+    check_finite(gsd, local, path)
     return ClipFeatures(ap, sd, gsd, radii, scale, up_axis, local, roles)

@@ -8,9 +8,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import IndexFileError, MocapSearchError
+from .errors import MocapSearchError
 from .features import ClipFeatures
-from .index import IndexReport, IndexTable, default_index_path, index_library, read_index
+from .index import IndexTable, default_index_path, index_library, read_index
 from .similarity import QueryScores, score_library
 
 __all__ = ["Library", "ResultRow", "top_results"]

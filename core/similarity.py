@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .features import HEAD_MIRROR_REGIONS, MIRROR_EFFECTORS, N_LEVELS, N_REGIONS, REGION_LEVEL
+from .features import HEAD_MIRROR_REGIONS, MIRROR_EFFECTORS, N_LEVELS, REGION_LEVEL
 
 __all__ = [
     "ratio", "level_sums", "csim", "lsim", "sim", "QueryScores", "score_library",

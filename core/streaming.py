@@ -29,8 +29,8 @@ import numpy as np
 from .bvh import _HEADER_END, _diagnose_motion, decode_text, parse_header
 from .errors import MotionFileError
 from .features import (
-    _AXES, _OUTWARD_SIGN, _UPPER, BASES, EFFECTORS, N_REGIONS, ClipFeatures, _body_frames,
-    _normalise, part_radius, region_indices,
+    N_REGIONS, ClipFeatures, _body_frames, _normalise, axis_of, axis_vector, cell_moments,
+    check_finite, first_not_along, global_frame, outward_positions, region_features, static_radii,
 )
 from .roles import map_roles
 from .skeleton import Clip
@@ -60,16 +60,6 @@ class _Moments:
         self.m2 += m2 + delta * delta * (self.n * n / safe)[:, None]
         self.mean += delta * w
         self.n = tot
-
-
-def _cell_moments(idx, coords):
-    """Per-cell count, mean (C, 3) and M2 (C, 3) of one chunk's points (two-pass)."""
-    n = np.bincount(idx, minlength=_N_CELLS).astype(np.float64)
-    safe = np.where(n > 0, n, 1.0)
-    mean = np.stack([np.bincount(idx, weights=coords[:, i], minlength=_N_CELLS) for i in range(3)], 1) / safe[:, None]
-    dev = coords - mean[idx]
-    m2 = np.stack([np.bincount(idx, weights=dev[:, i] ** 2, minlength=_N_CELLS) for i in range(3)], 1)
-    return n, mean, m2
 
 
 def _chunks(fh, rest: bytes, chunk_bytes: int, digest):
@@ -165,17 +155,8 @@ class _Accumulator:
         self.roles = map_roles(clip, role_override)
         self.names = list(self.roles.joints)
         self.joints = [self.roles.joints[r] for r in self.names]
-        self.radii = np.empty(5)
-        self.fallback = False
-        for k, (eff, base) in enumerate(zip(EFFECTORS, BASES)):
-            rho = part_radius(clip, self.roles.joints[base], self.roles.joints[eff])
-            if rho < 0:
-                raise MotionFileError(
-                    path, f"the {base} joint {self.roles.names[base]!r} is not an ancestor of the {eff} "
-                    f"joint {self.roles.names[eff]!r}; check the role mapping")
-            if rho < 1e-6:
-                self.fallback = True  # the radius comes from the whole motion
-            self.radii[k] = rho
+        self.radii = static_radii(clip, self.roles, path)
+        self.fallback = bool(np.isnan(self.radii).any())  # a radius that comes from the whole motion
         self.cells = _Moments((_N_CELLS, 3))
         self.pelvis = _Moments((1, 3))
         self.pelvis_scatter = np.zeros((3, 3))
@@ -206,19 +187,8 @@ class _Accumulator:
         if extra:
             P = {r: v[extra:] for r, v in P.items()}
             u_up, r_up, u_lo, r_lo = (a[extra:] for a in (u_up, r_up, u_lo, r_lo))
-        local = np.empty((f, 5, 3))
-        for k, (eff, base) in enumerate(zip(EFFECTORS, BASES)):
-            u, r = (u_up, r_up) if _UPPER[k] else (u_lo, r_lo)
-            fw = np.cross(u, r)
-            d = P[eff] - P[base]
-            local[:, k, 0] = np.sum(r * d, axis=-1) * _OUTWARD_SIGN[k] / self.radii[k]
-            local[:, k, 1] = np.sum(u * d, axis=-1) / self.radii[k]
-            local[:, k, 2] = np.sum(fw * d, axis=-1) / self.radii[k]
-        regions = region_indices(local)  # (f, 5, 7)
-        offset = (np.arange(5) * N_REGIONS)[None, :, None]
-        idx = (regions + offset).reshape(-1)
-        coords = np.repeat(local, regions.shape[-1], axis=1).reshape(-1, 3)
-        self.cells.merge(*_cell_moments(idx, coords))
+        local = outward_positions(P, ((u_up, r_up), (u_lo, r_lo)), self.radii)
+        self.cells.merge(*cell_moments(local))
         # Pelvis: mean and scatter (Chan's update for a covariance matrix).
         p = P["pelvis"]
         mean = p.mean(axis=0)
@@ -233,13 +203,10 @@ class _Accumulator:
         self.up_sum += d[n > 0].sum(axis=0)
         f_up = np.cross(u_up, r_up)
         for axis in range(3):
-            if axis in self.heading:
-                continue
-            U = np.eye(3)[axis]
-            proj = f_up - (f_up @ U)[:, None] * U
-            ok = np.flatnonzero(np.linalg.norm(proj, axis=-1) > 1e-9)
-            if ok.size:
-                self.heading[axis] = f_up[ok[0]]
+            if axis not in self.heading:
+                fwd = first_not_along(f_up, np.eye(3)[axis])
+                if fwd is not None:
+                    self.heading[axis] = fwd
         self.n = tot
         return True
 
@@ -258,30 +225,14 @@ class _Accumulator:
         self.carry = [kv[1] for kv in keep]
 
     def result(self, up: str | None) -> ClipFeatures:
-        n = self.cells.n
-        ap = (n / self.n).reshape(5, N_REGIONS)
-        sd = np.sqrt(self.cells.m2 / np.where(n > 0, n, 1.0)[:, None]).reshape(5, N_REGIONS, 3)
-        if up:
-            up_axis = up.lower()
-        else:
-            mean = self.up_sum
-            up_axis = max(_AXES, key=lambda a: _AXES[a][1] * mean[_AXES[a][0]])
-        a, sign = _AXES[up_axis]
-        U = np.zeros(3)
-        U[a] = sign
-        if a in self.heading:
-            fwd = self.heading[a]
-            h = fwd - (fwd @ U) * U
-        else:
-            h = np.array([0.0, 0.0, 1.0]) if abs(U[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
-            h = h - (h @ U) * U
-        h /= np.linalg.norm(h)
-        e = np.cross(h, U)
+        ap, sd = region_features(self.cells.n, self.cells.m2, self.n)
+        up_axis = up.lower() if up else axis_of(self.up_sum)
+        U = axis_vector(up_axis)
+        h, e = global_frame(U, self.heading.get(int(np.flatnonzero(U)[0])))
         scale = float((self.radii[3] + self.radii[4]) / 2)
-        cov = self.pelvis_scatter / self.n
+        cov = self.pelvis_scatter / self.n  # the spread along v is sqrt(vᵀ C v)
         with np.errstate(over="ignore", invalid="ignore"):
             gsd = np.sqrt(np.maximum([v @ cov @ v for v in (e, U, h)], 0.0)) / scale
-        if not np.isfinite(gsd).all():
-            raise MotionFileError(self.path, "positions so large that their spread overflows: not a usable clip")
         empty = np.zeros((0, 5, 3))  # the per-frame positions are exactly what is not kept
+        check_finite(gsd, empty, self.path)
         return ClipFeatures(ap, sd, gsd, self.radii.copy(), scale, up_axis, empty, self.roles)
