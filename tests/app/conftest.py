@@ -23,3 +23,41 @@ def _fresh_settings(tmp_path, qapp):
     yield
     QCoreApplication.setOrganizationName(old[0])
     QCoreApplication.setApplicationName(old[1])
+
+
+@pytest.fixture
+def demo_lib(tmp_path):
+    """A writable copy of the demo library (its index goes beside it)."""
+    import shutil
+
+    from ..conftest import DEMO, need
+
+    dest = tmp_path / "demo"
+    shutil.copytree(need(DEMO), dest, ignore=shutil.ignore_patterns(".mocapsearch"))
+    return dest
+
+
+@pytest.fixture
+def make_window(qtbot, tmp_path, monkeypatch):
+    """A factory of main windows that closes them and checks nothing was left running."""
+    from PySide6.QtCore import QSettings
+
+    from mocapsearch.app.qt_main_window import QtMainWindow
+
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    made = []
+
+    def make():
+        settings = QSettings(str(tmp_path / "settings.ini"), QSettings.IniFormat)
+        w = QtMainWindow(settings)
+        qtbot.addWidget(w)
+        w.show()
+        qtbot.waitExposed(w)
+        made.append(w)
+        return w
+
+    yield make
+    for w in made:
+        w.close()
+        assert not w.active_workers(), "a worker thread outlived its window"
+        assert not w.player.timer.isActive(), "the player's timer outlived its window"

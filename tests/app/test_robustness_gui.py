@@ -26,7 +26,7 @@ from mocapsearch.app.qt_models import ROW_ROLE
 from mocapsearch.app.qt_workers import Worker
 
 from ..core.test_robustness import _pretend_read_only, build_corpus, unreadable
-from .test_window import WAIT, demo_lib, make_window, open_library, run_query  # noqa: F401 - fixtures
+from .test_window import WAIT, open_library, run_query
 
 SLOW = os.environ.get("MOCAPSEARCH_SLOW") == "1"
 

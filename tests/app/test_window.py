@@ -8,50 +8,14 @@ import shutil
 import time
 
 import numpy as np
-import pytest
-from PySide6.QtCore import QMimeData, QPoint, QPointF, Qt, QTimer, QUrl
+from PySide6.QtCore import QMimeData, QPointF, Qt, QTimer, QUrl
 from PySide6.QtGui import QDragEnterEvent, QDropEvent
 from PySide6.QtWidgets import QApplication
 
-from mocapsearch.app.qt_main_window import QtMainWindow
-from mocapsearch.core.loading import load_clip
-from mocapsearch.core.features import compute_features
 
-from ..conftest import BN2, DEMO, need
+from ..conftest import BN2, need
 
 WAIT = 30_000
-
-
-@pytest.fixture
-def demo_lib(tmp_path):
-    """A writable copy of the demo library (its index goes beside it)."""
-    dest = tmp_path / "demo"
-    shutil.copytree(need(DEMO), dest, ignore=shutil.ignore_patterns(".mocapsearch"))
-    return dest
-
-
-@pytest.fixture
-def make_window(qtbot, tmp_path, monkeypatch):
-    """A factory of main windows that closes them and checks nothing was left running."""
-    from PySide6.QtCore import QSettings
-
-    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
-    made = []
-
-    def make():
-        settings = QSettings(str(tmp_path / "settings.ini"), QSettings.IniFormat)
-        w = QtMainWindow(settings)
-        qtbot.addWidget(w)
-        w.show()
-        qtbot.waitExposed(w)
-        made.append(w)
-        return w
-
-    yield make
-    for w in made:
-        w.close()
-        assert not w.active_workers(), "a worker thread outlived its window"
-        assert not w.player.timer.isActive(), "the player's timer outlived its window"
 
 
 def open_library(qtbot, w, root):
