@@ -61,6 +61,7 @@ class QtMessageBar(QFrame):
         lay.addWidget(self.label, 1)
         lay.addWidget(close)
         self.level = ""
+        self.about_query = False
         self.hide()
 
     def show_message(self, text: str, level: str = "info") -> None:
@@ -70,6 +71,7 @@ class QtMessageBar(QFrame):
         self.setStyleSheet(f"#messageBar {{ background: {bg}; border: 1px solid {fg}; border-radius: 4px; }}"
                            f" QLabel {{ color: {fg}; }}")
         self.level = level
+        self.about_query = False  # set by the window for a failed query's message
         self.label.setText(text)
         self.show()
 
@@ -500,6 +502,8 @@ class QtMainWindow(QMainWindow):
         flat = lib is None or not any("/" in p for p in lib.paths)
         for c in range(1, self.library_model.columnCount() - 1):
             self.library_view.setColumnHidden(c, failed_only or (c == 1 and flat))
+        if failed_only:
+            self.library_view.resizeColumnToContents(0)  # the rest of the width for the reason
 
     def _library_row(self, proxy_index=None) -> int | None:
         if proxy_index is None:
@@ -516,6 +520,7 @@ class QtMainWindow(QMainWindow):
             self.library_proxy.set_text(text)
         if failed_only is not None:
             self.library_proxy.set_failed_only(failed_only)
+            self._show_failure_columns(failed_only)
         shown = self.library_model.view_row(row) if row is not None else None
         if shown is not None:
             self.library_view.selectRow(shown)
@@ -577,7 +582,7 @@ class QtMainWindow(QMainWindow):
     def _on_query_failed(self, message):
         # The previous query, ranking and player stay as they were.
         self.status_label.setText("The query could not be run")
-        self.show_error(message)
+        self.show_error(message, about_query=True)
         self.query_failed.emit(message)
 
     def _on_query_change(self, query):
@@ -586,7 +591,7 @@ class QtMainWindow(QMainWindow):
         self.query_label.setText(f"Query: <b>{os.path.basename(name)}</b> "
                                  f"<small>({query.clip.n_frames} frames, {query.clip.duration:.1f} s; "
                                  f"orange, leftmost in the player)</small>")
-        if self.message_bar.level == "error":  # a successful query answers the old error
+        if self.message_bar.about_query:  # a successful query answers the last query's error
             self.message_bar.hide()
         self._play([])
 
@@ -770,8 +775,9 @@ class QtMainWindow(QMainWindow):
             self.show_error(f"{p}: no such file or folder")
 
     # ------------------------------------------------------------------ misc
-    def show_error(self, text: str) -> None:
+    def show_error(self, text: str, about_query: bool = False) -> None:
         self.message_bar.show_message(text, "error")
+        self.message_bar.about_query = about_query
 
     def show_about(self):
         QMessageBox.about(self, "About MocapSearch",

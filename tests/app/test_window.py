@@ -220,8 +220,24 @@ def test_failed_files_are_listed_in_the_library(qtbot, make_window, demo_lib):
     assert names == {"empty.bvh", "cut.bvh"}
     reasons = {w.library_proxy.index(r, 0).data(Qt.ToolTipRole) for r in range(2)}
     assert any("empty" in r for r in reasons) and any("MOTION" in r or "ends" in r for r in reasons)
+    # With "Failed only", the name and the reason are what is on screen.
+    shown = [c for c in range(w.library_model.columnCount()) if not w.library_view.isColumnHidden(c)]
+    assert shown == [0, 7]
     status = {w.library_proxy.index(r, 7).data() for r in range(2)}
     assert all(s.startswith("failed: ") for s in status) and any("empty" in s for s in status)
+
+
+def test_the_failure_note_survives_the_query_rerun_on_reopening(qtbot, make_window, demo_lib):
+    w = make_window()
+    open_library(qtbot, w, demo_lib)
+    run_query(qtbot, w, demo_lib / "walk_slow-small.bvh")
+    (demo_lib / "empty.bvh").write_bytes(b"")
+    old_query = w.session.query
+    w.open_library(str(demo_lib))  # reopening re-runs the query
+    qtbot.waitUntil(lambda: w.session.query is not None and w.session.query is not old_query
+                    and w.results_model.rowCount() > 0,
+                    timeout=WAIT)
+    assert w.message_bar.isVisible() and "could not be indexed" in w.message_bar.label.text()
 
 
 def test_find_similar_from_the_library_browser(qtbot, make_window, demo_lib):
