@@ -11,6 +11,7 @@ import sys
 import time
 
 from .errors import MocapSearchError
+from .methods import DEFAULT_METHOD, METHODS
 
 __all__ = ["main", "build_parser"]
 
@@ -84,6 +85,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
     sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
 
+    def method_opts(sp, with_dtw=False):
+        choices = METHODS + (("dtw",) if with_dtw else ())
+        sp.add_argument("--method", "-m", choices=choices, default=DEFAULT_METHOD,
+                        help="enhanced (default): the motion descriptor in a metric learned across "
+                             "styles; paper: the reference method of Takebayashi et al. (METHOD.md)"
+                             + ("; dtw: the dynamic-time-warping baseline" if with_dtw else ""))
+
     def library_opts(sp):
         sp.add_argument("--cache", metavar="FILE",
                         help="index file to use (default: DIR/.mocapsearch/index.h5, or the user cache "
@@ -104,8 +112,11 @@ def build_parser() -> argparse.ArgumentParser:
                                    "(the library is indexed first where needed).")
     s.add_argument("clip", metavar="CLIP", help="the query clip (.bvh or .amc)")
     s.add_argument("--library", "-l", required=True, metavar="DIR", help="library folder")
-    s.add_argument("--t", type=_t_value, default=0.5, help="weight of the local similarity, 0..1 (default 0.5)")
-    s.add_argument("--level", "-L", type=_level_value, default=4, help="spatial level 0..6 (default 4)")
+    method_opts(s)
+    s.add_argument("--t", type=_t_value, help="weight of the local similarity, 0..1 (default: the method's, "
+                                              "0.5 for both)")
+    s.add_argument("--level", "-L", type=_level_value,
+                   help="spatial level 0..6 (default: the method's: enhanced 2, paper 4)")
     s.add_argument("--top", type=_positive_int, default=10, help="results to show (default 10)")
     s.add_argument("--mirror", action="store_true", help="also match the left-right mirror image of the query")
     s.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
@@ -118,8 +129,14 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("dir", metavar="DIR", help="labelled library folder")
     s.add_argument("--label-regex", type=_regex, metavar="RE",
                    help="regular expression on the file name; its first group is the label")
-    s.add_argument("--t", type=_t_value, default=0.5, help="t (default 0.5)")
-    s.add_argument("--level", "-L", type=_level_value, default=4, help="level (default 4)")
+    method_opts(s, with_dtw=True)
+    s.add_argument("--protocol", choices=("loso", "fitted"),
+                   help="enhanced method: 'loso' = leave-one-style-out (METHOD.md §6: every parameter "
+                        "chosen on the other styles, needs sidecar styles), 'fitted' = the shipped "
+                        "parameters (default: loso where clips have styles, else fitted)")
+    s.add_argument("--params", metavar="FILE", help="enhanced method: parameter file (default: the shipped one)")
+    s.add_argument("--t", type=_t_value, help="t (default: the method's)")
+    s.add_argument("--level", "-L", type=_level_value, help="level (default: the method's)")
     s.add_argument("--grid", action="store_true", help="also print mAP over t in {0,.25,.5,.75,1} x L in 0..6")
     s.add_argument("--mirror", action="store_true", help="score each pair by the better of a clip and its mirror image")
     library_opts(s)
@@ -170,6 +187,20 @@ class _ProgressBar:
         if ev.phase == "done":
             sys.stderr.write("\r\x1b[2K")
         sys.stderr.flush()
+
+    def show(self, text: str, frac: float) -> None:
+        """A free-form step of long work (fitting, DTW)."""
+        if not self.enabled:
+            return
+        width = 30
+        fill = int(max(0.0, min(1.0, frac)) * width)
+        sys.stderr.write(f"\r\x1b[2K{text} [{'#' * fill}{'.' * (width - fill)}]")
+        sys.stderr.flush()
+
+    def done(self) -> None:
+        if self.enabled:
+            sys.stderr.write("\r\x1b[2K")
+            sys.stderr.flush()
 
 
 def _override(args):
@@ -230,6 +261,13 @@ def _cmd_index(args) -> int:
     return 0
 
 
+def _controls(args) -> tuple[float, int]:
+    from .methods import default_controls
+
+    t0, l0 = default_controls(args.method) if args.method in METHODS else (0.5, 4)
+    return (t0 if args.t is None else args.t), (l0 if args.level is None else args.level)
+
+
 def _cmd_query(args) -> int:
     from .features import compute_features
     from .library import top_results
@@ -239,24 +277,25 @@ def _cmd_query(args) -> int:
         raise MocapSearchError(f"{args.clip}: no such file")
     clip = load_clip(args.clip)
     feats = compute_features(clip, role_override=_override(args), up=args.up)
+    t, level = _controls(args)
     lib, _ = _open_library(args, quiet=args.json)
     if not lib.valid.any():
         raise MocapSearchError(f"{args.library}: the library holds no clip that could be indexed "
                                f"({len(lib)} file(s) failed)" if len(lib) else
                                f"{args.library}: the library holds no .bvh or .amc file")
-    scores = lib.score(feats, mirror=args.mirror)
+    scores = lib.score(feats, mirror=args.mirror, method=args.method)
     self_row = lib.row_of(lib.relpath_of(args.clip) or "")
-    rows = top_results(lib, scores, args.t, args.level, args.mirror, args.top, exclude=self_row)
+    rows = top_results(lib, scores, t, level, args.mirror, args.top, exclude=self_row)
     if args.json:
         out = {
-            "query": args.clip, "t": args.t, "level": args.level, "mirror": args.mirror,
+            "query": args.clip, "method": args.method, "t": t, "level": level, "mirror": args.mirror,
             "results": [{"rank": r.rank, "path": r.path, "sim": r.sim, "lsim": r.lsim, "csim": r.csim,
                          "mirrored": r.mirrored} for r in rows],
         }
         print(json.dumps(out, indent=1))
         return 0
     width = max([len(r.path) for r in rows] + [4])
-    print(f"query {args.clip}  t={args.t:g}  L={args.level}{'  mirror' if args.mirror else ''}  "
+    print(f"query {args.clip}  {args.method}  t={t:g}  L={level}{'  mirror' if args.mirror else ''}  "
           f"({int(lib.valid.sum())} clips)")
     print(f"{'rank':>4}  {'clip':<{width}}  {'Sim':>6}  {'LSim':>6}  {'CSim':>6}")
     for r in rows:
@@ -268,31 +307,112 @@ def _cmd_query(args) -> int:
 
 
 def _cmd_evaluate(args) -> int:
-    from .evaluate import GRID_LEVELS, GRID_T, all_pairs, evaluate_scores
-    from .labels import DEFAULT_LABEL_REGEX, label_from_name
+    from .evaluate import GRID_LEVELS, GRID_T, library_labels
 
     lib, _ = _open_library(args)
-    if args.label_regex is not None:
-        labels = [label_from_name(p, args.label_regex) for p in lib.paths]
-    else:
-        labels = [lab or label_from_name(p, DEFAULT_LABEL_REGEX) for p, lab in zip(lib.paths, lib.labels())]
-    # A clip that failed to index is neither a query nor a result: it does not count.
-    labels = [lab if ok else "" for lab, ok in zip(labels, lib.valid)]
+    labels = library_labels(lib, args.label_regex)
     labelled = sum(1 for lab in labels if lab)
     if labelled < 2:
         raise MocapSearchError(f"{args.dir}: fewer than two clips have a label; give --label-regex")
+    counts = {}
+    for lab in labels:
+        if lab:
+            counts[lab] = counts.get(lab, 0) + 1
+    n_queries = sum(n for n in counts.values() if n >= 2)  # a query needs another clip of its label
+    print(f"{len(lib)} clips, {labelled} labelled, {len(counts)} labels, {n_queries} queries"
+          f"{', mirror' if args.mirror else ''}, method {args.method}")
+    if args.method == "paper":
+        return _evaluate_paper(args, lib, labels, GRID_T, GRID_LEVELS)
+    if args.method == "dtw":
+        from .evaluate import evaluate_dtw
+
+        if args.mirror or args.grid or args.t is not None or args.level is not None:
+            raise MocapSearchError("--method dtw has no t, level, grid or mirror")
+        bar = _ProgressBar(not args.quiet)
+        n = sum(1 for lab in labels if lab)
+        done = [0]
+
+        def tick():
+            done[0] += 1
+            bar.show(f"DTW {done[0]}/{n} queries", done[0] / n)
+
+        m = evaluate_dtw(lib, labels, progress=tick)
+        bar.done()
+        print("DTW over body-frame effector trajectories + yaw rate + pelvis vertical speed "
+              "(15 fps, band 25%)")
+        print(m.line())
+        return 0
+    return _evaluate_enhanced(args, lib, labels, GRID_T, GRID_LEVELS)
+
+
+def _evaluate_paper(args, lib, labels, grid_t, grid_levels) -> int:
+    from .evaluate import all_pairs, evaluate_scores
+
+    t, level = _controls(args)
     ls, cs, lsm = all_pairs(lib, mirror=args.mirror)
-    m = evaluate_scores(ls, cs, labels, lib.valid, args.t, args.level, lsm)
-    n_labels = len(set(lab for lab in labels if lab))
-    print(f"{len(lib)} clips, {labelled} labelled, {n_labels} labels, {m.queries} queries"
-          f"{', mirror' if args.mirror else ''}")
+    m = evaluate_scores(ls, cs, labels, lib.valid, t, level, lsm)
     if args.grid:
         print("mAP over t (rows) x L (columns)")
-        print("t     " + "".join(f"{L:>7}" for L in GRID_LEVELS))
-        for t in GRID_T:
-            vals = [evaluate_scores(ls, cs, labels, lib.valid, t, L, lsm).map for L in GRID_LEVELS]
-            print(f"{t:<6g}" + "".join(f"{v:7.3f}" for v in vals))
-    print(f"t={args.t:g} L={args.level}")
+        print("t     " + "".join(f"{L:>7}" for L in grid_levels))
+        for tt in grid_t:
+            vals = [evaluate_scores(ls, cs, labels, lib.valid, tt, L, lsm).map for L in grid_levels]
+            print(f"{tt:<6g}" + "".join(f"{v:7.3f}" for v in vals))
+    print(f"t={t:g} L={level}")
+    print(m.line())
+    return 0
+
+
+def _evaluate_enhanced(args, lib, labels, grid_t, grid_levels) -> int:
+    import numpy as np
+
+    from .enhanced import load_params
+    from .evaluate import evaluate_enhanced, evaluate_enhanced_loso
+    from .labels import style_labels
+
+    styles = style_labels(lib.root, lib.paths)
+    n_styles = len({s for s, lab in zip(styles, labels) if s and lab})
+    protocol = args.protocol or ("loso" if n_styles >= 3 else "fitted")
+    if protocol == "loso":
+        if args.params or args.t is not None or args.level is not None:
+            raise MocapSearchError("--protocol loso chooses t, L and every parameter per fold; "
+                                   "--params, --t and --level go with --protocol fitted")
+        bar = _ProgressBar(not args.quiet)
+        steps = n_styles * (n_styles - 1) * 3
+        done = [0]
+
+        def tick():
+            done[0] += 1
+            bar.show(f"fitting {done[0]}/{steps}", min(done[0] / steps, 1.0))
+
+        folds = evaluate_enhanced_loso(lib, labels, styles, mirror=args.mirror, progress=tick)
+        bar.done()
+        print(f"leave-one-style-out over {len(folds)} styles: each fold chooses every parameter on "
+              "the other styles, then scores its style's queries against the whole library")
+        width = max(len(f.style) for f in folds)
+        for f in folds:
+            p = f.params
+            print(f"  {f.style:<{width}}  {f.metrics.line()}  ({f.metrics.queries} queries; "
+                  f"chose t={p.t:g} L={p.level} reg={p.meta['reg']:g} alpha={p.meta['alpha']:g})")
+        ms = [f.metrics for f in folds]
+        print(f"mean: mAP {np.mean([m.map for m in ms]):.3f}  P@10 {np.mean([m.p_at_10 for m in ms]):.3f}  "
+              f"R-precision {np.mean([m.r_precision for m in ms]):.3f}")
+        return 0
+    params = load_params(args.params)
+    t, level = (params.t if args.t is None else args.t), (params.level if args.level is None else args.level)
+    where = args.params or f"shipped, fitted on {params.meta.get('fitted_on', '?')}"
+    m = evaluate_enhanced(lib, labels, params, t, level, mirror=args.mirror)
+    print(f"parameters {where}")
+    fitted_on = params.meta.get("fitted_on")
+    if not args.params and fitted_on and fitted_on in os.path.abspath(lib.root).split(os.sep):
+        print(f"note: the shipped parameters were fitted on {fitted_on}: these are training figures, "
+              "not held-out ones (use --protocol loso)")
+    if args.grid:
+        print("mAP over t (rows) x L (columns)")
+        print("t     " + "".join(f"{L:>7}" for L in grid_levels))
+        for tt in grid_t:
+            vals = [evaluate_enhanced(lib, labels, params, tt, L, mirror=args.mirror).map for L in grid_levels]
+            print(f"{tt:<6g}" + "".join(f"{v:7.3f}" for v in vals))
+    print(f"t={t:g} L={level}")
     print(m.line())
     return 0
 

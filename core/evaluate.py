@@ -11,9 +11,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .errors import MocapSearchError
 from .similarity import lsim
 
-__all__ = ["Metrics", "all_pairs", "evaluate_scores", "metrics_for_ranking", "GRID_T", "GRID_LEVELS"]
+__all__ = [
+    "Metrics", "all_pairs", "evaluate_scores", "metrics_for_ranking", "GRID_T", "GRID_LEVELS",
+    "metrics_of_sim", "library_labels", "Fold", "evaluate_enhanced_loso", "evaluate_enhanced", "evaluate_dtw",
+]
 
 GRID_T = (0.0, 0.25, 0.5, 0.75, 1.0)
 GRID_LEVELS = tuple(range(7))
@@ -56,7 +60,7 @@ def metrics_for_ranking(order: np.ndarray, relevant: np.ndarray) -> tuple[float,
     return ap, p10, rp
 
 
-def evaluate_scores(ls, cs, labels, valid, t: float, level: int, lsm=None, queries=None) -> Metrics:
+def evaluate_scores(ls, cs, labels, valid, t: float, level: int, lsm=None, queries=None, sim=None) -> Metrics:
     """Metrics at one (t, L) from precomputed pair scores.
 
     Parameters
@@ -69,12 +73,19 @@ def evaluate_scores(ls, cs, labels, valid, t: float, level: int, lsm=None, queri
         Mirror-image level sums; with it, each pair scores the better of the two.
     queries : index array, optional
         Which rows query (default: all labelled, valid ones).
+    sim : (Q, N) ndarray, optional
+        Similarities of the queries' rows already computed (``ls`` and ``cs`` are then unused);
+        row k belongs to ``queries[k]``.
     """
     labels = np.asarray(labels, dtype=object)
     n = len(labels)
-    sim = t * lsim(ls, level) + (1 - t) * cs
-    if lsm is not None:
-        sim = np.maximum(sim, t * lsim(lsm, level) + (1 - t) * cs)
+    if sim is None:
+        sim = t * lsim(ls, level) + (1 - t) * cs
+        if lsm is not None:
+            sim = np.maximum(sim, t * lsim(lsm, level) + (1 - t) * cs)
+        row_of = None
+    else:
+        row_of = {int(q): k for k, q in enumerate(queries)}
     tiebreak = np.arange(n)
     aps, p10s, rps = [], [], []
     qs = np.flatnonzero(valid & (labels != "")) if queries is None else np.asarray(queries)
@@ -82,7 +93,8 @@ def evaluate_scores(ls, cs, labels, valid, t: float, level: int, lsm=None, queri
         keep = valid.copy()
         keep[i] = False
         idx = np.flatnonzero(keep)
-        order = idx[np.lexsort((tiebreak[idx], -np.round(sim[i, idx], 12)))]
+        r = i if row_of is None else row_of[int(i)]
+        order = idx[np.lexsort((tiebreak[idx], -np.round(sim[r, idx], 12)))]
         rel = labels[order] == labels[i]
         if not rel.any():
             continue
@@ -93,3 +105,101 @@ def evaluate_scores(ls, cs, labels, valid, t: float, level: int, lsm=None, queri
     if not aps:
         return Metrics(float("nan"), float("nan"), float("nan"), 0, np.array([]))
     return Metrics(float(np.mean(aps)), float(np.mean(p10s)), float(np.mean(rps)), len(aps), np.array(aps))
+
+
+def metrics_of_sim(sim: np.ndarray, labels, valid, queries) -> Metrics:
+    """Metrics of the rows ``sim`` (Q, N) of clips ``queries``: each query ranks every valid
+    clip but itself, ties by row (= path) order."""
+    return evaluate_scores(None, None, labels, np.asarray(valid, dtype=bool), 0.0, 0,
+                           queries=np.asarray(queries), sim=np.asarray(sim))
+
+
+def library_labels(lib, label_regex=None) -> list[str]:
+    """Each clip's label (sidecar, else the default file-name pattern; ``label_regex``
+    overrides both); '' for clips that failed to index (they neither query nor count)."""
+    from .labels import DEFAULT_LABEL_REGEX, label_from_name
+
+    if label_regex is not None:
+        labels = [label_from_name(p, label_regex) for p in lib.paths]
+    else:
+        labels = [lab or label_from_name(p, DEFAULT_LABEL_REGEX) for p, lab in zip(lib.paths, lib.labels())]
+    return [lab if ok else "" for lab, ok in zip(labels, lib.valid)]
+
+
+@dataclass
+class Fold:
+    style: str
+    metrics: Metrics
+    params: object  # EnhancedParams chosen on the other styles
+
+
+def evaluate_enhanced_loso(lib, labels, styles, mirror: bool = False, progress=None) -> list[Fold]:
+    """METHOD.md §6's leave-one-style-out protocol for the enhanced method: per style ``s``,
+    every parameter is chosen on the clips of the other styles only (their queries and
+    their gallery), then the queries of ``s`` are scored against the whole library."""
+    from .enhanced import choose_params
+
+    labels = np.asarray(labels, dtype=object)
+    styles = np.asarray(styles, dtype=object)
+    ok = lib.valid & (labels != "") & (styles != "")
+    names = sorted(set(styles[ok]))
+    if len(names) < 3:
+        raise MocapSearchError("leave-one-style-out needs labelled clips of three styles or more "
+                               f"(found {len(names)}); give --protocol fitted to use the shipped parameters")
+    motion, ap = lib.table["motion"], lib.table["ap"]
+    folds = []
+    for s in names:
+        train = ok & (styles != s)
+        params, _ = choose_params(motion[train], ap[train], labels[train], styles[train], progress=progress)
+        queries = np.flatnonzero(ok & (styles == s))
+        folds.append(Fold(s, _enhanced_metrics(lib, labels, params, params.t, params.level, queries, mirror),
+                          params))
+    return folds
+
+
+def _enhanced_metrics(lib, labels, params, t, level, queries, mirror=False) -> Metrics:
+    from .enhanced import embed, mirror_inputs, part_terms, similarity
+
+    motion, ap = lib.table["motion"], lib.table["ap"]
+    e = embed(params, motion, ap)
+    sims = []
+    for q in queries:
+        s = similarity(part_terms(e.take(q), e), params.tau, t, level)
+        if mirror:
+            qm = embed(params, *mirror_inputs(motion[q], ap[q]))
+            s = np.maximum(s, similarity(part_terms(qm, e), params.tau, t, level))
+        sims.append(s)
+    return metrics_of_sim(np.array(sims), labels, lib.valid, np.asarray(queries))
+
+
+def evaluate_enhanced(lib, labels, params, t: float, level: int, mirror: bool = False) -> Metrics:
+    """Every labelled clip queries all others with the given (e.g. shipped) parameters."""
+    labels = np.asarray(labels, dtype=object)
+    queries = np.flatnonzero(lib.valid & (labels != ""))
+    return _enhanced_metrics(lib, labels, params, t, level, queries, mirror)
+
+
+def evaluate_dtw(lib, labels, progress=None) -> Metrics:
+    """The DTW baseline (:mod:`.temporal`): every labelled clip against all others. Reads
+    every clip again (the index keeps no per-frame data)."""
+    import os
+
+    from .features import compute_features
+    from .loading import load_clip
+    from .temporal import dtw_many, series
+
+    labels = np.asarray(labels, dtype=object)
+    all_series = []
+    for i, rel in enumerate(lib.paths):
+        if not lib.valid[i]:
+            all_series.append(np.zeros((1, 17), np.float32))
+            continue
+        f = compute_features(load_clip(os.path.join(lib.root, *rel.split("/"))))
+        all_series.append(series(f.local_positions, f.track, f.heading, f.frame_time))
+    queries = np.flatnonzero(lib.valid & (labels != ""))
+    rows = []
+    for q in queries:
+        rows.append(-dtw_many(all_series[q], all_series))
+        if progress:
+            progress()
+    return metrics_of_sim(np.array(rows), labels, lib.valid, queries)

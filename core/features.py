@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import MotionFileError
+from .motion import heading_angles, mirror_descriptor, motion_descriptor
 from .roles import RoleMap, map_roles
 from .skeleton import Clip
 
@@ -24,7 +25,7 @@ __all__ = [
 ]
 
 #: Bumped whenever a change alters any stored feature; an index of another version is rebuilt.
-FEATURE_VERSION = 1
+FEATURE_VERSION = 2
 
 EFFECTORS = ("head", "left_hand", "right_hand", "left_foot", "right_foot")
 BASES = ("neck", "left_upper_arm", "right_upper_arm", "left_upper_leg", "right_upper_leg")
@@ -80,6 +81,15 @@ class ClipFeatures:
     local_positions : (F, 5, 3) ndarray
         Outward body-frame effector positions ``p``.
     roles : RoleMap
+    motion : (DESCRIPTOR_DIM,) ndarray or None
+        The enhanced method's motion descriptor (:mod:`.motion`).
+    track : (F, 3) ndarray or None
+        The pelvis in the clip's ground frame (right, up, initial heading) in leg lengths
+        (the ``g`` of §4); None for a clip read in chunks.
+    heading : (F,) ndarray or None
+        The upper body's heading per frame (rad, unwrapped; 0 = the initial heading).
+    frame_time : float
+        Seconds per frame.
     """
 
     ap: np.ndarray
@@ -90,6 +100,10 @@ class ClipFeatures:
     up: str
     local_positions: np.ndarray
     roles: RoleMap
+    motion: np.ndarray | None = None
+    track: np.ndarray | None = None
+    heading: np.ndarray | None = None
+    frame_time: float = 0.0
 
     def mirrored(self) -> "ClipFeatures":
         """Features of the mirror image (METHOD.md §5): left/right exchanged, head bands reversed."""
@@ -99,8 +113,11 @@ class ClipFeatures:
         sd[0] = sd[0, HEAD_MIRROR_REGIONS]
         lp = self.local_positions[:, MIRROR_EFFECTORS].copy()
         lp[:, 0, 0] *= -1
+        motion = None if self.motion is None else mirror_descriptor(self.motion)
+        track = None if self.track is None else self.track * np.array([-1.0, 1.0, 1.0])
+        heading = None if self.heading is None else -self.heading
         return ClipFeatures(ap, sd, self.gsd.copy(), self.radii[MIRROR_EFFECTORS].copy(),
-                            self.scale, self.up, lp, self.roles)
+                            self.scale, self.up, lp, self.roles, motion, track, heading, self.frame_time)
 
 
 def _normalise(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -348,4 +365,6 @@ def compute_features(clip: Clip, roles: RoleMap | None = None, up: str | None = 
     with np.errstate(over="ignore", invalid="ignore"):
         gsd = g.std(axis=0)
     check_finite(gsd, local, path)
-    return ClipFeatures(ap, sd, gsd, radii, scale, up_axis, local, roles)
+    yaw = heading_angles(np.cross(u_up, r_up), e, h)
+    motion = motion_descriptor(local, g, yaw, clip.frame_time, gsd)
+    return ClipFeatures(ap, sd, gsd, radii, scale, up_axis, local, roles, motion, g, yaw, clip.frame_time)

@@ -20,6 +20,7 @@ Layout (columns: a few large datasets, one row per clip, rows sorted by path)::
     /features/gsd     (N, 3) float64
     /features/radii   (N, 5) float64
     /features/scale   (N,) float64
+    /features/motion  (N, 104) float32 the enhanced method's motion descriptor (core/motion.py)
 
 An index is only ever replaced whole: written to a temporary file beside it, flushed to
 disk and renamed over the old one, so a run that is interrupted at any moment leaves the
@@ -46,6 +47,7 @@ import numpy as np
 
 from .errors import IndexFileError, MocapSearchError, MotionFileError
 from .features import FEATURE_VERSION, N_REGIONS, compute_features
+from .motion import DESCRIPTOR_DIM
 from .labels import ContentLabels, label_from_name
 from .streaming import STREAM_BYTES, stream_bvh_features
 from .loading import find_asf_for, is_motion_file, load_clip_bytes
@@ -69,6 +71,7 @@ _BYTES_COLUMNS = {"hash": "S32", "up": "S2"}
 _FEATURE_COLUMNS = {
     "ap": ((5, N_REGIONS), np.float32), "sd": ((5, N_REGIONS, 3), np.float32),
     "gsd": ((3,), np.float64), "radii": ((5,), np.float64), "scale": ((), np.float64),
+    "motion": ((DESCRIPTOR_DIM,), np.float32),
 }
 ALL_COLUMNS = _STR_COLUMNS + tuple(_NUM_COLUMNS) + tuple(_BYTES_COLUMNS) + tuple(_FEATURE_COLUMNS)
 
@@ -503,7 +506,7 @@ def _empty_row(relpath, size, mtime_ns, digest, error) -> dict:
         "path": relpath, "size": size, "mtime_ns": mtime_ns, "hash": digest, "frames": 0,
         "frame_time": 0.0, "duration": 0.0, "joints": 0, "up": "", "roles": "", "label": "", "error": error,
         # No features: the table stores zeros (sent between processes, 10 kB a row would add up).
-        "ap": None, "sd": None, "gsd": None, "radii": None, "scale": None,
+        "ap": None, "sd": None, "gsd": None, "radii": None, "scale": None, "motion": None,
     }
 
 
@@ -538,7 +541,8 @@ def index_file(root: str, entry: ScanEntry, options: dict, old_hash: bytes | Non
     except Exception as exc:  # noqa: BLE001 - one odd file must not end a library's indexing
         return "row", _empty_row(entry.relpath, entry.size, entry.mtime_ns, digest,
                                  f"{entry.relpath}: unexpected error: {type(exc).__name__}: {exc}"[:_MAX_MESSAGE])
-    if not all(np.isfinite(v).all() for v in (feats.ap, feats.sd, feats.gsd, feats.radii, feats.scale)):
+    if not all(np.isfinite(v).all() for v in (feats.ap, feats.sd, feats.gsd, feats.radii, feats.scale,
+                                                  feats.motion)):
         # A NaN here would make every similarity with this clip NaN.
         return "row", _empty_row(entry.relpath, entry.size, entry.mtime_ns, digest,
                                  f"{entry.relpath}: its features are not finite (positions too large "
@@ -549,7 +553,7 @@ def index_file(root: str, entry: ScanEntry, options: dict, old_hash: bytes | Non
         "joints": clip.skeleton.n_joints,
         "up": feats.up, "roles": feats.roles.to_json(), "label": "", "error": "",
         "ap": feats.ap.astype(np.float32), "sd": feats.sd.astype(np.float32), "gsd": feats.gsd,
-        "radii": feats.radii, "scale": feats.scale,
+        "radii": feats.radii, "scale": feats.scale, "motion": feats.motion.astype(np.float32),
     }
 
 
@@ -573,7 +577,7 @@ def _index_streamed(root, entry, full, options, old_hash):
         "frames": n_frames, "frame_time": frame_time, "duration": n_frames * frame_time,
         "joints": n_joints, "up": feats.up, "roles": feats.roles.to_json(), "label": "", "error": "",
         "ap": feats.ap.astype(np.float32), "sd": feats.sd.astype(np.float32), "gsd": feats.gsd,
-        "radii": feats.radii, "scale": feats.scale,
+        "radii": feats.radii, "scale": feats.scale, "motion": feats.motion.astype(np.float32),
     }
 
 

@@ -11,7 +11,7 @@ import json
 import os
 import re
 
-__all__ = ["DEFAULT_LABEL_REGEX", "label_from_name", "sidecar_label", "ContentLabels"]
+__all__ = ["DEFAULT_LABEL_REGEX", "label_from_name", "sidecar_label", "style_labels", "ContentLabels"]
 
 #: ``dataset-2_wave-right-hand_normal_001.bvh`` -> ``wave-right-hand``; ``walk_fast-large.bvh`` -> ``walk``.
 DEFAULT_LABEL_REGEX = r"^(?:dataset-\d+_)?([^_]+)_"
@@ -28,11 +28,17 @@ def label_from_name(relpath: str, regex: str | re.Pattern = DEFAULT_LABEL_REGEX)
 
 
 class ContentLabels:
-    """Reads ``cfg/content_label.txt`` files once per folder and maps sidecar numbers to labels."""
+    """Reads ``cfg/content_label.txt`` files once per folder and maps sidecar numbers to labels.
 
-    def __init__(self, root: str):
+    With ``field="style"`` (and ``keys=("style",)``) it reads the styles instead, from
+    ``cfg/style_label.txt``.
+    """
+
+    def __init__(self, root: str, field: str = "content", keys=("label", "action")):
         self.root = os.path.abspath(root)
         self._tables: dict[str, list[str] | None] = {}
+        self.field = field
+        self.keys = keys
 
     def _table_for(self, folder: str) -> list[str] | None:
         folder = os.path.abspath(folder)
@@ -43,7 +49,7 @@ class ContentLabels:
                 if table is not None:
                     return table
             else:
-                p = os.path.join(probe, "cfg", "content_label.txt")
+                p = os.path.join(probe, "cfg", f"{self.field}_label.txt")
                 table = None
                 if os.path.isfile(p):
                     with open(p, encoding="utf-8", errors="replace") as fh:
@@ -65,10 +71,10 @@ class ContentLabels:
             return ""
         if not isinstance(data, dict):
             return ""
-        for key in ("label", "action"):
+        for key in self.keys:
             if isinstance(data.get(key), str):
                 return data[key]
-        content = data.get("content")
+        content = data.get(self.field)
         if isinstance(content, int):
             table = self._table_for(os.path.dirname(clip_path))
             if table and 0 <= content < len(table):
@@ -78,3 +84,10 @@ class ContentLabels:
 
 def sidecar_label(clip_path: str, root: str | None = None) -> str:
     return ContentLabels(root or os.path.dirname(clip_path)).label(clip_path)
+
+
+def style_labels(root: str, relpaths) -> list[str]:
+    """The sidecar style of each clip (``{"style": i}`` into ``cfg/style_label.txt``, or a
+    ``"style"`` string), '' where there is none."""
+    styles = ContentLabels(root, field="style", keys=("style",))
+    return [styles.label(os.path.join(root, *p.split("/"))) for p in relpaths]

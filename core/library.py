@@ -11,6 +11,8 @@ import numpy as np
 from .errors import MocapSearchError
 from .features import ClipFeatures
 from .index import IndexTable, default_index_path, index_library, read_index
+from .enhanced import EnhancedParams, EnhancedScores, Embedding, default_params, embed, mirror_inputs, score_embedding
+from .methods import check_method
 from .similarity import QueryScores, score_library
 
 __all__ = ["Library", "ResultRow", "top_results"]
@@ -30,6 +32,8 @@ class Library:
         self.valid = table.valid
         self.tiebreak = np.arange(len(self.paths))
         self._row = {p: i for i, p in enumerate(self.paths)}
+        self._params: EnhancedParams | None = None
+        self._embedding = None
 
     def __len__(self) -> int:
         return len(self.paths)
@@ -69,17 +73,49 @@ class Library:
         rel = rel.replace(os.sep, "/")
         return rel if rel in self._row else None
 
-    def score(self, feats: ClipFeatures, mirror: bool = True) -> QueryScores:
-        """Score a query's features against every clip."""
+    def score(self, feats: ClipFeatures, mirror: bool = True, method: str = "paper"):
+        """Score a query's features against every clip: :class:`QueryScores` for the paper's
+        method, :class:`~.enhanced.EnhancedScores` for the enhanced one."""
+        if check_method(method) == "enhanced":
+            if feats.motion is None:
+                raise MocapSearchError("these features have no motion descriptor (computed by an older version)")
+            return self._score_enhanced(feats.motion, feats.ap, mirror)
         t = self.table
         return score_library(feats.ap, feats.sd, feats.gsd, t["ap"], t["sd"], t["gsd"],
                              self.tiebreak, self.valid, mirror=mirror)
 
-    def score_row(self, i: int, mirror: bool = True) -> QueryScores:
+    def score_row(self, i: int, mirror: bool = True, method: str = "paper"):
         """Score library clip ``i`` against every clip (itself included)."""
         t = self.table
+        if check_method(method) == "enhanced":
+            return self._score_enhanced(t["motion"][i], t["ap"][i], mirror)
         return score_library(t["ap"][i], t["sd"][i], t["gsd"][i], t["ap"], t["sd"], t["gsd"],
                              self.tiebreak, self.valid, mirror=mirror)
+
+    def embedding(self, params: EnhancedParams | None = None) -> Embedding:
+        """The enhanced method's projection of every clip (computed once per parameters)."""
+        params = params or self.params
+        if self._embedding is None or self._embedding[0] is not params:
+            t = self.table
+            self._embedding = (params, embed(params, t["motion"], t["ap"]))
+        return self._embedding[1]
+
+    def _score_enhanced(self, motion, ap, mirror: bool) -> EnhancedScores:
+        p = self.params
+        q = embed(p, motion, ap)
+        qm = embed(p, *mirror_inputs(motion, ap)) if mirror else None
+        return score_embedding(q, qm, self.embedding(p), p.tau, self.tiebreak, self.valid)
+
+    @property
+    def params(self) -> EnhancedParams:
+        """The enhanced method's parameters (those shipped unless set)."""
+        if self._params is None:
+            self._params = default_params()
+        return self._params
+
+    @params.setter
+    def params(self, value: EnhancedParams | None) -> None:
+        self._params = value
 
     def labels(self) -> list[str]:
         return list(self.table["label"])
@@ -104,7 +140,7 @@ class ResultRow:
     mirrored: bool = False  # with a mirror query: the mirror image scored better
 
 
-def top_results(lib: Library, scores: QueryScores, t: float, level: int, mirror: bool = False,
+def top_results(lib: Library, scores: QueryScores | EnhancedScores, t: float, level: int, mirror: bool = False,
                 top: int | None = None, exclude: int | None = None) -> list[ResultRow]:
     """The ranked results as rows (rank from 1)."""
     s, ls, cs = scores.scores(t, level, mirror)

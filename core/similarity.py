@@ -15,7 +15,7 @@ from .features import HEAD_MIRROR_REGIONS, MIRROR_EFFECTORS, N_LEVELS, REGION_LE
 
 __all__ = [
     "ratio", "level_sums", "csim", "lsim", "sim", "QueryScores", "score_library",
-    "mirror_arrays", "DEFAULT_T", "DEFAULT_LEVEL",
+    "mirror_arrays", "DEFAULT_T", "DEFAULT_LEVEL", "RankedScores",
 ]
 
 DEFAULT_T = 0.5
@@ -106,8 +106,32 @@ def sim(ls: np.ndarray, cs: np.ndarray, t: float, level: int) -> np.ndarray:
     return t * lsim(ls, level) + (1.0 - t) * cs
 
 
+class RankedScores:
+    """Ranking shared by the methods' per-query scores: subclasses give ``scores``,
+    ``tiebreak`` and ``valid``."""
+
+    def rank(self, t: float = DEFAULT_T, level: int = DEFAULT_LEVEL, mirror: bool = False,
+             top: int | None = None, exclude: int | None = None) -> np.ndarray:
+        """Clip indices by descending Sim, ties by path; failed clips and ``exclude`` left out."""
+        s = self.scores(t, level, mirror)[0]
+        keep = self.valid.copy()
+        if exclude is not None:
+            keep[exclude] = False
+        idx = np.flatnonzero(keep)
+        # Round away float noise below the spec's tolerance so exact ties fall back to the path.
+        key = -np.round(s[idx], 12)
+        if top is not None and top < idx.size // 4:
+            # Only the top matters: partition first (O(N)), then sort the few that can be in it,
+            # every clip tied with the last place included so the path decides between them.
+            kth = np.partition(key, top - 1)[top - 1]
+            cand = key <= kth
+            idx, key = idx[cand], key[cand]
+        order = idx[np.lexsort((self.tiebreak[idx], key))]
+        return order if top is None else order[:top]
+
+
 @dataclass
-class QueryScores:
+class QueryScores(RankedScores):
     """What a query leaves per library clip; ranking at any t and L reads only this.
 
     Attributes
@@ -137,25 +161,6 @@ class QueryScores:
             s = np.where(better, sm, s)
             ls_used = np.where(better, lsim(self.ls_mirror, level), ls_used)
         return s, ls_used, self.cs
-
-    def rank(self, t: float = DEFAULT_T, level: int = DEFAULT_LEVEL, mirror: bool = False,
-             top: int | None = None, exclude: int | None = None) -> np.ndarray:
-        """Clip indices by descending Sim, ties by path; failed clips and ``exclude`` left out."""
-        s = self.scores(t, level, mirror)[0]
-        keep = self.valid.copy()
-        if exclude is not None:
-            keep[exclude] = False
-        idx = np.flatnonzero(keep)
-        # Round away float noise below the spec's tolerance so exact ties fall back to the path.
-        key = -np.round(s[idx], 12)
-        if top is not None and top < idx.size // 4:
-            # Only the top matters: partition first (O(N)), then sort the few that can be in it,
-            # every clip tied with the last place included so the path decides between them.
-            kth = np.partition(key, top - 1)[top - 1]
-            cand = key <= kth
-            idx, key = idx[cand], key[cand]
-        order = idx[np.lexsort((self.tiebreak[idx], key))]
-        return order if top is None else order[:top]
 
 
 def score_library(q_ap, q_sd, q_gsd, ap, sd, gsd, tiebreak, valid, mirror: bool = True) -> QueryScores:

@@ -28,6 +28,7 @@ import numpy as np
 
 from .bvh import _HEADER_END, _diagnose_motion, decode_text, parse_header
 from .errors import MotionFileError
+from .motion import RATE, heading_angles, motion_descriptor
 from .features import (
     N_REGIONS, ClipFeatures, _body_frames, _normalise, axis_of, axis_vector, cell_moments,
     check_finite, first_not_along, global_frame, outward_positions, region_features, static_radii,
@@ -164,6 +165,10 @@ class _Accumulator:
         self.heading = {}  # world axis -> upper-body forward of the first frame not along it
         self.carry = None  # positions (dict of (1, 3)) of the last valid frame of each part
         self.n = 0
+        # Every step-th frame, for the motion descriptor (which resamples to RATE fps anyway).
+        self.step = max(1, int(1.0 / (clip.frame_time * RATE))) if clip.frame_time > 0 else 1
+        self.frame_time = clip.frame_time
+        self.kept = []  # (local (k, 5, 3), pelvis (k, 3), upper forward (k, 3)) float32 per chunk
 
     def add(self, clip: Clip) -> bool:
         pos = clip.positions(self.joints)
@@ -189,6 +194,9 @@ class _Accumulator:
             u_up, r_up, u_lo, r_lo = (a[extra:] for a in (u_up, r_up, u_lo, r_lo))
         local = outward_positions(P, ((u_up, r_up), (u_lo, r_lo)), self.radii)
         self.cells.merge(*cell_moments(local))
+        keep = slice((-self.n) % self.step, None, self.step)  # global frame numbers divisible by step
+        self.kept.append((local[keep].astype(np.float32), P["pelvis"][keep].astype(np.float32),
+                          np.cross(u_up[keep], r_up[keep]).astype(np.float32)))
         # Pelvis: mean and scatter (Chan's update for a covariance matrix).
         p = P["pelvis"]
         mean = p.mean(axis=0)
@@ -235,4 +243,7 @@ class _Accumulator:
             gsd = np.sqrt(np.maximum([v @ cov @ v for v in (e, U, h)], 0.0)) / scale
         empty = np.zeros((0, 5, 3))  # the per-frame positions are exactly what is not kept
         check_finite(gsd, empty, self.path)
-        return ClipFeatures(ap, sd, gsd, self.radii.copy(), scale, up_axis, empty, self.roles)
+        local, pelvis, fwd = (np.concatenate([k[i] for k in self.kept]).astype(np.float64) for i in range(3))
+        g = np.stack([pelvis @ e, pelvis @ U, pelvis @ h], axis=-1) / scale
+        motion = motion_descriptor(local, g, heading_angles(fwd, e, h), self.frame_time * self.step, gsd)
+        return ClipFeatures(ap, sd, gsd, self.radii.copy(), scale, up_axis, empty, self.roles, motion)

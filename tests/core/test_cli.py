@@ -182,10 +182,10 @@ def test_index_of_a_missing_folder(capsys, tmp_path):
 
 def test_query_json(capsys, lib):
     q = sorted((lib / "data").glob("dataset-2_run_*.bvh"))[0]
-    data = query_json(capsys, q, lib)
+    data = query_json(capsys, q, lib, "--method", "paper")
     assert {"query", "t", "level", "results"} <= set(data)
     assert data["query"] == str(q)
-    assert data["t"] == 0.5 and data["level"] == 4
+    assert data["method"] == "paper" and data["t"] == 0.5 and data["level"] == 4
     results = data["results"]
     assert len(results) == 10  # the default --top
     for r in results:
@@ -312,15 +312,15 @@ def test_query_requires_library(capsys, outside_query):
 
 
 def test_evaluate(capsys, lib):
-    rc, out, err = run(capsys, "evaluate", lib)
+    rc, out, err = run(capsys, "evaluate", lib, "--method", "paper")
     assert rc == 0, err
     lines = out.splitlines()
     assert MAP_LINE.match(lines[-1]), lines[-1]
-    assert lines[0].startswith(f"{N_CLIPS} clips, {N_CLIPS} labelled, {len(ACTIONS)} labels, {N_CLIPS} queries")
+    assert lines[0] == f"{N_CLIPS} clips, {N_CLIPS} labelled, {len(ACTIONS)} labels, {N_CLIPS} queries, method paper"
 
 
 def test_evaluate_grid(capsys, lib):
-    rc, out, err = run(capsys, "evaluate", lib, "--grid")
+    rc, out, err = run(capsys, "evaluate", lib, "--grid", "--method", "paper")
     assert rc == 0, err
     lines = out.splitlines()
     assert MAP_LINE.match(lines[-1]), lines[-1]

@@ -91,7 +91,7 @@ def test_right_hand_wave_ranks_the_actions_as_the_paper(bn2):
 
 
 def test_bandai_namco_1_reference_figures(tmp_path, capsys):
-    code = main(["evaluate", str(need(BN1)), "--cache", str(tmp_path / "bn1.h5"), "-q"])
+    code = main(["evaluate", str(need(BN1)), "--method", "paper", "--cache", str(tmp_path / "bn1.h5"), "-q"])
     out = capsys.readouterr().out.strip().splitlines()
     assert code == 0
     assert out[0].startswith("174 clips")

@@ -1,0 +1,407 @@
+"""The enhanced similarity: the same action in any style, with the paper's two controls.
+
+The paper's method (METHOD.md) compares *where* effectors go and how far the pelvis
+wanders. It finds takes of one style well and ranks the same action in another style
+far down. This method compares a clip's **motion descriptor** (:mod:`.motion`: speeds,
+oscillation, coupling of the limbs, turning and sidestepping, besides the positions)
+together with the paper's **occupancy** ``AP`` at level ``L``, in a metric *learned* on
+labelled clips so that takes of one action lie close whatever their style:
+
+* every input is standardised (the training mean and standard deviation);
+* a **discriminant part**: Fisher's linear discriminant (LDA), fitted per level ``L``
+  on ``[descriptor, AP at level L]``: the directions that separate actions relative to
+  how much one action varies across takes and styles;
+* a **Mahalanobis part** on the descriptor alone, ``alpha · Σ_w^{-1/2}`` (the within-action
+  covariance): it keeps every direction of the descriptor, weighed by how stable it is
+  within an action, so that actions the training set never showed still separate.
+
+**The controls.** Each part projects the local inputs (effector statistics and AP) and the
+global ones (pelvis and heading) separately, ``y = y_local + y_global``. For a query ``A``
+and a clip ``B``, with ``Δ = y(A) − y(B)``::
+
+    d(t, L) = ‖2t · Δ_local + 2(1 − t) · Δ_global‖²   (Mahalanobis part + LDA part of level L)
+    Sim(t, L) = 1 / (1 + d(t, L) / τ_L)
+
+so ``t`` weighs local against global (t = 0.5 is the fitted metric as learned, t = 1 uses
+the effectors only, t = 0 the whole-body path only) and ``L`` sets the spatial resolution
+of the occupancy part. ``Sim(A, A) = 1``, ``0 < Sim ≤ 1``. ``τ_L`` is the median distance
+of training pairs, so that Sim reads alike at every level. A query keeps, per clip and per
+part, ``‖Δ_local‖²``, ``‖Δ_global‖²`` and ``Δ_local·Δ_global`` (8 parts × 3 numbers):
+any t or L re-ranks from those, O(N), with no feature recomputed.
+
+**Mirror.** The training set is augmented by the mirror image of every clip (as a class of
+its own), so every fitted statistic is mirror-invariant and ``Sim(A', B') = Sim(A, B)``;
+a mirror query takes the better of the query and its mirror image, as in the paper's method.
+
+The fitted parameters ship in ``resources/enhanced-params.npz`` (written by
+``tools/fit_enhanced.py``); :func:`fit_params` is also what ``mocapsearch evaluate
+--method enhanced`` runs per fold of the leave-one-style-out protocol.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import MocapSearchError
+from .features import HEAD_MIRROR_REGIONS, LEVEL_START, MIRROR_EFFECTORS, N_LEVELS
+from .motion import DESCRIPTOR_DIM, LOCAL_DIM, mirror_descriptor
+from .similarity import RankedScores
+
+__all__ = [
+    "EnhancedParams", "EnhancedScores", "Embedding", "fit_params", "choose_params", "load_params",
+    "default_params", "embed", "score_embedding", "PARAMS_RESOURCE", "ranking_metrics",
+]
+
+PARAMS_RESOURCE = "enhanced-params.npz"
+_N_PARTS = 1 + N_LEVELS  # the Mahalanobis part, then the LDA part of each level
+
+
+def _level_ap(ap: np.ndarray, level: int) -> np.ndarray:
+    """AP of one level, (N, 5 · 2^level)."""
+    a = np.asarray(ap)[..., LEVEL_START[level]:LEVEL_START[level + 1]]
+    return a.reshape(a.shape[:-2] + (-1,))
+
+
+def _mirror_ap(ap: np.ndarray) -> np.ndarray:
+    ap = np.asarray(ap)[..., MIRROR_EFFECTORS, :].copy()
+    ap[..., 0, :] = ap[..., 0, HEAD_MIRROR_REGIONS]
+    return ap
+
+
+@dataclass
+class EnhancedParams:
+    """The fitted metric. Arrays of the inputs ``[descriptor (104), AP of level L (5·2^L)]``.
+
+    ``white`` (104, 104) projects the standardised descriptor (the Mahalanobis part);
+    ``lda[L]`` (104 + 5·2^L, k) projects ``[descriptor, AP_L]`` standardised.
+    """
+
+    mu: np.ndarray
+    sd: np.ndarray
+    white: np.ndarray
+    ap_mu: list
+    ap_sd: list
+    lda: list
+    tau: np.ndarray
+    t: float = 0.5
+    level: int = 2
+    meta: dict = field(default_factory=dict)
+
+    def save(self, path: str) -> None:
+        arrays = {"mu": self.mu, "sd": self.sd, "white": self.white, "tau": self.tau}
+        for L in range(N_LEVELS):
+            arrays[f"ap_mu_{L}"] = self.ap_mu[L]
+            arrays[f"ap_sd_{L}"] = self.ap_sd[L]
+            arrays[f"lda_{L}"] = self.lda[L]
+        meta = dict(self.meta, t=self.t, level=self.level, descriptor_dim=DESCRIPTOR_DIM)
+        arrays = {k: np.asarray(v, dtype=np.float32) for k, v in arrays.items()}
+        np.savez_compressed(path, meta=np.array(json.dumps(meta)), **arrays)
+
+    @classmethod
+    def load(cls, source) -> "EnhancedParams":
+        try:
+            with np.load(source, allow_pickle=False) as z:
+                meta = json.loads(str(z["meta"]))
+                get = lambda k: np.asarray(z[k], dtype=np.float64)  # noqa: E731
+                p = cls(get("mu"), get("sd"), get("white"),
+                        [get(f"ap_mu_{L}") for L in range(N_LEVELS)],
+                        [get(f"ap_sd_{L}") for L in range(N_LEVELS)],
+                        [get(f"lda_{L}") for L in range(N_LEVELS)],
+                        get("tau"), float(meta.pop("t")), int(meta.pop("level")), meta)
+        except (OSError, KeyError, ValueError) as exc:
+            raise MocapSearchError(f"{source}: not a parameter file of the enhanced method ({exc})") from None
+        if meta.get("descriptor_dim") != DESCRIPTOR_DIM or p.mu.shape != (DESCRIPTOR_DIM,):
+            raise MocapSearchError(f"{source}: fitted for another motion descriptor; run tools/fit_enhanced.py")
+        return p
+
+
+def load_params(path: str | None = None) -> EnhancedParams:
+    """The parameters in ``path``, or those that ship with the application."""
+    if path is not None:
+        return EnhancedParams.load(path)
+    return default_params()
+
+
+_DEFAULT: EnhancedParams | None = None
+
+
+def default_params() -> EnhancedParams:
+    global _DEFAULT
+    if _DEFAULT is None:
+        from importlib.resources import as_file, files
+
+        res = files("mocapsearch.resources") / PARAMS_RESOURCE
+        if not res.is_file():
+            raise MocapSearchError(f"the enhanced method's parameters ({PARAMS_RESOURCE}) are missing "
+                                   "from this installation; reinstall, or use --method paper")
+        with as_file(res) as p:
+            _DEFAULT = EnhancedParams.load(str(p))
+    return _DEFAULT
+
+
+# -- embedding --------------------------------------------------------------------------------
+
+@dataclass
+class Embedding:
+    """Projections of many clips: ``local``/``glob`` (N, P) with the parts' columns in
+    ``bounds`` (part p is columns bounds[p]:bounds[p+1]; part 0 Mahalanobis, 1 + L the LDA of L)."""
+
+    local: np.ndarray
+    glob: np.ndarray
+    bounds: np.ndarray
+
+    def take(self, rows) -> "Embedding":
+        return Embedding(self.local[rows], self.glob[rows], self.bounds)
+
+
+def embed(params: EnhancedParams, motion: np.ndarray, ap: np.ndarray, dtype=np.float32) -> Embedding:
+    """Project descriptors (N, 104) and occupancies (N, 5, 127) (or one clip's, unbatched)."""
+    motion = np.asarray(motion, dtype=np.float64)
+    single = motion.ndim == 1
+    motion = np.atleast_2d(motion)
+    ap = np.asarray(ap, dtype=np.float64).reshape(len(motion), 5, -1)
+    z = (motion - params.mu) / params.sd
+    zl, zg = z[:, :LOCAL_DIM], z[:, LOCAL_DIM:]
+    loc = [zl @ params.white[:LOCAL_DIM]]
+    glo = [zg @ params.white[LOCAL_DIM:]]
+    for L in range(N_LEVELS):
+        za = (_level_ap(ap, L) - params.ap_mu[L]) / params.ap_sd[L]
+        W = params.lda[L]
+        loc.append(zl @ W[:LOCAL_DIM] + za @ W[DESCRIPTOR_DIM:])
+        glo.append(zg @ W[LOCAL_DIM:DESCRIPTOR_DIM])
+    bounds = np.concatenate([[0], np.cumsum([b.shape[1] for b in loc])])
+    e = Embedding(np.hstack(loc).astype(dtype), np.hstack(glo).astype(dtype), bounds)
+    return e.take(0) if single else e
+
+
+def mirror_inputs(motion: np.ndarray, ap: np.ndarray):
+    return mirror_descriptor(np.asarray(motion)), _mirror_ap(ap)
+
+
+def part_terms(q: Embedding, lib: Embedding) -> np.ndarray:
+    """(N, 8, 3): per part, ‖Δ_local‖², ‖Δ_global‖², Δ_local·Δ_global of the query against each clip."""
+    dl = lib.local - q.local
+    dg = lib.glob - q.glob
+    starts = lib.bounds[:-1]
+    out = np.empty((len(dl), len(starts), 3))
+    out[:, :, 0] = np.add.reduceat(dl * dl, starts, axis=1)
+    out[:, :, 1] = np.add.reduceat(dg * dg, starts, axis=1)
+    out[:, :, 2] = np.add.reduceat(dl * dg, starts, axis=1)
+    return out
+
+
+def distance(terms: np.ndarray, t, level: int) -> np.ndarray:
+    """``d(t, L)`` from :func:`part_terms` (..., 8, 3)."""
+    a = terms[..., 0, :] + terms[..., 1 + level, :]
+    return np.maximum(4 * t * t * a[..., 0] + 4 * (1 - t) ** 2 * a[..., 1] + 8 * t * (1 - t) * a[..., 2], 0.0)
+
+
+def similarity(terms: np.ndarray, tau: np.ndarray, t, level: int) -> np.ndarray:
+    return 1.0 / (1.0 + distance(terms, t, level) / tau[level])
+
+
+# -- scores of one query ----------------------------------------------------------------------
+
+@dataclass
+class EnhancedScores(RankedScores):
+    """What a query leaves per clip (see the module docstring); ranks at any t and L.
+
+    Same interface as :class:`~.similarity.QueryScores`: ``scores`` gives (Sim, local-only Sim,
+    global-only Sim) per clip, ``rank`` the ranked clip indices.
+    """
+
+    terms: np.ndarray           # (N, 8, 3)
+    terms_mirror: np.ndarray | None
+    tau: np.ndarray
+    tiebreak: np.ndarray
+    valid: np.ndarray
+    method: str = "enhanced"
+
+    @property
+    def cs(self) -> np.ndarray:  # the length check of SearchSession.set_query
+        return self.terms[:, 0, 0]
+
+    def scores(self, t: float = 0.5, level: int = 2, mirror: bool = False):
+        if not 0.0 <= t <= 1.0:
+            raise ValueError(f"t must lie in [0, 1], not {t}")
+        level = int(level)
+        terms = self.terms
+        s = similarity(terms, self.tau, t, level)
+        if mirror:
+            if self.terms_mirror is None:
+                raise ValueError("these scores were computed without the mirror image")
+            sm = similarity(self.terms_mirror, self.tau, t, level)
+            better = sm > s
+            s = np.where(better, sm, s)
+            terms = np.where(better[:, None, None], self.terms_mirror, terms)
+        return s, similarity(terms, self.tau, 1.0, level), similarity(terms, self.tau, 0.0, level)
+
+
+def score_embedding(q: Embedding, q_mirror: Embedding | None, lib: Embedding, tau, tiebreak, valid) -> EnhancedScores:
+    terms = part_terms(q, lib)
+    terms_m = part_terms(q_mirror, lib) if q_mirror is not None else None
+    return EnhancedScores(terms, terms_m, np.asarray(tau), np.asarray(tiebreak), np.asarray(valid, bool))
+
+
+# -- fitting ----------------------------------------------------------------------------------
+
+def _lda(Z: np.ndarray, y: np.ndarray, reg: float, k: int | None = None,
+         want_inv_sqrt: bool = False):
+    """Fisher's discriminant directions (D, k) of standardised inputs ``Z`` (n, D) with
+    labels ``y``; with ``want_inv_sqrt`` also the inverse square root (D, D) of the
+    regularised within-class covariance (the Mahalanobis part)."""
+    classes, inv = np.unique(y, return_inverse=True)
+    n, D = Z.shape
+    counts = np.bincount(inv, minlength=len(classes)).astype(float)
+    means = np.zeros((len(classes), D))
+    np.add.at(means, inv, Z)
+    means /= counts[:, None]
+    within = Z - means[inv]
+    Sw = within.T @ within / n
+    Sw = (1 - reg) * Sw + reg * np.eye(D) * (np.trace(Sw) / D)
+    w, V = np.linalg.eigh(Sw)
+    w = np.maximum(w, 1e-12 * w.max())
+    inv_sqrt = (V / np.sqrt(w)) @ V.T
+    # The between-class scatter has rank < number of classes: its whitened eigenvectors are
+    # the right singular vectors of the whitened, weighted class means (an SVD of C x D).
+    B = (means - Z.mean(axis=0)) * np.sqrt(counts / n)[:, None]
+    _, sv, Vt = np.linalg.svd(B @ inv_sqrt, full_matrices=False)
+    k = min(k or len(classes) - 1, len(sv))
+    W = inv_sqrt @ Vt[:k].T
+    return (W, inv_sqrt) if want_inv_sqrt else W
+
+
+def _augment(motion, ap, labels):
+    mm, am = mirror_inputs(motion, ap)
+    labels = np.asarray(labels, dtype=object)
+    return (np.concatenate([motion, mm]), np.concatenate([ap, am]),
+            np.concatenate([labels, np.array([f"{lab} (mirror image)" for lab in labels], dtype=object)]))
+
+
+def fit_params(motion: np.ndarray, ap: np.ndarray, labels, reg: float = 0.1, alpha: float = 1.0,
+               t: float = 0.5, level: int = 2, meta: dict | None = None, lda: bool = True) -> EnhancedParams:
+    """Fit the metric on labelled clips (descriptors (N, 104), AP (N, 5, 127), labels (N,)).
+    ``lda=False`` leaves the discriminant part out (for the ablation study)."""
+    base = _fit_metric(motion, ap, labels, reg, lda)
+    return with_alpha(base, motion, ap, alpha, t, level, meta)
+
+
+def _fit_metric(motion, ap, labels, reg, use_lda: bool = True) -> EnhancedParams:
+    """The metric with the Mahalanobis part unscaled (alpha = 1) and no τ yet."""
+    motion = np.asarray(motion, dtype=np.float64)
+    ap = np.asarray(ap, dtype=np.float64)
+    if len(set(labels)) < 2:
+        raise MocapSearchError("fitting the enhanced method needs clips of at least two labels")
+    X, A, y = _augment(motion, ap, labels)
+    mu = X.mean(axis=0)
+    sd = X.std(axis=0)
+    sd = np.where(sd > 1e-9, sd, 1.0)
+    Z = (X - mu) / sd
+    k = len(np.unique(y)) - 1
+    white = _lda(Z, y, reg, want_inv_sqrt=True)[1] * np.sqrt(k / DESCRIPTOR_DIM)
+    ap_mu, ap_sd, lda = [], [], []
+    for L in range(N_LEVELS):
+        a = _level_ap(A, L)
+        am, asd = a.mean(axis=0), a.std(axis=0)
+        asd = np.where(asd > 1e-6, asd, 1.0)
+        W = _lda(np.hstack([Z, (a - am) / asd]), y, reg, k)
+        lda.append(W if use_lda else np.zeros_like(W))
+        ap_mu.append(am)
+        ap_sd.append(asd)
+    return EnhancedParams(mu, sd, white, ap_mu, ap_sd, lda, np.ones(N_LEVELS),
+                          meta=dict(reg=reg, clips=len(motion), labels=sorted(set(map(str, labels)))))
+
+
+def with_alpha(base: EnhancedParams, motion, ap, alpha: float, t: float = 0.5, level: int = 2,
+               meta: dict | None = None) -> EnhancedParams:
+    """``base`` with its Mahalanobis part scaled by ``alpha`` and τ measured on the training
+    clips ``motion``, ``ap`` (the median distance of their pairs at t = 0.5, per level)."""
+    p = EnhancedParams(base.mu, base.sd, base.white * alpha, base.ap_mu, base.ap_sd, base.lda,
+                       np.ones(N_LEVELS), t, level, dict(base.meta, alpha=alpha, **(meta or {})))
+    e = embed(p, motion, ap, dtype=np.float64)
+    n = len(e.local)
+    rng = np.random.default_rng(0)
+    i = rng.integers(0, n, size=min(5000, n * n))
+    j = rng.integers(0, n, size=i.size)
+    i, j = i[i != j], j[i != j]
+    if not i.size:
+        return p
+    dl = e.local[i] - e.local[j]
+    dg = e.glob[i] - e.glob[j]
+    terms = np.stack([np.add.reduceat(x, e.bounds[:-1], axis=1)
+                      for x in (dl * dl, dg * dg, dl * dg)], axis=-1)
+    p.tau = np.array([max(float(np.median(distance(terms, 0.5, L))), 1e-9) for L in range(N_LEVELS)])
+    return p
+
+
+def ranking_metrics(sim: np.ndarray, labels: np.ndarray, queries: np.ndarray, gallery=None):
+    """(mAP, P@10, R-precision, per-query AP) of rows ``sim`` (Q, N) for clips ``queries``
+    (each excluded from its own ranking), relevant = same label; ties by clip index."""
+    labels = np.asarray(labels, dtype=object)
+    n = sim.shape[1]
+    s = np.array(sim, dtype=np.float64)
+    s[np.arange(len(queries)), queries] = -np.inf
+    if gallery is not None:
+        mask = np.ones(n, bool)
+        mask[gallery] = False
+        s[:, mask] = -np.inf
+    order = np.lexsort((np.broadcast_to(np.arange(n), s.shape), -np.round(s, 12)), axis=1)
+    rel = labels[order] == labels[queries][:, None]
+    rel &= np.isfinite(np.take_along_axis(s, order, axis=1))
+    R = rel.sum(axis=1)
+    hits = np.cumsum(rel, axis=1)
+    ranks = np.arange(1, n + 1)
+    ok = R > 0
+    ap = np.where(rel, hits / ranks, 0.0).sum(axis=1)[ok] / R[ok]
+    p10 = hits[ok, min(10, n) - 1] / 10
+    rp = hits[ok, np.maximum(R[ok] - 1, 0)] / R[ok]
+    return float(ap.mean()), float(p10.mean()), float(rp.mean()), ap
+
+
+def _fold_scores(params, motion, ap, queries, gallery=None):
+    """Per-part terms (Q, N, 8, 3) of clips ``queries`` against all clips."""
+    e = embed(params, motion, ap, dtype=np.float64)
+    return np.stack([part_terms(e.take(q), e) for q in queries]), e
+
+
+T_GRID = tuple(np.round(np.linspace(0, 1, 11), 2))
+
+
+def choose_params(motion, ap, labels, groups, regs=(0.03, 0.1, 0.3), alphas=(0.5, 1.0, 2.0),
+                  progress=None, lda: bool = True) -> tuple[EnhancedParams, dict]:
+    """Choose ``reg``, ``alpha``, default ``t`` and ``L`` by leave-one-group-out over ``groups``
+    (the styles), then fit on all clips. Returns the parameters and the search's table.
+
+    Every choice uses only the clips given: in the leave-one-style-out evaluation the
+    scored style is not among them.
+    """
+    labels = np.asarray(labels, dtype=object)
+    groups = np.asarray(groups, dtype=object)
+    names = sorted(set(groups))
+    if len(names) < 2:
+        raise MocapSearchError("choosing the enhanced method's parameters needs clips of two styles or more")
+    table = {(reg, alpha): np.zeros((len(T_GRID), N_LEVELS)) for reg in regs for alpha in alphas}
+    for g in names:
+        tr = groups != g
+        q = np.flatnonzero(~tr)
+        for reg in regs:
+            base = _fit_metric(motion[tr], ap[tr], labels[tr], reg, lda)
+            for alpha in alphas:
+                p = with_alpha(base, motion[tr], ap[tr], alpha)
+                terms, _ = _fold_scores(p, motion, ap, q)
+                grid = table[(reg, alpha)]
+                for a, t in enumerate(T_GRID):
+                    for L in range(N_LEVELS):
+                        s = similarity(terms, p.tau, t, L)
+                        grid[a, L] += ranking_metrics(s, labels, q)[0] / len(names)
+            if progress:
+                progress()
+    (reg, alpha), grid = max(table.items(), key=lambda kv: kv[1].max())
+    a, L = np.unravel_index(int(np.argmax(grid)), grid.shape)
+    params = fit_params(motion, ap, labels, reg, alpha, float(T_GRID[a]), int(L), lda=lda,
+                        meta={"chosen_by": f"leave-one-style-out over {len(names)} styles "
+                                           f"({', '.join(map(str, names))}): mAP {grid.max():.3f}"})
+    return params, table
