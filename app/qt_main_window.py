@@ -100,6 +100,7 @@ class QtMainWindow(QMainWindow):
         self._pending_open_query: str | None = None
         self._display_cache: OrderedDict[str, object] = OrderedDict()
         self._play_request = 0
+        self.tuning_dialog = None  # made on first use (Tools → Tuning…)
         self.setWindowTitle("MocapSearch")
         self.setAcceptDrops(True)
         self._size_to_screen()
@@ -313,10 +314,15 @@ class QtMainWindow(QMainWindow):
         self._action("Step &Back", lambda: self.player.step(-1), Qt.Key_Left, m)
         self._action("&Reset Camera", self.player.canvas.fit, "Ctrl+0", m)
 
+        m = mb.addMenu("&Tools")
+        self.tuning_action = self._action("&Tuning…", lambda: self.show_tuning(), "Ctrl+T", m,
+                                          "mAP of this labelled library over t × L; click a cell to use it")
+
         m = mb.addMenu("&Help")
         self._action("&About MocapSearch", self.show_about, None, m)
 
     def _connect_session(self):
+        self.session.events.controls.connect(self._on_controls_change)
         self.session.events.ranking.connect(self._on_ranking_change)
         self.session.events.query.connect(self._on_query_change)
         self.session.events.library.connect(self._on_library_change)
@@ -606,6 +612,32 @@ class QtMainWindow(QMainWindow):
         self.level_label.setText(f"L = {self.level_slider.value()}")
         self.session.set_controls(t=self.t_slider.value() / 100, level=self.level_slider.value(),
                                   mirror=self.mirror_check.isChecked(), top=self.top_spin.value())
+
+    def _on_controls_change(self):
+        """The controls mirror the session, whoever set it (a slider, the tuning view)."""
+        s = self.session
+        for widget, value in ((self.t_slider, int(round(s.t * 100))), (self.level_slider, s.level),
+                              (self.top_spin, s.top)):
+            if widget.value() != value:
+                widget.blockSignals(True)
+                widget.setValue(value)
+                widget.blockSignals(False)
+        if self.mirror_check.isChecked() != s.mirror:
+            self.mirror_check.blockSignals(True)
+            self.mirror_check.setChecked(s.mirror)
+            self.mirror_check.blockSignals(False)
+        self.t_label.setText(f"t = {self.t_slider.value() / 100:.2f}")
+        self.level_label.setText(f"L = {self.level_slider.value()}")
+
+    def show_tuning(self) -> None:
+        """Open the tuning window (mAP over t × L of the open library)."""
+        if self.tuning_dialog is None:
+            from .qt_tuning import QtTuningDialog
+
+            self.tuning_dialog = QtTuningDialog(self.session, self)
+        self.tuning_dialog.show()
+        self.tuning_dialog.raise_()
+        self.tuning_dialog.activateWindow()
 
     def _on_ranking_change(self, rows):
         selected = set(self.selected_result_paths())

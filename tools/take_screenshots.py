@@ -5,8 +5,9 @@ Run under a virtual screen:
     xvfb-run -a -s "-screen 0 1600x1000x24" .venv/bin/python tools/take_screenshots.py OUT_DIR [--big LIB]
 
 States: the demo library with a query and three results playing; mirror on; a library
-holding broken files (failed-only filter); a broken dropped file; an export; indexing a
-large library in progress (with ``--big``, e.g. ../shared/data).
+holding broken files (failed-only filter); a broken dropped file; an export; the tuning
+window after a click on a cell (alone, and over the window); indexing a large library in
+progress (with ``--big``, e.g. ../shared/data).
 """
 
 from __future__ import annotations
@@ -29,7 +30,8 @@ def main(argv=None) -> int:
     import vispy
 
     vispy.use(app="pyside6")
-    from PySide6.QtCore import QCoreApplication, QSettings
+    from PySide6.QtCore import QCoreApplication, QSettings, Qt
+    from PySide6.QtTest import QTest
     from PySide6.QtWidgets import QApplication
 
     from mocapsearch.app.qt_main_window import QtMainWindow, demo_library_path
@@ -58,6 +60,13 @@ def main(argv=None) -> int:
         pause(0.3)
         path = os.path.join(args.out, name)
         w.grab().save(path)
+        print(path)
+
+    def screen(w, name):
+        """The whole screen: the window and the dialogs over it."""
+        pause(0.3)
+        path = os.path.join(args.out, name)
+        w.screen().grabWindow(0).save(path)
         print(path)
 
     lib_dir = os.path.join(tmp, "demo")
@@ -111,6 +120,17 @@ def main(argv=None) -> int:
     shot(w, "5-library-with-failed-files.png")
     w.failed_only.setChecked(False)
 
+    # Tools → Tuning…: the grid of the demo library, then a click on the cell t = 0.3, L = 2.
+    wait(lambda: w.session.query is not None and not w.active_workers())
+    w.tuning_action.trigger()
+    view = w.tuning_dialog.view
+    wait(lambda: view.grid is not None)
+    QTest.mouseClick(view.plot_widget.viewport(), Qt.LeftButton, Qt.NoModifier, view.cell_center(3, 2))
+    wait(lambda: w.session.t == 0.3 and w.session.level == 2)
+    shot(w.tuning_dialog, "6-tuning.png")
+    screen(w, "6-tuning-beside-the-window.png")
+    w.tuning_dialog.close()
+
     if args.big:
         # A fresh view of the big library (links to its files), so it is indexed from scratch.
         big = os.path.join(tmp, "big")
@@ -123,10 +143,10 @@ def main(argv=None) -> int:
         loaded.clear()
         w.open_library(big)
         wait(lambda: w.progress_bar.maximum() > 0 and w.progress_bar.value() > 30)
-        shot(w, "6-indexing-in-progress.png")
+        shot(w, "8-indexing-in-progress.png")
         w.cancel_indexing()
         wait(lambda: loaded, timeout=120)
-        shot(w, "7-indexing-cancelled.png")
+        shot(w, "9-indexing-cancelled.png")
     w.close()
     shutil.rmtree(tmp, ignore_errors=True)
     return 0

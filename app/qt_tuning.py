@@ -1,0 +1,318 @@
+"""The tuning view: mAP of the open library over t × L as a heatmap; a click sets t and L.
+
+It mirrors a :class:`mocapsearch.core.search.SearchSession`: the session's library is what
+it measures (on a worker, with progress and cancel), the session's (t, L) is the marked cell,
+and a click on a cell calls ``session.set_controls`` (the window's sliders follow the session).
+The numbers come from :func:`mocapsearch.core.tuning.map_grid`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pyqtgraph as pg
+from PySide6.QtCore import QPoint, QPointF, QRectF, Qt, Signal
+from PySide6.QtGui import QFont
+from PySide6.QtWidgets import (
+    QDialog, QGraphicsRectItem, QHBoxLayout, QLabel, QProgressBar, QPushButton, QVBoxLayout, QWidget,
+)
+
+from mocapsearch.core.tuning import MAX_QUERIES, SEED, map_grid, tuning_queries, untunable_reason
+
+from .qt_workers import Worker
+
+__all__ = ["QtTuningView", "QtTuningDialog"]
+
+_CMAP = "viridis"
+_MARK = "#e74c3c"
+
+
+class QtTuningView(QWidget):
+    """Heatmap of mAP (rows t = 0..1, columns L = 0..6) with each cell's value written in it.
+
+    Signals
+    -------
+    grid_shown() : a computed grid is on screen
+    """
+
+    grid_shown = Signal()
+
+    def __init__(self, session, parent=None):
+        super().__init__(parent)
+        self.session = session
+        #: Queries evaluated at most (a bigger library is sampled, fixed seed).
+        self.max_queries = MAX_QUERIES
+        self.grid = None  # the TuningGrid shown, for self._grid_library
+        self._grid_library = None
+        self._worker: Worker | None = None
+        self._texts: list = []
+
+        self.summary = QLabel()
+        self.summary.setWordWrap(True)
+        self.summary.setTextFormat(Qt.RichText)
+        self.message = QLabel()
+        self.message.setWordWrap(True)
+        self.message.setObjectName("tuningMessage")
+        self.message.setStyleSheet("#tuningMessage { color: #1f618d; background: #eaf2fb; "
+                                   "border: 1px solid #1f618d; border-radius: 4px; padding: 8px; }")
+        self.message.hide()
+
+        self.plot_widget = pg.PlotWidget(background="w")
+        self.plot_widget.setMinimumSize(420, 380)
+        p = self.plot = self.plot_widget.getPlotItem()
+        p.setMouseEnabled(False, False)
+        p.hideButtons()
+        p.setMenuEnabled(False)
+        p.setLabel("left", "t   (0 = global travel only, 1 = local pose only)")
+        p.setLabel("bottom", "level L   (0 coarse … 6 fine)")
+        for name in ("left", "bottom"):
+            ax = p.getAxis(name)
+            ax.setPen(pg.mkPen("#444"))
+            ax.setTextPen(pg.mkPen("#222"))
+        self.image = pg.ImageItem(axisOrder="row-major")
+        p.addItem(self.image)
+        self.colorbar = pg.ColorBarItem(values=(0, 1), colorMap=pg.colormap.get(_CMAP), label="mAP",
+                                        interactive=False, width=18, pen="#444")
+        self.colorbar.setImageItem(self.image, insert_in=p)
+        self.colorbar.axis.setTextPen(pg.mkPen("#222"))
+        self.colorbar.axis.setLabel("mAP", color="#222")
+        self.marker = QGraphicsRectItem()
+        self.marker.setZValue(20)
+        self.marker.hide()
+        p.addItem(self.marker)
+        self.plot_widget.scene().sigMouseClicked.connect(self._on_click)
+
+        self.progress_bar = QProgressBar()
+        self.progress_bar.setTextVisible(True)
+        self.cancel_button = QPushButton("Cancel")
+        self.cancel_button.setToolTip("Stop computing the grid")
+        self.cancel_button.clicked.connect(self.cancel)
+        self.compute_button = QPushButton("Compute again")
+        self.compute_button.setToolTip("Compute the grid of the open library again")
+        self.compute_button.clicked.connect(self.start)
+        bottom = QHBoxLayout()
+        bottom.addWidget(self.progress_bar, 1)
+        bottom.addWidget(self.cancel_button)
+        bottom.addWidget(self.compute_button, 0, Qt.AlignRight)
+        lay = QVBoxLayout(self)
+        lay.setContentsMargins(6, 6, 6, 6)
+        lay.addWidget(self.summary)
+        lay.addWidget(self.message)
+        lay.addWidget(self.plot_widget, 1)
+        lay.addLayout(bottom)
+        self._set_busy(False)
+        session.events.library.connect(self._on_library_change)
+        session.events.controls.connect(self._on_controls_change)
+        self._on_library_change(session.library)
+
+    # ------------------------------------------------------------------ computing
+    def is_computing(self) -> bool:
+        return self._worker is not None
+
+    def start(self) -> None:
+        """Compute the grid of the session's library on a worker (replacing a running one)."""
+        self.cancel()
+        lib = self.session.library
+        reason = untunable_reason(lib)
+        if reason is not None:
+            self._show_message(reason)
+            return
+        self.message.hide()
+        self.plot_widget.show()
+        max_queries = self.max_queries
+
+        def job(worker):
+            queries, _ = tuning_queries(lib, max_queries, SEED)
+            return map_grid(lib, queries=queries, progress=lambda d, t: worker.report((d, t)),
+                            cancelled=worker.cancelled)
+
+        w = Worker(job, "tuning", self)
+        self._worker = w
+        w.progress.connect(lambda ev: w is self._worker and self._on_progress(*ev))
+        w.succeeded.connect(lambda grid: w is self._worker and self._on_done(lib, grid))
+        w.failed.connect(lambda msg: w is self._worker and self._on_failed(msg))
+        w.finished.connect(lambda: self._on_finished(w))
+        self.progress_bar.setRange(0, 0)
+        self.progress_bar.setFormat("starting…")
+        self._set_busy(True)
+        self.summary.setText(f"Computing mAP over t × L for <b>{len(lib)}</b> clips…")
+        w.start()
+
+    def cancel(self) -> None:
+        w, self._worker = self._worker, None
+        if w is not None:
+            w.cancel()
+            self._set_busy(False)
+            if self.grid is None or self._grid_library is not self.session.library:
+                self.summary.setText("Cancelled. <i>Compute again</i> starts over.")
+
+    def _on_progress(self, done, total):
+        self.progress_bar.setRange(0, max(1, total))
+        self.progress_bar.setValue(done)
+        self.progress_bar.setFormat(f"{100 * done // max(1, total)} %")
+
+    def _on_done(self, lib, grid):
+        self._worker = None
+        self._set_busy(False)
+        if grid is None:
+            return
+        self.show_grid(grid, lib)
+
+    def _on_failed(self, msg):
+        self._worker = None
+        self._set_busy(False)
+        self._show_message(f"The grid could not be computed: {msg}")
+
+    def _on_finished(self, w):
+        w.deleteLater()
+
+    def _set_busy(self, busy: bool) -> None:
+        self.progress_bar.setVisible(busy)
+        self.cancel_button.setVisible(busy)
+        self.compute_button.setVisible(not busy and self.session.library is not None)
+
+    # ------------------------------------------------------------------ drawing
+    def _show_message(self, text: str) -> None:
+        self.grid = None
+        self._grid_library = self.session.library  # what the message is about
+        self.summary.setText("")
+        self.message.setText(text)
+        self.message.show()
+        self.plot_widget.hide()
+        self._set_busy(False)
+        self.compute_button.hide()
+
+    def show_grid(self, grid, lib) -> None:
+        """Draw ``grid`` (a TuningGrid of library ``lib``)."""
+        self.grid, self._grid_library = grid, lib
+        self.message.hide()
+        self.plot_widget.show()
+        values = np.asarray(grid.map, dtype=float)
+        finite = values[np.isfinite(values)]
+        lo, hi = (float(finite.min()), float(finite.max())) if finite.size else (0.0, 1.0)
+        if hi - lo < 1e-6:
+            lo, hi = lo - 0.005, hi + 0.005  # one colour would hide nothing but divide by zero
+        nt, nl = values.shape
+        self.image.setImage(np.nan_to_num(values, nan=lo), autoLevels=False)
+        self.image.setRect(QRectF(-0.5, -0.5, nl, nt))
+        self.colorbar.setLevels((lo, hi))
+        p = self.plot
+        p.getAxis("left").setTicks([[(i, f"{t:.1f}") for i, t in enumerate(grid.ts)]])
+        p.getAxis("bottom").setTicks([[(j, str(L)) for j, L in enumerate(grid.levels)]])
+        p.setXRange(-0.5, nl - 0.5, padding=0)
+        p.setYRange(-0.5, nt - 0.5, padding=0)
+        for item in self._texts:
+            p.removeItem(item)
+        self._texts = []
+        best = grid.best()
+        bold = QFont()
+        bold.setBold(True)
+        for i in range(nt):
+            for j in range(nl):
+                v = values[i, j]
+                # Dark text on the light (high) end of viridis, white on the dark end.
+                light = np.isfinite(v) and (v - lo) / (hi - lo) > 0.55
+                item = pg.TextItem("—" if not np.isfinite(v) else f"{v:.3f}", anchor=(0.5, 0.5),
+                                   color="#111" if light else "#fff")
+                if best is not None and (grid.ts[i], grid.levels[j]) == best[:2]:
+                    item.setFont(bold)
+                item.setPos(j, i)
+                item.setZValue(10)
+                p.addItem(item)
+                self._texts.append(item)
+        self._update_marker()
+        self._update_summary()
+        self.grid_shown.emit()
+
+    def _update_summary(self) -> None:
+        g = self.grid
+        if g is None:
+            return
+        if g.sampled:
+            who = (f"A random sample of <b>{g.queries}</b> of the {g.candidates} labelled clips "
+                   f"(at most {self.max_queries}, seed {g.seed}) query the whole library.")
+        else:
+            who = f"All <b>{g.queries}</b> labelled clips query all the others (METHOD.md §6)."
+        best = g.best()
+        s = self.session
+        now = g.value(s.t, s.level)
+        current = (f"current t = {s.t:.2f}, L = {s.level}: mAP <b>{now:.3f}</b>" if now is not None
+                   else f"current t = {s.t:.2f}, L = {s.level} lies between rows (dashed)")
+        self.summary.setText(f"mAP of this library over t × L. {who}<br>"
+                             f"Best: t = {best[0]:.1f}, L = {best[1]}: mAP <b>{best[2]:.3f}</b> (bold); "
+                             f"{current} (<span style='color:{_MARK}'>red frame</span>). "
+                             "Click a cell to search with its t and L.")
+
+    def current_cell(self) -> tuple[int, int, bool] | None:
+        """The marked cell (row, column, exact) or None."""
+        if self.grid is None:
+            return None
+        return self.grid.cell_of(self.session.t, self.session.level)
+
+    def _update_marker(self) -> None:
+        cell = self.current_cell()
+        if cell is None:
+            self.marker.hide()
+            return
+        i, j, exact = cell
+        pen = pg.mkPen(_MARK, width=3, style=Qt.SolidLine if exact else Qt.DashLine)
+        self.marker.setPen(pen)
+        self.marker.setRect(QRectF(j - 0.46, i - 0.46, 0.92, 0.92))
+        self.marker.show()
+
+    def cell_center(self, row: int, column: int) -> QPoint:
+        """Where cell (row, column) is drawn, in the plot widget's viewport (for clicks)."""
+        scene = self.plot.vb.mapViewToScene(QPointF(column, row))
+        return self.plot_widget.mapFromScene(scene)
+
+    # ------------------------------------------------------------------ events
+    def _on_click(self, ev):
+        if self.grid is None or ev.button() != Qt.LeftButton:
+            return
+        pos = ev.scenePos()
+        if not self.plot.vb.sceneBoundingRect().contains(pos):
+            return
+        v = self.plot.vb.mapSceneToView(pos)
+        i, j = int(round(v.y())), int(round(v.x()))
+        if 0 <= i < len(self.grid.ts) and 0 <= j < len(self.grid.levels):
+            ev.accept()
+            self.session.set_controls(t=self.grid.ts[i], level=self.grid.levels[j])
+
+    def _on_library_change(self, lib) -> None:
+        self.cancel()
+        self.grid = None
+        self._grid_library = None
+        for item in self._texts:
+            self.plot.removeItem(item)
+        self._texts = []
+        self.image.clear()
+        self.marker.hide()
+        if lib is None:
+            self._show_message("Open a labelled library to see how well each t and L retrieves its clips.")
+        elif self.isVisible():
+            self.start()
+        else:
+            self.summary.setText("")
+
+    def _on_controls_change(self) -> None:
+        self._update_marker()
+        self._update_summary()
+
+    def showEvent(self, event):
+        super().showEvent(event)
+        lib = self.session.library
+        if lib is not None and self._grid_library is not lib and not self.is_computing():
+            self.start()
+
+
+class QtTuningDialog(QDialog):
+    """A window of its own for the tuning view (non-modal: the results re-rank beside it)."""
+
+    def __init__(self, session, parent=None):
+        super().__init__(parent)
+        self.setWindowTitle("Tuning — mAP over t × L")
+        self.setModal(False)
+        self.view = QtTuningView(session, self)
+        lay = QVBoxLayout(self)
+        lay.setContentsMargins(0, 0, 0, 0)
+        lay.addWidget(self.view)
+        self.resize(660, 640)

@@ -1,0 +1,142 @@
+"""The tuning window (Tools → Tuning…): mAP over t × L, a click sets t and L, cancel, messages."""
+
+from __future__ import annotations
+
+import shutil
+import threading
+
+import numpy as np
+import pytest
+from PySide6.QtCore import Qt
+
+import mocapsearch.app.qt_tuning as qt_tuning
+from mocapsearch.core.tuning import map_grid
+
+from .test_window import WAIT, open_library, run_query
+
+
+def open_tuning(qtbot, w):
+    """Tools → Tuning… as a user picks it; returns the tuning view once its grid is drawn."""
+    w.tuning_action.trigger()
+    view = w.tuning_dialog.view
+    qtbot.waitExposed(w.tuning_dialog)
+    qtbot.waitUntil(lambda: view.grid is not None, timeout=WAIT)
+    return view
+
+
+def cell_texts(view) -> np.ndarray:
+    """The numbers written in the cells, as the grid's (rows t, columns L)."""
+    nt, nl = view.grid.map.shape
+    out = np.zeros((nt, nl))
+    for item in view._texts:
+        pos = item.pos()
+        out[int(round(pos.y())), int(round(pos.x()))] = float(item.textItem.toPlainText())
+    return out
+
+
+def test_the_heatmap_shows_the_map_of_every_t_and_level(qtbot, make_window, demo_lib):
+    w = make_window()
+    lib = open_library(qtbot, w, demo_lib)
+    view = open_tuning(qtbot, w)
+    expected = map_grid(lib)
+    assert view.grid.map.shape == (11, 7)
+    np.testing.assert_allclose(view.grid.map, expected.map)
+    assert len(view._texts) == 77
+    np.testing.assert_allclose(cell_texts(view), np.round(expected.map, 3))  # each cell says its value
+    img = view.image.image
+    assert img.shape == (11, 7) and np.ptp(img) > 0  # a real picture, not one colour
+    lo, hi = view.colorbar.levels()
+    assert lo == pytest.approx(np.nanmin(expected.map)) and hi == pytest.approx(np.nanmax(expected.map))
+    left = [label for _, label in view.plot.getAxis("left")._tickLevels[0]]
+    assert left == [f"{k / 10:.1f}" for k in range(11)]
+    assert "All <b>44</b> labelled clips" in view.summary.text()
+    best = expected.best()
+    assert f"t = {best[0]:.1f}, L = {best[1]}" in view.summary.text()
+    assert not view.progress_bar.isVisible() and not view.cancel_button.isVisible()
+
+
+def test_clicking_a_cell_sets_t_and_level_and_marks_it(qtbot, make_window, demo_lib):
+    w = make_window()
+    lib = open_library(qtbot, w, demo_lib)
+    run_query(qtbot, w, demo_lib / "walk_fast-small.bvh")
+    view = open_tuning(qtbot, w)
+    assert view.current_cell() == (5, 4, True)  # t = 0.5, L = 4 to start with
+    assert view.marker.isVisible() and view.marker.rect().center().toTuple() == pytest.approx((4, 5))
+    with qtbot.waitSignal(w.ranking_shown, timeout=5000):
+        qtbot.mouseClick(view.plot_widget.viewport(), Qt.LeftButton, pos=view.cell_center(3, 2))
+    assert (w.session.t, w.session.level) == (0.3, 2)
+    assert w.t_slider.value() == 30 and w.level_slider.value() == 2  # the window's controls follow
+    assert w.t_label.text() == "t = 0.30" and w.level_label.text() == "L = 2"
+    q = w.session.query
+    assert [r.path for r in w.results_model.rows] == \
+        [lib.paths[i] for i in q.scores.rank(0.3, 2, top=w.session.top, exclude=q.library_row)]
+    assert view.current_cell() == (3, 2, True)
+    assert view.marker.rect().center().toTuple() == pytest.approx((2, 3))
+    assert f"mAP <b>{view.grid.map[3, 2]:.3f}</b>" in view.summary.text()
+    # The slider moves the mark too; between rows it is dashed.
+    with qtbot.waitSignal(w.ranking_shown, timeout=5000):
+        w.t_slider.setValue(85)
+    assert view.current_cell() == (8, 2, False) and view.marker.pen().style() == Qt.DashLine
+    assert "between rows" in view.summary.text()
+
+
+def test_a_big_library_is_sampled_and_says_so(qtbot, make_window, demo_lib):
+    w = make_window()
+    open_library(qtbot, w, demo_lib)
+    w.tuning_action.trigger()
+    view = w.tuning_dialog.view
+    qtbot.waitUntil(lambda: view.grid is not None, timeout=WAIT)
+    view.max_queries = 20
+    view.start()
+    qtbot.waitUntil(lambda: view.grid is not None and view.grid.sampled, timeout=WAIT)
+    assert view.grid.queries == 20 and view.grid.candidates == 44
+    assert "random sample of <b>20</b> of the 44 labelled clips" in view.summary.text()
+    assert "seed 0" in view.summary.text()
+
+
+def test_progress_and_cancel_then_compute_again(qtbot, make_window, demo_lib, monkeypatch):
+    gate = threading.Event()
+    real = qt_tuning.map_grid
+
+    def gated(lib, **kw):
+        def scorer(lib_, rows):
+            gate.wait(20)  # held until the test has looked at the busy view
+            from mocapsearch.core.tuning import paper_pair_scores
+            return paper_pair_scores(lib_, rows)
+
+        return real(lib, pair_scores=scorer, **kw)
+
+    monkeypatch.setattr(qt_tuning, "map_grid", gated)
+    w = make_window()
+    open_library(qtbot, w, demo_lib)
+    w.tuning_action.trigger()
+    view = w.tuning_dialog.view
+    qtbot.waitUntil(lambda: view.progress_bar.isVisible(), timeout=5000)
+    assert view.cancel_button.isVisible() and view.is_computing() and view.grid is None
+    assert "Computing" in view.summary.text()
+    qtbot.mouseClick(view.cancel_button, Qt.LeftButton)
+    gate.set()
+    qtbot.waitUntil(lambda: not w.active_workers(), timeout=WAIT)
+    assert view.grid is None and "Cancelled" in view.summary.text()
+    assert not view.progress_bar.isVisible() and view.compute_button.isVisible()
+    with qtbot.waitSignal(view.grid_shown, timeout=WAIT):
+        qtbot.mouseClick(view.compute_button, Qt.LeftButton)
+    assert view.grid.map.shape == (11, 7) and not view.progress_bar.isVisible()
+
+
+def test_an_unlabelled_library_gets_a_message_instead(qtbot, make_window, demo_lib, tmp_path):
+    flat = tmp_path / "takes"
+    flat.mkdir()
+    for k, name in enumerate(("walk_fast-large.bvh", "run_fast-small.bvh", "kick_slow-large.bvh")):
+        shutil.copy2(demo_lib / name, flat / f"take{k}.bvh")
+    w = make_window()
+    open_library(qtbot, w, flat)
+    w.tuning_action.trigger()
+    view = w.tuning_dialog.view
+    qtbot.waitExposed(w.tuning_dialog)
+    assert view.message.isVisible() and "no labels" in view.message.text()
+    assert not view.plot_widget.isVisible() and view.grid is None and not view.is_computing()
+    # Opening a labelled library replaces the message with its grid.
+    with qtbot.waitSignal(view.grid_shown, timeout=WAIT):
+        open_library(qtbot, w, demo_lib)
+    assert not view.message.isVisible() and view.plot_widget.isVisible()
