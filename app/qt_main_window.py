@@ -14,15 +14,16 @@ from collections import OrderedDict
 from PySide6.QtCore import QItemSelectionModel, QSettings, Qt, QTimer, Signal
 from PySide6.QtGui import QAction, QKeySequence
 from PySide6.QtWidgets import (
-    QAbstractItemView, QCheckBox, QDockWidget, QFileDialog, QFormLayout, QFrame, QHBoxLayout,
-    QHeaderView, QLabel, QLineEdit, QMainWindow, QMessageBox, QProgressBar, QPushButton, QSlider,
-    QSpinBox, QTableView, QToolButton, QVBoxLayout, QWidget,
+    QAbstractItemView, QCheckBox, QDockWidget, QDoubleSpinBox, QFileDialog, QFormLayout, QFrame,
+    QHBoxLayout, QHeaderView, QLabel, QLineEdit, QMainWindow, QMessageBox, QProgressBar, QPushButton,
+    QSlider, QSpinBox, QTableView, QToolButton, QTreeView, QVBoxLayout, QWidget,
 )
 
 from mocapsearch import __version__
 from mocapsearch.core.explain import explain_pair
 from mocapsearch.core.export import plan_export, run_export
 from mocapsearch.core.features import compute_features
+from mocapsearch.core.grouping import DEFAULT_GROUP_THRESHOLD
 from mocapsearch.core.index import index_library, read_index, with_scan_errors
 from mocapsearch.core.library import Library
 from mocapsearch.core.loading import is_motion_file, load_clip
@@ -31,7 +32,7 @@ from mocapsearch.core.search import SearchSession, run_library_query, run_query
 
 from .qt_explain import QtExplainPanel
 from .qt_models import (
-    ROW_ROLE, LibraryFilterModel, LibraryTableModel, ResultsTableModel, SimBarDelegate,
+    ROW_ROLE, LibraryFilterModel, LibraryTableModel, ResultsTreeModel, SimBarDelegate,
 )
 from .qt_player import QtPlayer, skeleton_color
 from .qt_workers import Worker
@@ -216,20 +217,44 @@ class QtMainWindow(QMainWindow):
         orow.addStretch(1)
         orow.addWidget(self.top_spin)
         form.addRow("", orow)
+        grow = QHBoxLayout()
+        self.group_check = QCheckBox("Group near-duplicates")
+        self.group_check.setToolTip(
+            "Fold each result whose Sim to a better-ranked one reaches the threshold under it "
+            "(“+ n similar”; expand with the arrow or +).\nA collapsed group that is selected is "
+            "exported and copied whole; expand it to pick single clips. The player plays the "
+            "rows you select.")
+        self.group_spin = QDoubleSpinBox()
+        self.group_spin.setRange(0.5, 1.0)
+        self.group_spin.setSingleStep(0.01)
+        self.group_spin.setDecimals(2)
+        self.group_spin.setPrefix("Sim ≥ ")
+        self.group_spin.setToolTip("Results at least this similar to each other (at the current t and L) fold together")
+        grow.addWidget(self.group_check)
+        grow.addStretch(1)
+        grow.addWidget(self.group_spin)
+        form.addRow("", grow)
         lay.addLayout(form)
-        self.results_model = ResultsTableModel(self)
-        self.results_view = QTableView()
+        self.results_model = ResultsTreeModel(self)
+        self.results_view = QTreeView()
         self.results_view.setModel(self.results_model)
+        self.results_view.setUniformRowHeights(True)  # a long list lays out without asking each row
+        self.results_view.setTreePosition(1)  # the arrow and the folded results in the Clip column
+        self.results_view.setRootIsDecorated(False)  # no arrow room while nothing is grouped
+        self.results_view.setExpandsOnDoubleClick(False)  # a double-click plays
+        self.results_view.setAllColumnsShowFocus(True)
+        self.results_view.setIndentation(14)
         self.results_view.setSelectionBehavior(QAbstractItemView.SelectRows)
         self.results_view.setSelectionMode(QAbstractItemView.ExtendedSelection)
         self.results_view.setItemDelegateForColumn(2, SimBarDelegate(self.results_view))
-        self.results_view.verticalHeader().hide()
-        self.results_view.verticalHeader().setDefaultSectionSize(22)
         self.results_view.setTextElideMode(Qt.ElideMiddle)  # variants differ at the end of names
-        hh = self.results_view.horizontalHeader()
+        hh = self.results_view.header()
+        hh.setStretchLastSection(False)
         hh.setSectionResizeMode(1, QHeaderView.Stretch)
-        for c, wdt in ((0, 46), (2, 76), (3, 50), (4, 50), (5, 90)):
+        hh.moveSection(ResultsTreeModel.GROUP_COLUMN, 2)  # "+ n similar" beside the name
+        for c, wdt in ((0, 46), (2, 76), (3, 50), (4, 50), (5, 90), (ResultsTreeModel.GROUP_COLUMN, 84)):
             self.results_view.setColumnWidth(c, wdt)
+        self.results_view.setColumnHidden(ResultsTreeModel.GROUP_COLUMN, True)
         self.results_view.doubleClicked.connect(self._on_result_double_click)
         self.results_view.selectionModel().selectionChanged.connect(self._on_result_selection_change)
         self.results_count = QLabel("")
@@ -247,6 +272,8 @@ class QtMainWindow(QMainWindow):
         self.level_slider.valueChanged.connect(self._controls_changed)
         self.mirror_check.toggled.connect(self._controls_changed)
         self.top_spin.valueChanged.connect(self._controls_changed)
+        self.group_check.toggled.connect(self._controls_changed)
+        self.group_spin.valueChanged.connect(self._controls_changed)
 
     def _build_explain_dock(self):
         dock = QDockWidget("Why this result", self)
@@ -295,7 +322,8 @@ class QtMainWindow(QMainWindow):
         self._action("Open &Demo Library", lambda: self.open_library(demo_library_path()), None, m)
         m.addSeparator()
         self.export_action = self._action("&Export Selected Results…", lambda: self.export_selected(), "Ctrl+E", m,
-                                          "Copy the selected result clips and a manifest to a folder")
+                                          "Copy the selected result clips (a selected collapsed group: all its "
+                                          "clips) and a manifest to a folder")
         m.addSeparator()
         self._action("&Quit", self.close, QKeySequence.Quit, m)
 
@@ -341,6 +369,8 @@ class QtMainWindow(QMainWindow):
         self.level_slider.setValue(int(s.value("search/level", 4)))
         self.mirror_check.setChecked(s.value("search/mirror", False) in (True, "true"))
         self.top_spin.setValue(int(s.value("search/top", 100)))
+        self.group_spin.setValue(float(s.value("search/group_threshold", DEFAULT_GROUP_THRESHOLD)))
+        self.group_check.setChecked(s.value("search/group", False) in (True, "true"))
         self._apply_controls()
         pb = self.player.playback
         pb.set_speed(float(s.value("player/speed", 1.0)))
@@ -371,6 +401,8 @@ class QtMainWindow(QMainWindow):
         s.setValue("search/level", self.session.level)
         s.setValue("search/mirror", self.session.mirror)
         s.setValue("search/top", self.session.top)
+        s.setValue("search/group", self.session.group_threshold is not None)
+        s.setValue("search/group_threshold", self.group_spin.value())
         if self.session.library is not None:
             s.setValue("library/last", self.session.library.root)
         s.setValue("player/speed", self.player.playback.speed)
@@ -610,8 +642,10 @@ class QtMainWindow(QMainWindow):
     def _apply_controls(self):
         self.t_label.setText(f"t = {self.t_slider.value() / 100:.2f}")
         self.level_label.setText(f"L = {self.level_slider.value()}")
+        self.group_spin.setEnabled(self.group_check.isChecked())
         self.session.set_controls(t=self.t_slider.value() / 100, level=self.level_slider.value(),
-                                  mirror=self.mirror_check.isChecked(), top=self.top_spin.value())
+                                  mirror=self.mirror_check.isChecked(), top=self.top_spin.value(),
+                                  group_threshold=self.group_spin.value() if self.group_check.isChecked() else None)
 
     def _on_controls_change(self):
         """The controls mirror the session, whoever set it (a slider, the tuning view)."""
@@ -622,10 +656,17 @@ class QtMainWindow(QMainWindow):
                 widget.blockSignals(True)
                 widget.setValue(value)
                 widget.blockSignals(False)
-        if self.mirror_check.isChecked() != s.mirror:
-            self.mirror_check.blockSignals(True)
-            self.mirror_check.setChecked(s.mirror)
-            self.mirror_check.blockSignals(False)
+        grouped = s.group_threshold is not None
+        for box, on in ((self.mirror_check, s.mirror), (self.group_check, grouped)):
+            if box.isChecked() != on:
+                box.blockSignals(True)
+                box.setChecked(on)
+                box.blockSignals(False)
+        if grouped and abs(self.group_spin.value() - s.group_threshold) > 1e-9:
+            self.group_spin.blockSignals(True)
+            self.group_spin.setValue(s.group_threshold)
+            self.group_spin.blockSignals(False)
+        self.group_spin.setEnabled(grouped)
         self.t_label.setText(f"t = {self.t_slider.value() / 100:.2f}")
         self.level_label.setText(f"L = {self.level_slider.value()}")
 
@@ -640,35 +681,67 @@ class QtMainWindow(QMainWindow):
         self.tuning_dialog.activateWindow()
 
     def _on_ranking_change(self, rows):
-        selected = set(self.selected_result_paths())
-        current = self.results_view.currentIndex().data(ROW_ROLE)  # (a path may not survive Qt's strings)
-        self.results_model.set_rows(rows)
-        # Keep the user's selection across a re-rank: same clips, new places.
-        sm = self.results_view.selectionModel()
+        view, model = self.results_view, self.results_model
+        selected = {model.row_at(i).path for i in view.selectionModel().selectedRows()}
+        current = model.row_at(view.currentIndex())
+        current = current.path if current is not None else None
+        expanded = {g.leader.path for k, g in enumerate(model.groups) if g.members and view.isExpanded(model.index(k, 0))}
+        groups = self.session.groups
+        grouped = self.session.group_threshold is not None
+        model.set_rows(rows, groups)
+        view.setRootIsDecorated(grouped)
+        view.setColumnHidden(ResultsTreeModel.GROUP_COLUMN, not grouped)
+        for k, g in enumerate(groups):  # a group stays open while its leader leads it
+            if g.members and g.leader.path in expanded:
+                view.expand(model.index(k, 0))
+        # Keep the user's selection across a re-rank: same clips, new places (a folded clip's
+        # group opens, so that nothing selected is hidden).
+        sm = view.selectionModel()
         sm.blockSignals(True)
-        for k, r in enumerate(rows):
-            if r.path in selected:
-                sm.select(self.results_model.index(k, 0),
-                          QItemSelectionModel.Select | QItemSelectionModel.Rows)
-            if r.row == current:
-                sm.setCurrentIndex(self.results_model.index(k, 0), QItemSelectionModel.NoUpdate)
+        for path in selected | ({current} if current else set()):
+            idx = model.index_of(path)
+            if not idx.isValid():
+                continue
+            if idx.parent().isValid():
+                view.expand(idx.parent())
+            if path in selected:
+                sm.select(idx, QItemSelectionModel.Select | QItemSelectionModel.Rows)
+            if path == current:
+                sm.setCurrentIndex(idx, QItemSelectionModel.NoUpdate)
         sm.blockSignals(False)
         lib = self.session.library
         n = int(lib.valid.sum()) - (1 if self.session.query and self.session.query.library_row is not None else 0) \
             if lib is not None else 0
-        self.results_count.setText(f"{len(rows)} of {n} clips shown" if rows else "")
+        text = f"{len(rows)} of {n} clips shown" if rows else ""
+        if rows and grouped:
+            text += f", in {len(groups)} rows (near-duplicates folded)"
+        self.results_count.setText(text)
         self._update_explanation()
         self.ranking_shown.emit()
 
     def selected_result_rows(self):
-        rows = sorted(i.row() for i in self.results_view.selectionModel().selectedRows())
-        return [self.results_model.rows[i] for i in rows]
+        """The results of the selected rows in rank order (a group's row: its leader)."""
+        rows = [self.results_model.row_at(i) for i in self.results_view.selectionModel().selectedRows()]
+        return sorted(rows, key=lambda r: r.rank)
+
+    def selected_clip_rows(self):
+        """What export and copy take: the selected rows' results, a selected collapsed group's
+        every member included, in rank order."""
+        view, model = self.results_view, self.results_model
+        out = {}
+        for i in view.selectionModel().selectedRows():
+            g = model.group_at(i)
+            whole = g is not None and g.members and not view.isExpanded(i.siblingAtColumn(0))
+            for r in (g.rows if whole else [model.row_at(i)]):
+                out[r.path] = r
+        return sorted(out.values(), key=lambda r: r.rank)
 
     def selected_result_paths(self) -> list[str]:
-        return [r.path for r in self.selected_result_rows()]
+        """Library-relative paths of :meth:`selected_clip_rows`."""
+        return [r.path for r in self.selected_clip_rows()]
 
     def select_results(self, ranks: list[int]) -> None:
-        """Select result rows by 0-based position (used by --screenshot and tests)."""
+        """Select rows of the results list by 0-based position (used by --screenshot and tests)."""
         sm = self.results_view.selectionModel()
         ranks = [k for k in ranks if k < self.results_model.rowCount()]
         if ranks:
@@ -682,16 +755,17 @@ class QtMainWindow(QMainWindow):
         self._play(self.selected_result_rows()[:MAX_PLAYED_RESULTS])
 
     def _on_result_double_click(self, index):
-        row = self.results_model.rows[index.row()]
+        row = self.results_model.row_at(index)
         self._play([row], autoplay=True)
 
     def _update_explanation(self):
         q, lib = self.session.query, self.session.library
         idx = self.results_view.currentIndex()
-        if q is None or lib is None or not idx.isValid() or not self.results_view.selectionModel().isRowSelected(idx.row()):
+        if q is None or lib is None or not idx.isValid() or \
+                not self.results_view.selectionModel().isRowSelected(idx.row(), idx.parent()):
             self.explain_panel.clear()
             return
-        r = self.results_model.rows[idx.row()]
+        r = self.results_model.row_at(idx)
         t = lib.table
         e = explain_pair(q.features.ap, q.features.sd, q.features.gsd, t["ap"][r.row], t["sd"][r.row],
                          t["gsd"][r.row], self.session.t, self.session.level, self.session.mirror)
@@ -740,7 +814,8 @@ class QtMainWindow(QMainWindow):
 
     # ------------------------------------------------------------------ export
     def export_selected(self, destination: str | None = None) -> list[str]:
-        rows = self.selected_result_rows()
+        """Copy the selected results (a selected collapsed group: all of it) and a manifest."""
+        rows = self.selected_clip_rows()
         q = self.session.query
         if q is None or not rows:
             self.show_error("Select the results to export first (Ctrl+A selects them all).")

@@ -1,15 +1,17 @@
-"""Qt item models over the core's library table and ranking, and the Sim bar delegate."""
+"""Qt item models over the core's library table and ranking (groups of near-duplicates), and the Sim bar delegate."""
 
 from __future__ import annotations
 
 import os
 
 import numpy as np
-from PySide6.QtCore import QAbstractTableModel, QIdentityProxyModel, QModelIndex, QRectF, Qt
+from PySide6.QtCore import QAbstractItemModel, QAbstractTableModel, QIdentityProxyModel, QModelIndex, QRectF, Qt
 from PySide6.QtGui import QBrush, QColor, QPalette
 from PySide6.QtWidgets import QStyle, QStyledItemDelegate
 
-__all__ = ["LibraryTableModel", "LibraryFilterModel", "ResultsTableModel", "SimBarDelegate", "SORT_ROLE"]
+from mocapsearch.core.grouping import ResultGroup
+
+__all__ = ["LibraryTableModel", "LibraryFilterModel", "ResultsTreeModel", "SimBarDelegate", "SORT_ROLE"]
 
 SORT_ROLE = Qt.UserRole + 1
 PATH_ROLE = Qt.UserRole + 2
@@ -256,29 +258,88 @@ def _swatch(colour: str):
     return pm
 
 
-class ResultsTableModel(QAbstractTableModel):
-    """The ranked results: rank, clip, Sim (drawn as a bar), LSim, CSim, label."""
+class ResultsTreeModel(QAbstractItemModel):
+    """The ranked results: rank, clip, Sim (drawn as a bar), LSim, CSim, label, group.
 
-    COLUMNS = ("#", "Clip", "Sim", "LSim", "CSim", "Label")
+    One top-level row per group of near-duplicates (:class:`mocapsearch.core.grouping.ResultGroup`):
+    its leader, with the other members as child rows. With grouping off every group is one
+    result, so the tree is the flat ranked list. ``rows`` is always every result in rank order.
+    """
+
+    COLUMNS = ("#", "Clip", "Sim", "LSim", "CSim", "Label", "Similar")
+    GROUP_COLUMN = 6
+    TIPS = ("rank", "library clip", "Sim = t·LSim + (1−t)·CSim", "local similarity LSim(L)",
+            "global similarity CSim", "label",
+            "near-duplicates folded under this result (their Sim to it at the current t and L "
+            "reaches the threshold); for a folded result, its Sim to the one it is folded under")
 
     def __init__(self, parent=None):
         super().__init__(parent)
         self.rows = []
+        self.groups = []
         self.played: dict[str, str] = {}  # path -> colour of its skeleton in the player
 
     def set_played(self, colours: dict[str, str]) -> None:
         """Mark the rows shown in the player with their skeleton's colour (in the # column)."""
         self.played = dict(colours)
-        if self.rows:
-            self.dataChanged.emit(self.index(0, 0), self.index(len(self.rows) - 1, 0))
+        if self.groups:
+            self.dataChanged.emit(self.index(0, 0), self.index(len(self.groups) - 1, 0))
+        for k, g in enumerate(self.groups):
+            if g.members:
+                parent = self.index(k, 0)
+                self.dataChanged.emit(self.index(0, 0, parent), self.index(len(g.members) - 1, 0, parent))
 
-    def set_rows(self, rows) -> None:
+    def set_rows(self, rows, groups=None) -> None:
+        """Show ranked ``rows``, folded as ``groups`` (default: each result alone)."""
         self.beginResetModel()
         self.rows = list(rows)
+        self.groups = list(groups) if groups is not None else [ResultGroup(r) for r in self.rows]
         self.endResetModel()
 
+    # -- where things are ----------------------------------------------------------------
+    def row_at(self, index):
+        """The ResultRow an index shows (a group's row shows its leader)."""
+        if not index.isValid():
+            return None
+        gid = index.internalId()
+        if gid == 0:
+            return self.groups[index.row()].leader
+        return self.groups[gid - 1].members[index.row()]
+
+    def group_at(self, index):
+        """The ResultGroup of a top-level index, None for a folded result's index."""
+        if not index.isValid() or index.internalId() != 0:
+            return None
+        return self.groups[index.row()]
+
+    def index_of(self, path: str):
+        """The index (column 0) where the result ``path`` is, or an invalid one."""
+        for k, g in enumerate(self.groups):
+            if g.leader.path == path:
+                return self.index(k, 0)
+            for m, r in enumerate(g.members):
+                if r.path == path:
+                    return self.index(m, 0, self.index(k, 0))
+        return QModelIndex()
+
+    # -- the Qt model ------------------------------------------------------------------
+    def index(self, row, column, parent=QModelIndex()):
+        if not self.hasIndex(row, column, parent):
+            return QModelIndex()
+        # internalId: 0 for a group's row, 1 + the group's position for a folded result.
+        return self.createIndex(row, column, parent.row() + 1 if parent.isValid() else 0)
+
+    def parent(self, index=QModelIndex()):
+        if not index.isValid() or index.internalId() == 0:
+            return QModelIndex()
+        return self.createIndex(index.internalId() - 1, 0, 0)
+
     def rowCount(self, parent=QModelIndex()):
-        return 0 if parent.isValid() else len(self.rows)
+        if not parent.isValid():
+            return len(self.groups)
+        if parent.internalId() == 0 and parent.column() == 0:
+            return len(self.groups[parent.row()].members)
+        return 0
 
     def columnCount(self, parent=QModelIndex()):
         return len(self.COLUMNS)
@@ -287,16 +348,21 @@ class ResultsTableModel(QAbstractTableModel):
         if orientation == Qt.Horizontal and role == Qt.DisplayRole:
             return self.COLUMNS[section]
         if orientation == Qt.Horizontal and role == Qt.ToolTipRole:
-            return ("rank", "library clip", "Sim = t·LSim + (1−t)·CSim", "local similarity LSim(L)",
-                    "global similarity CSim", "label")[section]
+            return self.TIPS[section]
         return None
 
     def data(self, index, role=Qt.DisplayRole):
         if not index.isValid():
             return None
-        r = self.rows[index.row()]
+        r = self.row_at(index)
         c = index.column()
+        group = self.group_at(index)
         if role == Qt.DisplayRole:
+            if c == self.GROUP_COLUMN:
+                if group is not None:
+                    return f"+ {len(group.members)} similar" if group.members else ""
+                g = self.groups[index.internalId() - 1]
+                return f"{g.member_sims[index.row()]:.3f} to #{g.leader.rank}"
             # The mirror mark first: eliding a long name must not hide it.
             return (str(r.rank), ("⇋ " if r.mirrored else "") + _display(os.path.basename(r.path)),
                     f"{r.sim:.3f}", f"{r.lsim:.3f}", f"{r.csim:.3f}", r.label)[c]
@@ -310,9 +376,17 @@ class ResultsTableModel(QAbstractTableModel):
             tip = _display(r.path)
             if r.mirrored:
                 tip += "\n(matched by the query's mirror image)"
+            if group is not None and group.members:
+                tip += (f"\n+ {len(group.members)} near-duplicate(s) folded under it; selected while "
+                        "collapsed, the whole group is exported and copied")
+            elif group is None:
+                g = self.groups[index.internalId() - 1]
+                tip += f"\nSim {g.member_sims[index.row()]:.3f} to #{g.leader.rank} {_display(os.path.basename(g.leader.path))}"
             return tip
         if role == Qt.TextAlignmentRole and c in (0, 2, 3, 4):
             return int(Qt.AlignRight | Qt.AlignVCenter)
+        if role == Qt.ForegroundRole and c == self.GROUP_COLUMN and group is None:
+            return QBrush(QColor("#7f8c8d"))
         if c == 0 and role == Qt.DecorationRole and r.path in self.played:
             return _swatch(self.played[r.path])  # a decoration stays visible on a selected row
         return None

@@ -14,14 +14,18 @@ from dataclasses import dataclass, field
 from .errors import MocapSearchError
 from .events import EventGroup
 from .features import ClipFeatures, compute_features
+from .grouping import ResultGroup, ResultPairs, group_results
 from .library import Library, ResultRow, top_results
 from .loading import load_clip
 from .similarity import DEFAULT_LEVEL, DEFAULT_T, QueryScores
 from .skeleton import Clip
 
-__all__ = ["Query", "ResultRow", "SearchSession", "run_query", "run_library_query", "DEFAULT_TOP"]
+__all__ = ["Query", "ResultRow", "ResultGroup", "SearchSession", "run_query", "run_library_query",
+           "DEFAULT_TOP", "KEEP"]
 
 DEFAULT_TOP = 100
+#: ``set_controls(group_threshold=KEEP)``: leave grouping as it is (None turns it off).
+KEEP = object()
 
 
 @dataclass
@@ -82,7 +86,13 @@ class SearchSession:
     """Library + query + controls -> ranking. Emits ``events`` when any of them change.
 
     Events: ``library`` (new library), ``query`` (new query), ``ranking`` (the ranked rows
-    changed: new query or a control moved), ``controls`` (t, level, mirror or top changed).
+    changed: new query or a control moved), ``controls`` (t, level, mirror, top or
+    group_threshold changed).
+
+    ``group_threshold`` folds near-duplicate results into groups (:attr:`groups`, see
+    :mod:`.grouping`); None, the default, shows every result as its own row. Off by default
+    because a row then is a rank, as on the command line and in exports: folding is the
+    user's choice (the window offers :data:`.grouping.DEFAULT_GROUP_THRESHOLD`).
     """
 
     library: Library | None = None
@@ -91,17 +101,23 @@ class SearchSession:
     level: int = DEFAULT_LEVEL
     mirror: bool = False
     top: int = DEFAULT_TOP
+    group_threshold: float | None = None
     _rows: list[ResultRow] = field(default_factory=list)
+    _groups: list[ResultGroup] = field(default_factory=list)
     _latest_request: int = 0
 
     def __post_init__(self):
         self.events = EventGroup("library", "query", "ranking", "controls")
+        # Pair scores between shown results, kept across re-ranks and queries of one library.
+        self._pairs = ResultPairs(self.library) if self.library is not None else None
 
     # -- library and query ---------------------------------------------------------------
     def set_library(self, library: Library | None) -> None:
         self.library = library
         self.query = None
         self._rows = []
+        self._groups = []
+        self._pairs = ResultPairs(library) if library is not None else None
         self.events.library.emit(library)
         self.events.ranking.emit(self._rows)
 
@@ -135,7 +151,9 @@ class SearchSession:
 
     # -- controls ------------------------------------------------------------------------
     def set_controls(self, t: float | None = None, level: int | None = None,
-                     mirror: bool | None = None, top: int | None = None) -> None:
+                     mirror: bool | None = None, top: int | None = None, group_threshold=KEEP) -> None:
+        """Change any of the controls (None, or KEEP for ``group_threshold``, leaves one as it is);
+        a change re-ranks. ``group_threshold``: a Sim in [0, 1], or None to stop grouping."""
         changed = False
         if t is not None:
             t = float(min(1.0, max(0.0, t)))
@@ -152,6 +170,11 @@ class SearchSession:
             top = max(1, int(top))
             changed |= top != self.top
             self.top = top
+        if group_threshold is not KEEP:
+            if group_threshold is not None:
+                group_threshold = float(min(1.0, max(0.0, group_threshold)))
+            changed |= group_threshold != self.group_threshold
+            self.group_threshold = group_threshold
         if changed:
             self.events.controls.emit()
             self._rerank()
@@ -159,7 +182,13 @@ class SearchSession:
     # -- ranking -------------------------------------------------------------------------
     @property
     def rows(self) -> list[ResultRow]:
+        """The ranked results, best first (``top`` of them)."""
         return self._rows
+
+    @property
+    def groups(self) -> list[ResultGroup]:
+        """The results as groups of near-duplicates in rank order (each alone when grouping is off)."""
+        return self._groups
 
     def _rerank(self) -> None:
         q, lib = self.query, self.library
@@ -168,4 +197,5 @@ class SearchSession:
         else:
             self._rows = top_results(lib, q.scores, self.t, self.level, self.mirror, self.top,
                                      exclude=q.library_row)
+        self._groups = group_results(self._rows, lib, self.t, self.level, self.group_threshold, self._pairs)
         self.events.ranking.emit(self._rows)

@@ -2,12 +2,13 @@
 
 Run under a virtual screen:
 
-    xvfb-run -a -s "-screen 0 1600x1000x24" .venv/bin/python tools/take_screenshots.py OUT_DIR [--big LIB]
+    xvfb-run -a -s "-screen 0 1600x1000x24" .venv/bin/python tools/take_screenshots.py OUT_DIR [--big LIB] [--takes LIB]
 
 States: the demo library with a query and three results playing; mirror on; a library
 holding broken files (failed-only filter); a broken dropped file; an export; the tuning
-window after a click on a cell (alone, and over the window); indexing a large library in
-progress (with ``--big``, e.g. ../shared/data).
+window after a click on a cell (alone, and over the window); near-duplicate groups with one
+expanded (``--takes`` a library of repeated takes, else the demo library); indexing a large
+library in progress (with ``--big``, e.g. ../shared/data).
 """
 
 from __future__ import annotations
@@ -20,10 +21,23 @@ import tempfile
 import time
 
 
+def link_library(src: str, dest: str) -> str:
+    """A library folder of links to the motion files of ``src``: indexed from scratch, in ``dest``."""
+    for folder, _, files in os.walk(src):
+        for f in files:
+            if f.lower().endswith((".bvh", ".amc", ".asf")):
+                rel = os.path.relpath(os.path.join(folder, f), src)
+                os.makedirs(os.path.dirname(os.path.join(dest, rel)), exist_ok=True)
+                os.symlink(os.path.abspath(os.path.join(folder, f)), os.path.join(dest, rel))
+    return dest
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("out", help="folder for the PNG files")
     p.add_argument("--big", help="a large library folder to show indexing in progress")
+    p.add_argument("--takes", help="a library of repeated takes (e.g. ../shared/data/bandai-namco-2/data) "
+                                   "for the near-duplicate groups; default: the demo library")
     args = p.parse_args(argv)
     os.makedirs(args.out, exist_ok=True)
 
@@ -131,15 +145,33 @@ def main(argv=None) -> int:
     screen(w, "6-tuning-beside-the-window.png")
     w.tuning_dialog.close()
 
+    # Near-duplicate groups: a walk query, grouping at Sim ≥ 0.80, the first group expanded.
+    takes = lib_dir
+    if args.takes:
+        takes = link_library(args.takes, os.path.join(tmp, "takes"))
+        loaded.clear()
+        w.open_library(takes)
+        wait(lambda: loaded, timeout=300)
+    walk = next(p for p in sorted(w.session.library.paths) if "walk_" in p and "turn" not in p)
+    w.session.set_controls(t=0.5, level=4)
+    ranked.clear()
+    w.open_query(os.path.join(takes, walk))
+    wait(lambda: ranked and w.session.query is not None and w.session.library.paths[w.session.query.library_row] == walk)
+    w.group_spin.setValue(0.80)
+    w.group_check.setChecked(True)
+    wait(lambda: w.results_model.rowCount() < len(w.results_model.rows))
+    m = w.results_model
+    first = next(k for k in range(m.rowCount()) if m.group_at(m.index(k, 0)).members)
+    w.results_view.expand(m.index(first, 0))
+    played.clear()
+    w.select_results([first])
+    wait(lambda: played)
+    shot(w, "7-near-duplicate-groups.png")
+    w.group_check.setChecked(False)
+
     if args.big:
         # A fresh view of the big library (links to its files), so it is indexed from scratch.
-        big = os.path.join(tmp, "big")
-        for folder, _, files in os.walk(args.big):
-            for f in files:
-                if f.lower().endswith((".bvh", ".amc", ".asf")):
-                    rel = os.path.relpath(os.path.join(folder, f), args.big)
-                    os.makedirs(os.path.dirname(os.path.join(big, rel)), exist_ok=True)
-                    os.symlink(os.path.abspath(os.path.join(folder, f)), os.path.join(big, rel))
+        big = link_library(args.big, os.path.join(tmp, "big"))
         loaded.clear()
         w.open_library(big)
         wait(lambda: w.progress_bar.maximum() > 0 and w.progress_bar.value() > 30)
