@@ -70,11 +70,13 @@ class QtTuningView(QWidget):
             ax.setTextPen(pg.mkPen("#222"))
         self.image = pg.ImageItem(axisOrder="row-major")
         p.addItem(self.image)
-        self.colorbar = pg.ColorBarItem(values=(0, 1), colorMap=pg.colormap.get(_CMAP), label="mAP",
+        self.colorbar = pg.ColorBarItem(values=(0, 1), colorMap=pg.colormap.get(_CMAP),
                                         interactive=False, width=18, pen="#444")
         self.colorbar.setImageItem(self.image, insert_in=p)
-        self.colorbar.axis.setTextPen(pg.mkPen("#222"))
-        self.colorbar.axis.setLabel("mAP", color="#222")
+        bar_axis = self.colorbar.axis
+        bar_axis.setTextPen(pg.mkPen("#222"))
+        bar_axis.enableAutoSIPrefix(False)  # mAP 0.45, not "450 (x0.001)"
+        bar_axis.setLabel("mAP", color="#222")
         self.marker = QGraphicsRectItem()
         self.marker.setZValue(20)
         self.marker.hide()

@@ -140,3 +140,13 @@ def test_an_unlabelled_library_gets_a_message_instead(qtbot, make_window, demo_l
     with qtbot.waitSignal(view.grid_shown, timeout=WAIT):
         open_library(qtbot, w, demo_lib)
     assert not view.message.isVisible() and view.plot_widget.isVisible()
+
+
+def test_the_colour_bar_reads_in_map_units(qtbot, make_window, demo_lib):
+    w = make_window()
+    open_library(qtbot, w, demo_lib)
+    view = open_tuning(qtbot, w)
+    axis = view.colorbar.axis
+    assert axis.labelText == "mAP" and axis.autoSIPrefixScale == 1.0  # no "(x0.001)" scaling
+    ticks = [v for level in axis.tickValues(*view.colorbar.levels(), 400) for v in level[1]]
+    assert ticks and all(0 <= v <= 1 for v in ticks)
