@@ -501,6 +501,8 @@ class QtMainWindow(QMainWindow):
                             "indexed the next time this library is opened.")
         if messages:
             self.message_bar.show_message(" ".join(messages), "error" if failed else "info")
+        else:
+            self.message_bar.hide()  # what it said was about the library shown before
         self.library_loaded.emit(lib)
         q, self._pending_open_query = self._pending_open_query, None
         if q is None and previous and os.path.isfile(previous):
@@ -685,7 +687,8 @@ class QtMainWindow(QMainWindow):
         selected = {model.row_at(i).path for i in view.selectionModel().selectedRows()}
         current = model.row_at(view.currentIndex())
         current = current.path if current is not None else None
-        expanded = {g.leader.path for k, g in enumerate(model.groups) if g.members and view.isExpanded(model.index(k, 0))}
+        expanded = {g.leader.path for k, g in enumerate(model.groups)
+                    if g.members and view.isExpanded(model.index(k, 0))}
         groups = self.session.groups
         grouped = self.session.group_threshold is not None
         model.set_rows(rows, groups)

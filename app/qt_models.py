@@ -381,7 +381,8 @@ class ResultsTreeModel(QAbstractItemModel):
                         "collapsed, the whole group is exported and copied")
             elif group is None:
                 g = self.groups[index.internalId() - 1]
-                tip += f"\nSim {g.member_sims[index.row()]:.3f} to #{g.leader.rank} {_display(os.path.basename(g.leader.path))}"
+                leader = _display(os.path.basename(g.leader.path))
+                tip += f"\nSim {g.member_sims[index.row()]:.3f} to #{g.leader.rank} {leader}"
             return tip
         if role == Qt.TextAlignmentRole and c in (0, 2, 3, 4):
             return int(Qt.AlignRight | Qt.AlignVCenter)

@@ -156,7 +156,8 @@ def main(argv=None) -> int:
     w.session.set_controls(t=0.5, level=4)
     ranked.clear()
     w.open_query(os.path.join(takes, walk))
-    wait(lambda: ranked and w.session.query is not None and w.session.library.paths[w.session.query.library_row] == walk)
+    wait(lambda: ranked and w.session.query is not None
+         and w.session.library.paths[w.session.query.library_row] == walk)
     w.group_spin.setValue(0.80)
     w.group_check.setChecked(True)
     wait(lambda: w.results_model.rowCount() < len(w.results_model.rows))

@@ -240,6 +240,18 @@ def test_the_failure_note_survives_the_query_rerun_on_reopening(qtbot, make_wind
     assert w.message_bar.isVisible() and "could not be indexed" in w.message_bar.label.text()
 
 
+def test_a_clean_library_clears_the_last_library_s_failure_note(qtbot, make_window, demo_lib, tmp_path):
+    (demo_lib / "empty.bvh").write_bytes(b"")
+    w = make_window()
+    open_library(qtbot, w, demo_lib)
+    assert w.message_bar.isVisible() and "could not be indexed" in w.message_bar.label.text()
+    clean = tmp_path / "clean"
+    clean.mkdir()
+    shutil.copy2(demo_lib / "walk_slow-small.bvh", clean / "walk_slow-small.bvh")
+    open_library(qtbot, w, clean)
+    assert not w.message_bar.isVisible()
+
+
 def test_find_similar_from_the_library_browser(qtbot, make_window, demo_lib):
     w = make_window()
     lib = open_library(qtbot, w, demo_lib)
