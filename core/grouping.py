@@ -66,9 +66,10 @@ class ResultPairs:
     again from the set asked for.
     """
 
-    def __init__(self, lib, keep: int = 2 * MAX_GROUPED):
+    def __init__(self, lib, method: str = "paper", keep: int = 2 * MAX_GROUPED):
         self.lib = lib
         self.keep = keep
+        self.method = method
         self._clear()
 
     def _clear(self) -> None:
@@ -76,11 +77,14 @@ class ResultPairs:
         self._where: dict[int, int] = {}
         self._ls = np.zeros((0, 0, N_LEVELS), dtype=np.float32)
         self._cs = np.zeros((0, 0), dtype=np.float32)
+        self._terms = np.zeros((0, 0, 1 + N_LEVELS, 3), dtype=np.float64)  # the enhanced method's
 
     def __len__(self) -> int:
         return int(self._rows.size)
 
     def _add(self, new: np.ndarray) -> None:
+        if self.method == "enhanced":
+            return self._add_enhanced(new)
         t = self.lib.table
         ap, sd, gsd = t["ap"], t["sd"], t["gsd"]
         old = self._rows.size
@@ -97,8 +101,22 @@ class ResultPairs:
         self._rows, self._ls, self._cs = rows, ls, cs
         self._where = {int(r): k for k, r in enumerate(rows)}
 
-    def components(self, rows) -> tuple[np.ndarray, np.ndarray]:
-        """Level sums (K, K, 7) and CSim (K, K) among library clips ``rows`` (K,)."""
+    def _add_enhanced(self, new: np.ndarray) -> None:
+        from .enhanced import part_terms
+
+        old = self._rows.size
+        rows = np.concatenate([self._rows, new])
+        m = rows.size
+        terms = np.zeros((m, m, 1 + N_LEVELS, 3))
+        terms[:old, :old] = self._terms
+        sub = self.lib.embedding().take(rows)
+        for p in range(old, m):
+            # d(t, L) is symmetric (‖Δ‖² and the cross term are), so one row fills a column too.
+            terms[p] = terms[:, p] = part_terms(sub.take(p), sub)
+        self._rows, self._terms = rows, terms
+        self._where = {int(r): k for k, r in enumerate(rows)}
+
+    def _positions(self, rows) -> np.ndarray:
         rows = np.asarray(rows, dtype=np.int64)
         new = np.array([r for r in dict.fromkeys(rows.tolist()) if r not in self._where], dtype=np.int64)
         if new.size:
@@ -106,11 +124,20 @@ class ResultPairs:
                 self._clear()  # forget: start from what is asked for
                 new = np.array(list(dict.fromkeys(rows.tolist())), dtype=np.int64)
             self._add(new)
-        pos = np.array([self._where[int(r)] for r in rows], dtype=np.int64)
+        return np.array([self._where[int(r)] for r in rows], dtype=np.int64)
+
+    def components(self, rows) -> tuple[np.ndarray, np.ndarray]:
+        """Level sums (K, K, 7) and CSim (K, K) among library clips ``rows`` (K,) (paper's method)."""
+        pos = self._positions(rows)
         return self._ls[np.ix_(pos, pos)].astype(np.float64), self._cs[np.ix_(pos, pos)].astype(np.float64)
 
     def sim(self, rows, t: float, level: int) -> np.ndarray:
         """Sim(t, L) among library clips ``rows`` (K,): (K, K), 1 on the diagonal."""
+        if self.method == "enhanced":
+            from .enhanced import similarity
+
+            pos = self._positions(rows)
+            return similarity(self._terms[np.ix_(pos, pos)], self.lib.params.tau, t, level)
         ls, cs = self.components(rows)
         return sim(ls, cs, t, level)
 
@@ -143,7 +170,7 @@ def assign_leaders(sim_matrix: np.ndarray, threshold: float) -> np.ndarray:
 
 
 def group_results(rows: list[ResultRow], lib, t: float, level: int, threshold: float | None,
-                  pairs: ResultPairs | None = None) -> list[ResultGroup]:
+                  pairs: ResultPairs | None = None, method: str = "paper") -> list[ResultGroup]:
     """Fold near-duplicate results (Sim to an earlier leader ≥ ``threshold``) into groups.
 
     Parameters
@@ -162,7 +189,7 @@ def group_results(rows: list[ResultRow], lib, t: float, level: int, threshold: f
     if threshold is None or len(rows) < 2:
         return [ResultGroup(r) for r in rows]
     head = rows[:MAX_GROUPED]
-    pairs = pairs if pairs is not None else ResultPairs(lib)
+    pairs = pairs if pairs is not None else ResultPairs(lib, method)
     s = pairs.sim([r.row for r in head], t, level)
     leader = assign_leaders(s, threshold)
     groups: dict[int, ResultGroup] = {}

@@ -17,7 +17,9 @@ from .features import ClipFeatures, compute_features
 from .grouping import ResultGroup, ResultPairs, group_results
 from .library import Library, ResultRow, top_results
 from .loading import load_clip
-from .similarity import DEFAULT_LEVEL, DEFAULT_T, QueryScores
+from .enhanced import EnhancedScores
+from .methods import DEFAULT_METHOD, check_method, default_controls
+from .similarity import QueryScores
 from .skeleton import Clip
 
 __all__ = ["Query", "ResultRow", "ResultGroup", "SearchSession", "run_query", "run_library_query",
@@ -35,9 +37,25 @@ class Query:
     path: str
     clip: Clip
     features: ClipFeatures
-    scores: QueryScores
+    scores: QueryScores | EnhancedScores
     library_row: int | None = None  # the query's own row when it is a library clip
     request_id: int = 0
+    method: str = "paper"
+
+
+def _score(library: Library, feats: ClipFeatures, row: int | None, method: str):
+    # A library clip's scores come from its indexed features (the same numbers as every
+    # other clip's, so its own Sim is exactly 1).
+    if row is not None and method == "enhanced":
+        return library.score_row(row, mirror=True, method=method)
+    return library.score(feats, mirror=True, method=method)
+
+
+def rescored(library: Library, query: Query, method: str, request_id: int | None = None) -> Query:
+    """``query`` scored by another method (no file is read again; O(N): run it on a worker
+    for a large library)."""
+    return Query(query.path, query.clip, query.features, _score(library, query.features, query.library_row, method),
+                 query.library_row, query.request_id if request_id is None else request_id, method)
 
 
 def _read(path: str, cancelled):
@@ -50,7 +68,7 @@ def _read(path: str, cancelled):
 
 
 def run_query(library: Library, path: str, request_id: int = 0,
-              cancelled=lambda: False) -> Query | None:
+              cancelled=lambda: False, method: str = DEFAULT_METHOD) -> Query | None:
     """Read a query clip and score it against ``library`` (long: run it on a worker).
 
     Returns None when ``cancelled()`` turns True between the steps (a newer query came).
@@ -67,18 +85,18 @@ def run_query(library: Library, path: str, request_id: int = 0,
     clip, feats = got
     rel = library.relpath_of(path)
     row = library.row_of(rel) if rel else None
-    return Query(path, clip, feats, library.score(feats, mirror=True), row, request_id)
+    return Query(path, clip, feats, _score(library, feats, row, method), row, request_id, method)
 
 
 def run_library_query(library: Library, row: int, request_id: int = 0,
-                      cancelled=lambda: False) -> Query | None:
+                      cancelled=lambda: False, method: str = DEFAULT_METHOD) -> Query | None:
     """Query with clip ``row`` of the library ("find similar"); its scores come from the index."""
     path = os.path.join(library.root, library.paths[row])
     got = _read(path, cancelled)
     if got is None:
         return None
     clip, feats = got
-    return Query(path, clip, feats, library.score_row(row, mirror=True), row, request_id)
+    return Query(path, clip, feats, library.score_row(row, mirror=True, method=method), row, request_id, method)
 
 
 @dataclass
@@ -97,19 +115,24 @@ class SearchSession:
 
     library: Library | None = None
     query: Query | None = None
-    t: float = DEFAULT_T
-    level: int = DEFAULT_LEVEL
+    t: float | None = None  # None: the method's default (methods.default_controls)
+    level: int | None = None
     mirror: bool = False
     top: int = DEFAULT_TOP
     group_threshold: float | None = None
+    method: str = DEFAULT_METHOD
     _rows: list[ResultRow] = field(default_factory=list)
     _groups: list[ResultGroup] = field(default_factory=list)
     _latest_request: int = 0
 
     def __post_init__(self):
         self.events = EventGroup("library", "query", "ranking", "controls")
+        check_method(self.method)
+        t0, l0 = default_controls(self.method)
+        self.t = t0 if self.t is None else self.t
+        self.level = l0 if self.level is None else self.level
         # Pair scores between shown results, kept across re-ranks and queries of one library.
-        self._pairs = ResultPairs(self.library) if self.library is not None else None
+        self._pairs = ResultPairs(self.library, self.method) if self.library is not None else None
 
     # -- library and query ---------------------------------------------------------------
     def set_library(self, library: Library | None) -> None:
@@ -117,7 +140,7 @@ class SearchSession:
         self.query = None
         self._rows = []
         self._groups = []
-        self._pairs = ResultPairs(library) if library is not None else None
+        self._pairs = ResultPairs(library, self.method) if library is not None else None
         self.events.library.emit(library)
         self.events.ranking.emit(self._rows)
 
@@ -135,6 +158,8 @@ class SearchSession:
             return False
         if self.library is None or len(query.scores.cs) != len(self.library):
             return False  # scored against another library
+        if query.method != self.method:  # the method changed while it ran
+            query = rescored(self.library, query, self.method)
         self.query = query
         self.events.query.emit(query)
         self._rerank()
@@ -145,16 +170,31 @@ class SearchSession:
         on a worker and hands the result to :meth:`set_query`)."""
         if self.library is None:
             raise MocapSearchError("no library is open")
-        q = run_library_query(self.library, row, self.next_request_id())
+        q = run_library_query(self.library, row, self.next_request_id(), method=self.method)
         self.set_query(q)
         return q
 
     # -- controls ------------------------------------------------------------------------
     def set_controls(self, t: float | None = None, level: int | None = None,
-                     mirror: bool | None = None, top: int | None = None, group_threshold=KEEP) -> None:
+                     mirror: bool | None = None, top: int | None = None, group_threshold=KEEP,
+                     method: str | None = None) -> None:
         """Change any of the controls (None, or KEEP for ``group_threshold``, leaves one as it is);
-        a change re-ranks. ``group_threshold``: a Sim in [0, 1], or None to stop grouping."""
+        a change re-ranks. ``group_threshold``: a Sim in [0, 1], or None to stop grouping.
+
+        ``method`` (``"enhanced"`` or ``"paper"``): the query is scored again (O(N), no file
+        read) and t and L start from the method's defaults unless given in the same call:
+        the two methods' scales differ, so a t tuned for one means little for the other."""
         changed = False
+        if method is not None and check_method(method) != self.method:
+            self.method = method
+            t0, l0 = default_controls(method)
+            t = t0 if t is None else t
+            level = l0 if level is None else level
+            if self.library is not None:
+                self._pairs = ResultPairs(self.library, method)
+                if self.query is not None:
+                    self.query = rescored(self.library, self.query, method)
+            changed = True
         if t is not None:
             t = float(min(1.0, max(0.0, t)))
             changed |= t != self.t

@@ -24,7 +24,7 @@ from .similarity import sim
 
 __all__ = [
     "TUNING_T", "TUNING_LEVELS", "MAX_QUERIES", "SEED", "TuningGrid", "PaperPairScores",
-    "paper_pair_scores", "average_precisions", "tuning_queries", "untunable_reason", "map_grid",
+    "paper_pair_scores", "EnhancedPairScores", "enhanced_pair_scores", "pair_scores_for", "average_precisions", "tuning_queries", "untunable_reason", "map_grid",
 ]
 
 #: The grid's rows: t = 0, 0.1, ..., 1.
@@ -57,6 +57,37 @@ class PaperPairScores:
     def sim_at(self, t: float, level: int) -> np.ndarray:
         """``Sim(t, L)`` of every query row against every clip: (Q, N)."""
         return sim(self.ls, self.cs, t, level)
+
+
+@dataclass
+class EnhancedPairScores:
+    """The enhanced method's per-part terms (Q, N, 8, 3) of Q query rows (mirror off)."""
+
+    terms: np.ndarray
+    tau: np.ndarray
+
+    def sim_at(self, t: float, level: int) -> np.ndarray:
+        from .enhanced import similarity
+
+        return similarity(self.terms, self.tau, t, level)
+
+
+def enhanced_pair_scores(lib, rows) -> EnhancedPairScores:
+    """The enhanced method's scorer, from the library's embedding (float32 terms: a block is
+    at most PAIR_BUDGET pairs, 96 MB)."""
+    from .enhanced import part_terms
+
+    e = lib.embedding()
+    rows = np.asarray(rows, dtype=np.int64)
+    terms = np.zeros((rows.size, len(lib), 1 + N_LEVELS, 3), dtype=np.float32)
+    for k, i in enumerate(rows):
+        terms[k] = part_terms(e.take(int(i)), e)
+    return EnhancedPairScores(terms, lib.params.tau)
+
+
+def pair_scores_for(method: str):
+    """The scorer of ``method`` for :func:`map_grid`."""
+    return enhanced_pair_scores if method == "enhanced" else paper_pair_scores
 
 
 def paper_pair_scores(lib, rows) -> PaperPairScores:

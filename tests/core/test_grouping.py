@@ -120,7 +120,7 @@ def test_the_session_regroups_on_every_rerank(small_library):
 
     for t, level in ((0.0, 0), (1.0, 6), (0.3, 2)):
         s.set_controls(t=t, level=level)
-        assert shape(s.groups) == shape(group_results(s.rows, lib, t, level, 0.5))
+        assert shape(s.groups) == shape(group_results(s.rows, lib, t, level, 0.5, method=s.method))
     n = len(seen)
     s.set_controls(group_threshold=0.5)  # no change: no re-rank
     assert len(seen) == n

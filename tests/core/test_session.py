@@ -30,7 +30,8 @@ def test_query_ranks_as_the_library_and_controls_rerank(session):
     q = run_query(lib, path, session.next_request_id())
     assert session.set_query(q)
     assert q.library_row == 0
-    assert [r.path for r in session.rows] == [lib.paths[i] for i in q.scores.rank(0.5, 4, exclude=0)]
+    assert (session.t, session.level) == (lib.params.t, lib.params.level)  # the enhanced method's
+    assert [r.path for r in session.rows] == [lib.paths[i] for i in q.scores.rank(session.t, session.level, exclude=0)]
     assert lib.paths[0] not in seen[-1]  # the query itself is not a result
     for t, L in ((0.0, 0), (1.0, 6), (0.25, 2)):
         session.set_controls(t=t, level=L)
@@ -165,3 +166,23 @@ def test_explanation_adds_up(session):
         assert e.effector_lsim.sum() == pytest.approx(e.lsim)
         assert e.csim == pytest.approx(q.cs[j]) and e.global_ratios.mean() == pytest.approx(e.csim)
         assert e.sim == pytest.approx(q.scores(0.5, 4)[0][j])
+
+
+def test_switching_the_method_rescores_and_resets_the_controls(session):
+    lib = session.library
+    assert session.method == "enhanced"
+    q = session.find_similar(0)
+    assert q.method == "enhanced" and type(q.scores).__name__ == "EnhancedScores"
+    session.set_controls(t=0.9)
+    events = []
+    session.events.controls.connect(lambda: events.append("controls"))
+    session.set_controls(method="paper")
+    assert events and session.method == "paper" and (session.t, session.level) == (0.5, 4)
+    assert type(session.query.scores).__name__ == "QueryScores"
+    assert [r.path for r in session.rows] == [lib.paths[i] for i in lib.score_row(0).rank(0.5, 4, top=session.top, exclude=0)]
+    session.set_controls(method="enhanced", t=0.3)  # a t given with the method is kept
+    assert (session.t, session.level) == (0.3, lib.params.level)
+    assert session.rows[0].sim <= 1.0
+    # A query that finished under the other method is scored by the current one.
+    stale = run_query(lib, os.path.join(lib.root, lib.paths[1]), session.next_request_id(), method="paper")
+    assert session.set_query(stale) and session.query.method == "enhanced"
