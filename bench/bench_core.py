@@ -6,7 +6,9 @@ something on a shared, noisy machine:
 * indexing (read + FK + features + HDF5 write) against ``numpy.loadtxt`` converting the
   same motion numbers of the same files, page cache warm;
 * a query against one plain numpy pass over the feature arrays the ranking reads;
-* a t/L re-rank against the query.
+* a t/L re-rank against the query;
+* the same for the enhanced method (core/enhanced.py), whose query reads the library's
+  projection instead of the paper's features.
 
 Run:  .venv/bin/python bench/bench_core.py [--data ../shared/data] [--rows 100000]
 """
@@ -153,18 +155,62 @@ def bench_query(index_path, n_rows_synthetic):
               f"{t_rerank * 1e3:12.2f}{t_rerank / t_query:15.3f}{mb:12.1f}")
 
 
+def bench_enhanced_query(index_path, n_rows_synthetic):
+    """The enhanced method: a query is the query's projection plus one pass over the library's
+    projection (N x 334 float32); its floor is one numpy pass over those arrays."""
+    from mocapsearch.core.enhanced import default_params, embed, mirror_inputs, score_embedding
+
+    params = default_params()
+    table, _ = read_index(index_path)
+    ok = table.valid
+    m_r, ap_r = table["motion"][ok], table["ap"][ok]
+    rng = np.random.default_rng(0)
+    print(f"\nEnhanced method: query and re-rank (rows as above; the projection of the library is "
+          "computed once, when it is opened)")
+    print(f"{'clips':>8}{'project s':>11}{'floor pass ms':>15}{'query ms':>10}{'ratio':>7}{'+mirror ms':>12}"
+          f"{'re-rank ms':>12}{'re-rank/query':>15}{'MB':>7}")
+    for n in (2000, n_rows_synthetic):
+        idx = rng.integers(0, len(m_r), n)
+        motion = (m_r[idx] * rng.uniform(0.9, 1.1, (n, m_r.shape[1]))).astype(np.float32)
+        ap = ap_r[idx]
+        tiebreak = np.arange(n)
+        valid = np.ones(n, bool)
+        t_embed, lib_e = best_of(lambda: embed(params, motion, ap), repeat=1)
+
+        def floor():
+            return float(lib_e.local.sum()) + float(lib_e.glob.sum())
+
+        def query(mirror):
+            q = embed(params, motion[0], ap[0])
+            qm = embed(params, *mirror_inputs(motion[0], ap[0])) if mirror else None
+            return score_embedding(q, qm, lib_e, params.tau, tiebreak, valid)
+
+        t_floor, _ = best_of(floor)
+        t_query, scores = best_of(lambda: query(False))
+        t_mirror, scores_m = best_of(lambda: query(True))
+        t_rerank, _ = best_of(lambda: scores_m.rank(0.37, 3, mirror=True, top=100), repeat=5)
+        mb = (lib_e.local.nbytes + lib_e.glob.nbytes) / 1e6
+        print(f"{n:>8}{t_embed:11.2f}{t_floor * 1e3:15.2f}{t_query * 1e3:10.2f}{t_query / t_floor:7.2f}"
+              f"{t_mirror * 1e3:12.2f}{t_rerank * 1e3:12.2f}{t_rerank / t_mirror:15.3f}{mb:7.0f}")
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--data", default=DEFAULT_DATA, help="folder holding bandai-namco-1/ and bandai-namco-2/")
     p.add_argument("--rows", type=int, default=100_000, help="rows of the large synthetic library")
+    p.add_argument("--only", choices=("query", "enhanced"),
+                   help="index the data, then run only this part (default: everything)")
     args = p.parse_args(argv)
     if not os.path.isdir(args.data):
         sys.exit(f"no data at {args.data}")
     print(f"machine: {os.cpu_count()} cores, numpy {np.__version__}, python {sys.version.split()[0]}")
     with tempfile.TemporaryDirectory() as tmp:
         index_path = bench_index(os.path.abspath(args.data), tmp)
-        bench_open(index_path, args.rows, tmp)
-        bench_query(index_path, args.rows)
+        if args.only is None:
+            bench_open(index_path, args.rows, tmp)
+        if args.only in (None, "query"):
+            bench_query(index_path, args.rows)
+        bench_enhanced_query(index_path, args.rows)
 
 
 if __name__ == "__main__":

@@ -157,23 +157,49 @@ class Embedding:
         return Embedding(self.local[rows], self.glob[rows], self.bounds)
 
 
+_EMBED_CHUNK = 16384
+
+
+def _fused(params: EnhancedParams):
+    """Projection matrices of all parts side by side (cached on ``params``): local inputs
+    (89 descriptor numbers) -> (89, P), global (15) -> (15, P), and the AP of each level ->
+    its own columns. Standardisation is folded in: only differences of projections count,
+    so the means drop out and the scales divide the rows."""
+    f = params.__dict__.get("_fused")
+    if f is None:
+        mats = [params.white] + list(params.lda)
+        W = np.hstack([m[:DESCRIPTOR_DIM] for m in mats]) / params.sd[:, None]
+        bounds = np.concatenate([[0], np.cumsum([m.shape[1] for m in mats])])
+        ap_w = [(params.lda[L][DESCRIPTOR_DIM:] / params.ap_sd[L][:, None]) for L in range(N_LEVELS)]
+        f = (W[:LOCAL_DIM].astype(np.float32), W[LOCAL_DIM:].astype(np.float32),
+             [w.astype(np.float32) for w in ap_w], bounds)
+        params.__dict__["_fused"] = f
+    return f
+
+
 def embed(params: EnhancedParams, motion: np.ndarray, ap: np.ndarray, dtype=np.float32) -> Embedding:
-    """Project descriptors (N, 104) and occupancies (N, 5, 127) (or one clip's, unbatched)."""
-    motion = np.asarray(motion, dtype=np.float64)
+    """Project descriptors (N, 104) and occupancies (N, 5, 127) (or one clip's, unbatched).
+
+    float32 in chunks of rows: a library of 100k clips projects in about a second."""
+    motion = np.asarray(motion)
     single = motion.ndim == 1
     motion = np.atleast_2d(motion)
-    ap = np.asarray(ap, dtype=np.float64).reshape(len(motion), 5, -1)
-    z = (motion - params.mu) / params.sd
-    zl, zg = z[:, :LOCAL_DIM], z[:, LOCAL_DIM:]
-    loc = [zl @ params.white[:LOCAL_DIM]]
-    glo = [zg @ params.white[LOCAL_DIM:]]
-    for L in range(N_LEVELS):
-        za = (_level_ap(ap, L) - params.ap_mu[L]) / params.ap_sd[L]
-        W = params.lda[L]
-        loc.append(zl @ W[:LOCAL_DIM] + za @ W[DESCRIPTOR_DIM:])
-        glo.append(zg @ W[LOCAL_DIM:DESCRIPTOR_DIM])
-    bounds = np.concatenate([[0], np.cumsum([b.shape[1] for b in loc])])
-    e = Embedding(np.hstack(loc).astype(dtype), np.hstack(glo).astype(dtype), bounds)
+    n = len(motion)
+    ap = np.asarray(ap).reshape(n, 5, -1)
+    Wl, Wg, ap_w, bounds = _fused(params)
+    P = int(bounds[-1])
+    local = np.empty((n, P), dtype=np.float32)
+    glob = np.empty((n, P), dtype=np.float32)
+    mu = params.mu.astype(np.float32)
+    for a in range(0, n, _EMBED_CHUNK):
+        b = min(n, a + _EMBED_CHUNK)
+        m = motion[a:b].astype(np.float32) - mu
+        np.matmul(m[:, :LOCAL_DIM], Wl, out=local[a:b])
+        np.matmul(m[:, LOCAL_DIM:], Wg, out=glob[a:b])
+        for L in range(N_LEVELS):
+            c0, c1 = bounds[1 + L], bounds[2 + L]
+            local[a:b, c0:c1] += _level_ap(ap[a:b], L).astype(np.float32) @ ap_w[L]
+    e = Embedding(local.astype(dtype, copy=False), glob.astype(dtype, copy=False), bounds)
     return e.take(0) if single else e
 
 
@@ -181,22 +207,35 @@ def mirror_inputs(motion: np.ndarray, ap: np.ndarray):
     return mirror_descriptor(np.asarray(motion)), _mirror_ap(ap)
 
 
+_TERM_CHUNK = 512
+
+
 def part_terms(q: Embedding, lib: Embedding) -> np.ndarray:
-    """(N, 8, 3): per part, ‖Δ_local‖², ‖Δ_global‖², Δ_local·Δ_global of the query against each clip."""
-    dl = lib.local - q.local
-    dg = lib.glob - q.glob
+    """(N, 8, 3): per part, ‖Δ_local‖², ‖Δ_global‖², Δ_local·Δ_global of the query against each clip.
+
+    In chunks of rows, so the temporaries stay in the cache (one pass over the projection)."""
+    n = len(lib.local)
     starts = lib.bounds[:-1]
-    out = np.empty((len(dl), len(starts), 3))
-    out[:, :, 0] = np.add.reduceat(dl * dl, starts, axis=1)
-    out[:, :, 1] = np.add.reduceat(dg * dg, starts, axis=1)
-    out[:, :, 2] = np.add.reduceat(dl * dg, starts, axis=1)
+    out = np.empty((n, len(starts), 3))
+    ql = np.asarray(q.local, dtype=lib.local.dtype)
+    qg = np.asarray(q.glob, dtype=lib.glob.dtype)
+    for a in range(0, n, _TERM_CHUNK):
+        b = min(n, a + _TERM_CHUNK)
+        dl = lib.local[a:b] - ql
+        dg = lib.glob[a:b] - qg
+        out[a:b, :, 2] = np.add.reduceat(dl * dg, starts, axis=1)
+        dl *= dl
+        dg *= dg
+        out[a:b, :, 0] = np.add.reduceat(dl, starts, axis=1)
+        out[a:b, :, 1] = np.add.reduceat(dg, starts, axis=1)
     return out
 
 
 def distance(terms: np.ndarray, t, level: int) -> np.ndarray:
     """``d(t, L)`` from :func:`part_terms` (..., 8, 3)."""
     a = terms[..., 0, :] + terms[..., 1 + level, :]
-    return np.maximum(4 * t * t * a[..., 0] + 4 * (1 - t) ** 2 * a[..., 1] + 8 * t * (1 - t) * a[..., 2], 0.0)
+    d = a @ np.array([4 * t * t, 4 * (1 - t) ** 2, 8 * t * (1 - t)])
+    return np.maximum(d, 0.0, out=d)
 
 
 def similarity(terms: np.ndarray, tau: np.ndarray, t, level: int) -> np.ndarray:
@@ -223,6 +262,17 @@ class EnhancedScores(RankedScores):
     @property
     def cs(self) -> np.ndarray:  # the length check of SearchSession.set_query
         return self.terms[:, 0, 0]
+
+    def sim_values(self, t: float, level: int, mirror: bool = False) -> np.ndarray:
+        if not 0.0 <= t <= 1.0:
+            raise ValueError(f"t must lie in [0, 1], not {t}")
+        # The better of the two is the one with the smaller distance: one similarity.
+        d = distance(self.terms, t, int(level))
+        if mirror:
+            if self.terms_mirror is None:
+                raise ValueError("these scores were computed without the mirror image")
+            np.minimum(d, distance(self.terms_mirror, t, int(level)), out=d)
+        return 1.0 / (1.0 + d / self.tau[int(level)])
 
     def scores(self, t: float = 0.5, level: int = 2, mirror: bool = False):
         if not 0.0 <= t <= 1.0:

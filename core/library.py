@@ -88,7 +88,8 @@ class Library:
         """Score library clip ``i`` against every clip (itself included)."""
         t = self.table
         if check_method(method) == "enhanced":
-            return self._score_enhanced(t["motion"][i], t["ap"][i], mirror)
+            # Its projection from the library's own (so Δ = 0 exactly against itself).
+            return self._score_enhanced(t["motion"][i], t["ap"][i], mirror, self.embedding().take(i))
         return score_library(t["ap"][i], t["sd"][i], t["gsd"][i], t["ap"], t["sd"], t["gsd"],
                              self.tiebreak, self.valid, mirror=mirror)
 
@@ -100,9 +101,9 @@ class Library:
             self._embedding = (params, embed(params, t["motion"], t["ap"]))
         return self._embedding[1]
 
-    def _score_enhanced(self, motion, ap, mirror: bool) -> EnhancedScores:
+    def _score_enhanced(self, motion, ap, mirror: bool, q=None) -> EnhancedScores:
         p = self.params
-        q = embed(p, motion, ap)
+        q = embed(p, motion, ap) if q is None else q
         qm = embed(p, *mirror_inputs(motion, ap)) if mirror else None
         return score_embedding(q, qm, self.embedding(p), p.tau, self.tiebreak, self.valid)
 

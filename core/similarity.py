@@ -110,10 +110,14 @@ class RankedScores:
     """Ranking shared by the methods' per-query scores: subclasses give ``scores``,
     ``tiebreak`` and ``valid``."""
 
+    def sim_values(self, t: float, level: int, mirror: bool = False) -> np.ndarray:
+        """Sim per clip (what ``rank`` sorts); subclasses may compute it alone, faster."""
+        return self.scores(t, level, mirror)[0]
+
     def rank(self, t: float = DEFAULT_T, level: int = DEFAULT_LEVEL, mirror: bool = False,
              top: int | None = None, exclude: int | None = None) -> np.ndarray:
         """Clip indices by descending Sim, ties by path; failed clips and ``exclude`` left out."""
-        s = self.scores(t, level, mirror)[0]
+        s = self.sim_values(t, level, mirror)
         keep = self.valid.copy()
         if exclude is not None:
             keep[exclude] = False
