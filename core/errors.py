@@ -14,6 +14,7 @@ __all__ = [
     "MotionFileError",
     "RoleMappingError",
     "IndexFileError",
+    "IndexVersionError",
 ]
 
 
@@ -62,3 +63,15 @@ class IndexFileError(MocapSearchError):
 
     def __reduce__(self):
         return (type(self), (self.path, self.reason))
+
+
+class IndexVersionError(IndexFileError):
+    """An index written in another layout (by another version of MocapSearch): rebuilt, not read."""
+
+    def __init__(self, path, version, supported: int):
+        self.version = version
+        self.supported = supported
+        super().__init__(path, f"index format version {version} is not the supported {supported}")
+
+    def __reduce__(self):
+        return (type(self), (self.path, self.version, self.supported))

@@ -20,6 +20,17 @@ Layout (columns: a few large datasets, one row per clip, rows sorted by path)::
     /features/gsd     (N, 3) float64
     /features/radii   (N, 5) float64
     /features/scale   (N,) float64
+    /windows/parent   (W,) int64       the clip row a window is part of (ascending)
+    /windows/start    (W,) int64       its first frame in that clip
+    /windows/stop     (W,) int64       one past its last frame
+    /windows/<column> (W, ...)         every motion column of a clip row (frames, frame_time,
+                                       duration, joints, ap, sd, gsd, radii, scale, and any
+                                       column added to clip rows): the window's own values
+
+Window rows are the features of frame ranges of long takes (see :mod:`.subsequence`), made by
+the same code as a clip row; they are kept with their clip row (an unchanged file keeps its
+windows, a changed one gets new ones, a deleted one loses them). The attribute
+``window_scheme`` records the window lengths and hop; an index of another scheme is rebuilt.
 
 An index is only ever replaced whole: written to a temporary file beside it, flushed to
 disk and renamed over the old one, so a run that is interrupted at any moment leaves the
@@ -44,20 +55,23 @@ from typing import Callable
 
 import numpy as np
 
-from .errors import IndexFileError, MocapSearchError, MotionFileError
+from .errors import IndexFileError, IndexVersionError, MocapSearchError, MotionFileError
 from .features import FEATURE_VERSION, N_REGIONS, compute_features
+from .subsequence import TakeFrames, is_long_take, window_rows, window_scheme
 from .labels import ContentLabels, label_from_name
 from .streaming import STREAM_BYTES, stream_bvh_features
 from .loading import find_asf_for, is_motion_file, load_clip_bytes
 from .bvh import read_bytes
 
 __all__ = [
-    "INDEX_FORMAT", "INDEX_FORMAT_VERSION", "IndexTable", "IndexReport", "Progress",
+    "INDEX_FORMAT", "INDEX_FORMAT_VERSION", "IndexTable", "WindowTable", "WINDOW_COLUMNS",
+    "IndexReport", "Progress",
     "index_library", "scan_library", "read_index", "write_index", "default_index_path", "with_scan_errors",
 ]
 
 INDEX_FORMAT = "mocapsearch-index"
-INDEX_FORMAT_VERSION = 2
+#: 3: window rows of long takes (/windows).
+INDEX_FORMAT_VERSION = 3
 INDEX_DIRNAME = ".mocapsearch"
 
 _STR_COLUMNS = ("path", "roles", "label", "error")
@@ -72,11 +86,99 @@ _FEATURE_COLUMNS = {
 }
 ALL_COLUMNS = _STR_COLUMNS + tuple(_NUM_COLUMNS) + tuple(_BYTES_COLUMNS) + tuple(_FEATURE_COLUMNS)
 
+#: Columns about the file rather than its motion; a window row has none of them.
+_FILE_COLUMNS = ("path", "size", "mtime_ns", "hash", "label", "error")
+#: The columns of a window row: every numeric and feature column of a clip row that is not about
+#: the file, so a column added to clip rows is a window column too. (``up`` and ``roles`` are the
+#: take's: a window is computed with them.)
+WINDOW_COLUMNS = tuple(c for c in (*_NUM_COLUMNS, *_FEATURE_COLUMNS) if c not in _FILE_COLUMNS)
+#: Where a window is: its clip row, and its frames ``[start, stop)`` in that clip.
+_WINDOW_KEYS = ("parent", "start", "stop")
 
-class IndexTable:
-    """Columns of an index in memory: each a numpy array of N rows (strings as object arrays)."""
+
+def _column_spec(name: str) -> tuple[tuple, object]:
+    """(shape of one row, dtype) of a numeric, feature or window-key column."""
+    if name in _FEATURE_COLUMNS:
+        return _FEATURE_COLUMNS[name]
+    if name in _WINDOW_KEYS:
+        return (), np.int64
+    return (), _NUM_COLUMNS[name]
+
+
+class WindowTable:
+    """Window rows in memory: (W,) ``parent``, ``start``, ``stop`` and each of
+    :data:`WINDOW_COLUMNS`, sorted by parent, then start, then stop."""
 
     def __init__(self, columns: dict[str, np.ndarray] | None = None):
+        if columns is None:
+            columns = {}
+            for c in _WINDOW_KEYS + WINDOW_COLUMNS:
+                shape, dt = _column_spec(c)
+                columns[c] = np.empty((0,) + shape, dtype=dt)
+        self.columns = columns
+
+    def __len__(self) -> int:
+        return len(self.columns["parent"])
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.columns[name]
+
+    def take(self, rows) -> "WindowTable":
+        rows = np.asarray(rows, dtype=np.int64)
+        return WindowTable({k: v[rows] for k, v in self.columns.items()})
+
+    def in_order(self) -> "WindowTable":
+        c = self.columns
+        order = np.lexsort((c["stop"], c["start"], c["parent"]))
+        if len(order) and np.all(order[1:] > order[:-1]):
+            return self
+        return self.take(order)
+
+    def for_rows(self, rows: np.ndarray, n: int) -> "WindowTable":
+        """The windows of clip rows ``rows`` (of a table of ``n`` rows), renumbered as
+        ``table.take(rows)`` renumbers those rows."""
+        if not len(self):
+            return WindowTable()
+        new_of = np.full(n, -1, dtype=np.int64)
+        new_of[rows] = np.arange(len(rows))
+        parent = new_of[self.columns["parent"]]
+        keep = np.flatnonzero(parent >= 0)
+        out = self.take(keep)
+        out.columns["parent"] = parent[keep]
+        return out.in_order()
+
+    @staticmethod
+    def concat(tables: list["WindowTable"], offsets) -> "WindowTable":
+        """Windows of tables placed one after the other: table k's parents move by ``offsets[k]``."""
+        parts = []
+        for t, off in zip(tables, offsets):
+            if len(t):
+                moved = WindowTable(dict(t.columns))
+                moved.columns["parent"] = t.columns["parent"] + int(off)
+                parts.append(moved)
+        if not parts:
+            return WindowTable()
+        if len(parts) == 1:
+            return parts[0]
+        return WindowTable({k: np.concatenate([p.columns[k] for p in parts]) for k in parts[0].columns})
+
+
+def _stack_windows(rows: list[dict]) -> dict[str, np.ndarray] | None:
+    """The window rows of one take (dicts with start, stop and the window columns) as columns."""
+    if not rows:
+        return None
+    out = {}
+    for c in ("start", "stop") + WINDOW_COLUMNS:
+        shape, dt = _column_spec(c)
+        out[c] = np.array([r[c] for r in rows], dtype=dt).reshape((len(rows),) + shape)
+    return out
+
+
+class IndexTable:
+    """Columns of an index in memory: each a numpy array of N rows (strings as object arrays),
+    and the window rows of its long takes (``windows``)."""
+
+    def __init__(self, columns: dict[str, np.ndarray] | None = None, windows: WindowTable | None = None):
         if columns is None:
             columns = {}
             for c in _STR_COLUMNS:
@@ -88,6 +190,7 @@ class IndexTable:
             for c, (shape, dt) in _FEATURE_COLUMNS.items():
                 columns[c] = np.empty((0,) + shape, dtype=dt)
         self.columns = columns
+        self.windows = windows if windows is not None else WindowTable()
 
     def __len__(self) -> int:
         return len(self.columns["path"])
@@ -102,7 +205,7 @@ class IndexTable:
 
     def take(self, rows) -> "IndexTable":
         rows = np.asarray(rows, dtype=np.int64)
-        return IndexTable({k: v[rows] for k, v in self.columns.items()})
+        return IndexTable({k: v[rows] for k, v in self.columns.items()}, self.windows.for_rows(rows, len(self)))
 
     @staticmethod
     def from_rows(rows: list[dict]) -> "IndexTable":
@@ -123,7 +226,14 @@ class IndexTable:
             if good:
                 col[good] = np.array([rows[k][c] for k in good], dtype=dt).reshape((len(good),) + shape)
             cols[c] = col
-        return IndexTable(cols)
+        parts, offsets = [], []
+        for k, r in enumerate(rows):
+            w = r.get("windows")
+            if w is not None:
+                n = len(w["start"])
+                parts.append(WindowTable({"parent": np.zeros(n, dtype=np.int64), **w}))
+                offsets.append(k)
+        return IndexTable(cols, WindowTable.concat(parts, offsets).in_order())
 
     @staticmethod
     def concat(tables: list["IndexTable"]) -> "IndexTable":
@@ -132,7 +242,9 @@ class IndexTable:
             return IndexTable()
         if len(tables) == 1:
             return tables[0]
-        return IndexTable({k: np.concatenate([t.columns[k] for t in tables]) for k in tables[0].columns})
+        offsets = np.cumsum([0] + [len(t) for t in tables[:-1]])
+        return IndexTable({k: np.concatenate([t.columns[k] for t in tables]) for k in tables[0].columns},
+                          WindowTable.concat([t.windows for t in tables], offsets))
 
     def sorted(self) -> "IndexTable":
         paths = self.columns["path"]
@@ -160,7 +272,7 @@ def _encode_strings(values) -> np.ndarray:
 
 def _stored(name: str, values) -> np.ndarray:
     """A numeric, bytes or feature column with the dtype it is stored with."""
-    dt = _NUM_COLUMNS.get(name) or _BYTES_COLUMNS.get(name) or _FEATURE_COLUMNS[name][1]
+    dt = _BYTES_COLUMNS[name] if name in _BYTES_COLUMNS else _column_spec(name)[1]
     return np.ascontiguousarray(values, dtype=dt)
 
 
@@ -169,7 +281,7 @@ def _checksum(name: str, values, crc: int = 0) -> int:
     if name in _STR_COLUMNS:
         data = b"\x00".join(str(v).encode("utf-8", "surrogateescape") for v in values)
     else:
-        data = memoryview(_stored(name, values)).cast("B")
+        data = _stored(name, values).reshape(-1).view(np.uint8)  # (a view; an empty column too)
     return zlib.crc32(data, crc)
 
 
@@ -198,6 +310,29 @@ def _remove_stale_temporaries(folder: str, base: str) -> None:
             os.unlink(os.path.join(folder, name))
         except OSError:
             pass
+
+
+def _write_rows(group, name: str, data: np.ndarray, valid: np.ndarray) -> int:
+    """Write a numeric column chunk by chunk; returns its checksum.
+
+    Chunked + no compression: a query reads these whole, at disk speed. Chunks of failed files
+    only are never written (they read as the fill value, zero), and each call moves one chunk,
+    so a large index does not hold the GIL for long.
+    """
+    shape, dt = _column_spec(name)
+    n = len(data)
+    rows = max(1, min(n, _CHUNK_ROWS))
+    ds = group.create_dataset(name, shape=(n,) + shape, dtype=dt, fillvalue=0,
+                              chunks=(rows,) + shape if n else None)
+    crc = 0
+    for start in range(0, n, rows):
+        block = _stored(name, data[start:start + rows])
+        if valid[start:start + rows].any():
+            ds[start:start + rows] = block
+        else:
+            block = np.zeros_like(block)
+        crc = _checksum(name, block, crc)
+    return crc
 
 
 def write_index(path: str, table: IndexTable, options: dict | None = None) -> None:
@@ -234,23 +369,14 @@ def write_index(path: str, table: IndexTable, options: dict | None = None) -> No
                 g.create_dataset(c, data=_stored(c, table[c]))
                 sums[c] = _checksum(c, table[c])
             h = f.create_group("features")
-            for c, (shape, dt) in _FEATURE_COLUMNS.items():
-                data = table[c]
-                # Chunked + no compression: a query reads these whole, at disk speed. Chunks of
-                # failed files only are never written (they read as the fill value, zero), and
-                # each call moves one chunk, so a large index does not hold the GIL for long.
-                rows = max(1, min(n, _CHUNK_ROWS))
-                ds = h.create_dataset(c, shape=(n,) + shape, dtype=dt, fillvalue=0,
-                                      chunks=(rows,) + shape if n else None)
-                crc = 0
-                for start in range(0, n, rows):
-                    block = _stored(c, data[start:start + rows])
-                    if valid[start:start + rows].any():
-                        ds[start:start + rows] = block
-                    else:
-                        block = np.zeros_like(block)
-                    crc = _checksum(c, block, crc)
-                sums[c] = crc
+            for c in _FEATURE_COLUMNS:
+                sums[c] = _write_rows(h, c, table[c], valid)
+            win = table.windows
+            f.attrs["window_rows"] = len(win)
+            f.attrs["window_scheme"] = json.dumps(window_scheme(), sort_keys=True)
+            g = f.create_group("windows")
+            for c in _WINDOW_KEYS + WINDOW_COLUMNS:
+                sums[f"windows/{c}"] = _write_rows(g, c, win[c], np.ones(len(win), dtype=bool))
             f.attrs["checksums"] = json.dumps(sums, sort_keys=True)
         with open(tmp, "rb+") as fh:
             os.fsync(fh.fileno())
@@ -316,8 +442,7 @@ def read_index(path: str) -> tuple[IndexTable, dict]:
             if attrs.get("format") != INDEX_FORMAT:
                 raise IndexFileError(path, "not a MocapSearch index (no format mark)")
             if int(attrs.get("format_version", -1)) != INDEX_FORMAT_VERSION:
-                raise IndexFileError(path, f"index format version {attrs.get('format_version')} "
-                                     f"is not the supported {INDEX_FORMAT_VERSION}")
+                raise IndexVersionError(path, attrs.get("format_version"), INDEX_FORMAT_VERSION)
             cols = {}
             for c in _STR_COLUMNS:
                 cols[c] = np.array(f["clips"][c].asstr(errors="surrogateescape")[...], dtype=object)
@@ -325,6 +450,9 @@ def read_index(path: str) -> tuple[IndexTable, dict]:
                 cols[c] = f["clips"][c][...]
             for c, (shape, dt) in _FEATURE_COLUMNS.items():
                 cols[c] = _read_features(f["features"][c], shape, dt)
+            wcols = {}
+            for c in _WINDOW_KEYS + WINDOW_COLUMNS:
+                wcols[c] = _read_features(f["windows"][c], *_column_spec(c))
         sums = json.loads(attrs["checksums"]) if "checksums" in attrs else None
     except IndexFileError:
         raise
@@ -345,7 +473,36 @@ def read_index(path: str) -> tuple[IndexTable, dict]:
         for c in ALL_COLUMNS:
             if sums.get(c) != _checksum(c, cols[c]):
                 raise IndexFileError(path, f"the index file is damaged: column {c} does not match its checksum")
-    return IndexTable(cols), attrs
+        for c in _WINDOW_KEYS + WINDOW_COLUMNS:
+            if sums.get(f"windows/{c}") != _checksum(c, wcols[c]):
+                raise IndexFileError(path, f"the index file is damaged: column windows/{c} does not match its checksum")
+    windows = WindowTable(wcols)
+    _check_windows(path, windows, cols, int(attrs.get("window_rows", -1)))
+    return IndexTable(cols, windows), attrs
+
+
+def _check_windows(path: str, w: WindowTable, cols: dict, declared: int) -> None:
+    """Window rows that do not fit their clips are a damaged index, not a crash later."""
+    m = len(w)
+    bad = [c for c, v in w.columns.items() if len(v) != m]
+    if bad or declared != m:
+        raise IndexFileError(path, f"the index file is inconsistent (window columns {', '.join(bad) or 'rows'} disagree)")
+    for c in WINDOW_COLUMNS:
+        shape = _column_spec(c)[0]
+        if w[c].shape[1:] != shape:
+            raise IndexFileError(path, f"windows/{c} has shape {w[c].shape}, expected (W, {shape})")
+    if not m:
+        return
+    parent, start, stop = w["parent"], w["start"], w["stop"]
+    n = len(cols["path"])
+    ok = (parent >= 0) & (parent < n)
+    if ok.all():
+        frames = cols["frames"][parent]
+        ok &= (start >= 0) & (start < stop) & (stop <= frames) & (cols["error"][parent] == "")
+        ok[1:] &= parent[1:] >= parent[:-1]
+    if not ok.all():
+        k = int(np.flatnonzero(~ok)[0])
+        raise IndexFileError(path, f"the index file is inconsistent (window row {k} does not lie in its clip)")
 
 
 _HDF5_SIGNATURE = b"\x89HDF\r\n\x1a\n"
@@ -507,8 +664,38 @@ def _empty_row(relpath, size, mtime_ns, digest, error) -> dict:
     }
 
 
+def _motion_row(feats, n_frames: int, frame_time: float, n_joints: int) -> dict:
+    """The columns of a row that come from the motion: of a whole clip, and of a window."""
+    return {
+        "frames": n_frames, "frame_time": frame_time, "duration": n_frames * frame_time,
+        "joints": n_joints, "up": feats.up, "roles": feats.roles.to_json(),
+        "ap": feats.ap.astype(np.float32), "sd": feats.sd.astype(np.float32), "gsd": feats.gsd,
+        "radii": feats.radii, "scale": feats.scale,
+    }
+
+
+def _finite(row: dict) -> bool:
+    """Whether every feature of a row is finite (a NaN would make every similarity with it NaN)."""
+    return all(np.isfinite(row[c]).all() for c in _FEATURE_COLUMNS)
+
+
+def _clip_motion_row(clip, feats) -> dict | None:
+    row = _motion_row(feats, clip.n_frames, clip.frame_time, clip.skeleton.n_joints)
+    return row if _finite(row) else None
+
+
+def _features(clip, options: dict, roles=None, up=None):
+    """The features of a clip with the index's options (or the given roles and up axis)."""
+    return compute_features(clip, roles=roles, role_override=options.get("roles"),
+                            up=up or options.get("up"))
+
+
 def index_file(root: str, entry: ScanEntry, options: dict, old_hash: bytes | None = None):
-    """Index one file. Returns ("same", relpath) if its content hash is ``old_hash``, else ("row", row)."""
+    """Index one file. Returns ("same", relpath) if its content hash is ``old_hash``, else ("row", row).
+
+    A long take (:func:`~.subsequence.is_long_take`) gets its window rows too (``row["windows"]``),
+    from the same reading and forward kinematics as the whole clip.
+    """
     full = os.path.join(root, entry.relpath)
     if entry.size > STREAM_BYTES and full.lower().endswith(".bvh"):
         row = _index_streamed(root, entry, full, options, old_hash)
@@ -529,35 +716,39 @@ def index_file(root: str, entry: ScanEntry, options: dict, old_hash: bytes | Non
     digest = h.hexdigest()[:32].encode()
     if old_hash is not None and digest == old_hash:
         return "same", entry.relpath
+    file_row = {"path": entry.relpath, "size": entry.size, "mtime_ns": entry.mtime_ns, "hash": digest,
+                "label": "", "error": ""}
     try:
         clip = load_clip_bytes(full, data)
         del data  # the file's bytes are not needed for the features (a huge file would hold them twice)
-        feats = compute_features(clip, role_override=options.get("roles"), up=options.get("up"))
+        long_take = is_long_take(clip.n_frames, clip.frame_time)
+        if long_take:
+            clip = TakeFrames(clip)  # one forward-kinematics pass for the take and its windows
+        feats = _features(clip, options)
+        row = _clip_motion_row(clip, feats)
+        if row is None:
+            return "row", _empty_row(entry.relpath, entry.size, entry.mtime_ns, digest,
+                                     f"{entry.relpath}: its features are not finite (positions too large "
+                                     "for the skeleton's size?)")
+        if long_take:
+            row["windows"] = _stack_windows(window_rows(
+                clip, feats, _clip_motion_row, lambda c, roles, up: _features(c, options, roles, up)))
     except MotionFileError as exc:
         return "row", _empty_row(entry.relpath, entry.size, entry.mtime_ns, digest, _short(exc, root))
     except Exception as exc:  # noqa: BLE001 - one odd file must not end a library's indexing
         return "row", _empty_row(entry.relpath, entry.size, entry.mtime_ns, digest,
                                  f"{entry.relpath}: unexpected error: {type(exc).__name__}: {exc}"[:_MAX_MESSAGE])
-    if not all(np.isfinite(v).all() for v in (feats.ap, feats.sd, feats.gsd, feats.radii, feats.scale)):
-        # A NaN here would make every similarity with this clip NaN.
-        return "row", _empty_row(entry.relpath, entry.size, entry.mtime_ns, digest,
-                                 f"{entry.relpath}: its features are not finite (positions too large "
-                                 "for the skeleton's size?)")
-    return "row", {
-        "path": entry.relpath, "size": entry.size, "mtime_ns": entry.mtime_ns, "hash": digest,
-        "frames": clip.n_frames, "frame_time": clip.frame_time, "duration": clip.duration,
-        "joints": clip.skeleton.n_joints,
-        "up": feats.up, "roles": feats.roles.to_json(), "label": "", "error": "",
-        "ap": feats.ap.astype(np.float32), "sd": feats.sd.astype(np.float32), "gsd": feats.gsd,
-        "radii": feats.radii, "scale": feats.scale,
-    }
+    return "row", {**file_row, **row}
 
 
 _MAX_MESSAGE = 500
 
 
 def _index_streamed(root, entry, full, options, old_hash):
-    """Index a huge BVH file chunk by chunk (bounded memory); None: use the whole-file path."""
+    """Index a huge BVH file chunk by chunk (bounded memory); None: use the whole-file path.
+
+    Such a file gets no window rows: they would need the positions of the whole take at once.
+    """
     try:
         got = stream_bvh_features(full, options.get("roles"), options.get("up"))
     except MotionFileError as exc:
@@ -570,10 +761,7 @@ def _index_streamed(root, entry, full, options, old_hash):
         return "same", entry.relpath
     return "row", {
         "path": entry.relpath, "size": entry.size, "mtime_ns": entry.mtime_ns, "hash": digest,
-        "frames": n_frames, "frame_time": frame_time, "duration": n_frames * frame_time,
-        "joints": n_joints, "up": feats.up, "roles": feats.roles.to_json(), "label": "", "error": "",
-        "ap": feats.ap.astype(np.float32), "sd": feats.sd.astype(np.float32), "gsd": feats.gsd,
-        "radii": feats.radii, "scale": feats.scale,
+        "label": "", "error": "", **_motion_row(feats, n_frames, frame_time, n_joints),
     }
 
 
@@ -693,6 +881,13 @@ def index_library(root, index_path: str | None = None, jobs: int | None = None,
             elif json.loads(attrs.get("options", "{}")) != options:
                 report.rebuilt = "indexing options changed"
                 old = IndexTable()
+            elif json.loads(attrs.get("window_scheme", "{}")) != window_scheme():
+                report.rebuilt = "the windows of long takes changed"
+                old = IndexTable()
+        except IndexVersionError as exc:
+            # Written by another version of MocapSearch (another layout): made anew.
+            report.rebuilt = f"index format version {exc.version} -> {exc.supported}"
+            old = IndexTable()
         except IndexFileError as exc:
             if not _looks_like_our_index(index_path):
                 raise IndexFileError(index_path, "this file is not a MocapSearch index; "

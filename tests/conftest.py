@@ -54,3 +54,25 @@ def small_library(tmp_path):
             chosen += [p.stem for p in found]
     del names
     return copy_bandai_subset(tmp_path / "lib", chosen)
+
+
+def write_long_take(path: Path, names: list[str]):
+    """One BVH at ``path`` joining the bandai-namco-2 clips ``names`` (file stems) one after
+    the other (:func:`mocapsearch.core.subsequence.join_clips`). Returns the ``[start, stop)``
+    frames of each clip in it, (len(names), 2)."""
+    from mocapsearch.core.bvh import write_bvh
+    from mocapsearch.core.loading import load_clip
+    from mocapsearch.core.subsequence import join_clips
+
+    src = need(BN2) / "data"
+    take, segments = join_clips([load_clip(src / f"{n}.bvh") for n in names])
+    path.parent.mkdir(parents=True, exist_ok=True)
+    write_bvh(path, take)
+    return segments
+
+
+#: Long takes of four actions each (about 20 s), for the sub-sequence tests.
+TAKE_A = ["dataset-2_walk_normal_001", "dataset-2_wave-left-hand_normal_001",
+          "dataset-2_run_normal_001", "dataset-2_raise-up-both-hands_normal_001"]
+TAKE_B = ["dataset-2_wave-right-hand_active_001", "dataset-2_walk-turn-left_active_001",
+          "dataset-2_raise-up-right-hand_active_001", "dataset-2_wave-both-hands_active_001"]

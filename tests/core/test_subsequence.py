@@ -1,0 +1,247 @@
+"""Sub-sequence search: long takes indexed in windows as well as whole, on takes joined from
+real bandai-namco-2 clips (written to tmp_path)."""
+
+from __future__ import annotations
+
+import os
+import shutil
+
+import h5py
+import numpy as np
+import pytest
+
+from mocapsearch.core import subsequence as ss
+from mocapsearch.core.errors import IndexFileError
+from mocapsearch.core.features import compute_features
+from mocapsearch.core.index import WINDOW_COLUMNS, index_library, read_index
+from mocapsearch.core.loading import load_clip
+from mocapsearch.core.skeleton import Clip
+
+from ..conftest import BN2, TAKE_A, TAKE_B, need, write_long_take
+
+pytestmark = pytest.mark.realdata
+
+
+@pytest.fixture
+def take_library(tmp_path):
+    """Two long takes and two ordinary clips."""
+    root = tmp_path / "lib"
+    write_long_take(root / "takes" / "take_a.bvh", TAKE_A)
+    write_long_take(root / "takes" / "take_b.bvh", TAKE_B)
+    for n in ("dataset-2_walk_normal_006", "dataset-2_wave-left-hand_normal_007"):
+        shutil.copy2(need(BN2) / "data" / f"{n}.bvh", root / f"{n}.bvh")
+    return root
+
+
+def _windows_by_path(table) -> dict[str, dict[str, np.ndarray]]:
+    w = table.windows
+    out = {}
+    for i, p in enumerate(table["path"]):
+        rows = np.flatnonzero(w["parent"] == i)
+        if rows.size:
+            out[p] = {c: w[c][rows] for c in w.columns if c != "parent"}
+    return out
+
+
+def _assert_same_windows(a: dict, b: dict, where: str = "") -> None:
+    """Equal windows: of one take ({column: array}) or of several ({path: {column: array}})."""
+    assert a.keys() == b.keys(), where
+    for k in a:
+        if isinstance(a[k], dict):
+            _assert_same_windows(a[k], b[k], k)
+        else:
+            np.testing.assert_array_equal(a[k], b[k], err_msg=f"{where} {k}")
+
+
+# --------------------------------------------------------------------------- the windows of a take
+
+
+def test_windows_cover_a_long_take_at_every_length_with_half_overlap():
+    ft = 1 / 30
+    assert len(ss.window_ranges(int(ss.LONG_TAKE_SECONDS * 30), ft)) == 0  # not long: no windows
+    n = 30 * 40
+    r = ss.window_ranges(n, ft)
+    lengths = r[:, 1] - r[:, 0]
+    expected = {int(round(w * 30)) for w in ss.WINDOW_SECONDS if round(w * 30) < n}
+    assert set(lengths.tolist()) == expected
+    for m in expected:
+        mine = r[lengths == m]
+        starts = np.sort(mine[:, 0])
+        assert starts[0] == 0 and mine[:, 1].max() == n  # the start and the end of the take
+        assert np.diff(starts).max() <= m / 2  # neighbours overlap by half or more
+    assert len(np.unique(r, axis=0)) == len(r)
+    # About 2 Σ 1/w windows a second, as the module says.
+    assert len(r) == pytest.approx(40 * sum(2 / w for w in ss.WINDOW_SECONDS), rel=0.1)
+
+
+def test_a_window_has_the_features_of_its_frames_as_a_clip_of_their_own():
+    src = need(BN2) / "data"
+    take, _ = ss.join_clips([load_clip(src / f"{n}.bvh") for n in TAKE_A])
+    shared = ss.TakeFrames(take)
+    whole = compute_features(shared)
+    for a, b in ((0, 36), (250, 450), (take.n_frames - 95, take.n_frames)):
+        cut = Clip(take.skeleton, take.motion[a:b].copy(), take.frame_time)
+        want = compute_features(cut, roles=whole.roles, up=whole.up)
+        got = compute_features(shared.frames(a, b), roles=whole.roles, up=whole.up)
+        for name in ("ap", "sd", "gsd", "radii", "local_positions"):
+            np.testing.assert_allclose(getattr(got, name), getattr(want, name), rtol=0, atol=1e-12, err_msg=name)
+    # One forward-kinematics pass for the take and all its windows: one cached joint set.
+    assert len(shared._cache) == 1 and next(iter(shared._cache.values())).shape[0] == take.n_frames
+
+
+def test_joined_clips_continue_along_the_floor():
+    src = need(BN2) / "data"
+    clips = [load_clip(src / f"{n}.bvh") for n in TAKE_A]
+    take, seg = ss.join_clips(clips)
+    ends = np.cumsum([c.n_frames for c in clips])
+    assert seg.tolist() == [[int(e - c.n_frames), int(e)] for c, e in zip(clips, ends)]
+    hips = take.skeleton.index("Hips")
+    p = take.positions([hips])[:, 0]
+    step = np.linalg.norm(np.diff(p[:, [0, 2]], axis=0), axis=1)
+    joins = seg[1:, 0]
+    # No jump at a join larger than the largest step within the clips.
+    inside = np.delete(step, joins - 1)
+    assert step[joins - 1].max() <= inside.max()
+    # Each part moves as the original does (same shape, moved along the floor).
+    for c, (a, b) in zip(clips, seg):
+        q = c.positions([hips])[:, 0]
+        np.testing.assert_allclose(p[a:b] - p[a], q - q[0], atol=1e-9)
+
+
+# --------------------------------------------------------------------------- stored in the index
+
+
+def test_windows_are_stored_with_their_take_and_read_back(take_library):
+    rep = index_library(take_library, jobs=1)
+    table, attrs = read_index(rep.index_path)
+    paths = list(table["path"])
+    w = table.windows
+    assert set(np.unique(w["parent"]).tolist()) == {paths.index("takes/take_a.bvh"), paths.index("takes/take_b.bvh")}
+    with h5py.File(rep.index_path, "r") as f:
+        assert f["windows/parent"].shape == (len(w),) and attrs["window_rows"] == len(w)
+        for c in WINDOW_COLUMNS:
+            assert f[f"windows/{c}"].shape[0] == len(w)
+    # Every motion column of a clip row is a window column, with the window's own values.
+    for c in ("frames", "duration", "ap", "sd", "gsd", "radii", "scale"):
+        assert c in WINDOW_COLUMNS
+    np.testing.assert_array_equal(w["frames"], w["stop"] - w["start"])
+    i = paths.index("takes/take_a.bvh")
+    take = load_clip(take_library / "takes" / "take_a.bvh")
+    mine = np.flatnonzero(w["parent"] == i)
+    np.testing.assert_array_equal(np.stack([w["start"][mine], w["stop"][mine]], 1),
+                                  ss.window_ranges(take.n_frames, take.frame_time))
+    whole = compute_features(take)
+    for k in mine[[0, len(mine) // 2, -1]]:
+        a, b = int(w["start"][k]), int(w["stop"][k])
+        f = compute_features(Clip(take.skeleton, take.motion[a:b], take.frame_time), roles=whole.roles, up=whole.up)
+        np.testing.assert_allclose(w["ap"][k], f.ap, atol=1e-6)
+        np.testing.assert_allclose(w["sd"][k], f.sd, atol=1e-6)
+        np.testing.assert_allclose(w["gsd"][k], f.gsd, rtol=1e-12)
+    # The ordinary clips (under 12 s) have none.
+    assert not np.isin([paths.index(p) for p in paths if not p.startswith("takes/")], w["parent"]).any()
+
+
+def test_process_pool_gives_the_same_windows(take_library, tmp_path):
+    for n in sorted(os.listdir(need(BN2) / "data"))[:12]:  # enough files for the pool
+        if n.endswith(".bvh"):
+            shutil.copy2(need(BN2) / "data" / n, take_library / n)
+    a = index_library(take_library, index_path=tmp_path / "one.h5", jobs=1)
+    b = index_library(take_library, index_path=tmp_path / "two.h5", jobs=2)
+    ta, tb = read_index(a.index_path)[0], read_index(b.index_path)[0]
+    _assert_same_windows(_windows_by_path(ta), _windows_by_path(tb))
+    assert len(ta.windows) > 0
+
+
+def test_incremental_reindex_keeps_windows_in_sync(take_library):
+    rep = index_library(take_library, jobs=1)
+    before = _windows_by_path(read_index(rep.index_path)[0])
+    assert set(before) == {"takes/take_a.bvh", "takes/take_b.bvh"}
+
+    # A new file that sorts first moves every row: the windows follow their takes.
+    shutil.copy2(need(BN2) / "data" / "dataset-2_run_active_001.bvh", take_library / "a_first.bvh")
+    rep = index_library(take_library, jobs=1)
+    assert rep.indexed == 1
+    _assert_same_windows(_windows_by_path(read_index(rep.index_path)[0]), before)
+
+    # A take whose content changes gets new windows; the other keeps its own.
+    seg = write_long_take(take_library / "takes" / "take_a.bvh", TAKE_A[::-1] + TAKE_A[:1])
+    st = os.stat(take_library / "takes" / "take_a.bvh")
+    os.utime(take_library / "takes" / "take_a.bvh", ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))
+    rep = index_library(take_library, jobs=1)
+    assert rep.indexed == 1
+    after = _windows_by_path(read_index(rep.index_path)[0])
+    _assert_same_windows(after["takes/take_b.bvh"], before["takes/take_b.bvh"])
+    take = load_clip(take_library / "takes" / "take_a.bvh")
+    assert take.n_frames == seg[-1, 1]
+    np.testing.assert_array_equal(np.stack([after["takes/take_a.bvh"]["start"], after["takes/take_a.bvh"]["stop"]], 1),
+                                  ss.window_ranges(take.n_frames, take.frame_time))
+    assert len(after["takes/take_a.bvh"]["start"]) != len(before["takes/take_a.bvh"]["start"])
+
+    # Touched but unchanged: the same windows, nothing recomputed.
+    os.utime(take_library / "takes" / "take_b.bvh", ns=(st.st_atime_ns, st.st_mtime_ns + 5 * 10**9))
+    rep = index_library(take_library, jobs=1)
+    assert rep.indexed == 1 and rep.reused == 4
+    _assert_same_windows(_windows_by_path(read_index(rep.index_path)[0]), after)
+
+    # Deleted: its windows go with it; the rest are still in their places.
+    os.unlink(take_library / "takes" / "take_a.bvh")
+    rep = index_library(take_library, jobs=1)
+    table = read_index(rep.index_path)[0]
+    left = _windows_by_path(table)
+    assert set(left) == {"takes/take_b.bvh"}
+    _assert_same_windows(left["takes/take_b.bvh"], after["takes/take_b.bvh"])
+    assert len(table.windows) == len(after["takes/take_b.bvh"]["start"])
+
+
+@pytest.mark.parametrize("column", ["sd", "parent", "start"])
+def test_a_damaged_windows_dataset_is_an_index_file_error_and_rebuilt(take_library, column):
+    rep = index_library(take_library, jobs=1)
+    ref = _windows_by_path(read_index(rep.index_path)[0])
+    with h5py.File(rep.index_path, "r+") as f:
+        ds = f[f"windows/{column}"]
+        v = ds[3]
+        ds[3] = v + 1 if column != "sd" else v + np.float32(0.25)
+    with pytest.raises(IndexFileError, match=f"windows/{column} does not match its checksum"):
+        read_index(rep.index_path)
+    again = index_library(take_library, jobs=1)
+    assert "unreadable" in again.rebuilt
+    _assert_same_windows(_windows_by_path(read_index(again.index_path)[0]), ref)
+
+
+def test_windows_outside_their_take_are_an_index_file_error(take_library):
+    """Even with a matching checksum (written so), a window past its take's end is refused."""
+    import json
+    import zlib
+
+    rep = index_library(take_library, jobs=1)
+    with h5py.File(rep.index_path, "r+") as f:
+        stop = f["windows/stop"][...]
+        stop[-1] += 10_000
+        f["windows/stop"][...] = stop
+        sums = json.loads(f.attrs["checksums"])
+        sums["windows/stop"] = zlib.crc32(stop.astype(np.int64).view(np.uint8))
+        f.attrs["checksums"] = json.dumps(sums, sort_keys=True)
+    with pytest.raises(IndexFileError, match="does not lie in its clip"):
+        read_index(rep.index_path)
+
+
+def test_an_index_of_the_previous_format_is_rebuilt(take_library):
+    rep = index_library(take_library, jobs=1)
+    ref = read_index(rep.index_path)[0]
+    with h5py.File(rep.index_path, "r+") as f:
+        f.attrs["format_version"] = 2
+        del f["windows"]
+    again = index_library(take_library, jobs=1)
+    assert again.rebuilt == "index format version 2 -> 3"
+    assert again.indexed == len(ref)
+    _assert_same_windows(_windows_by_path(read_index(again.index_path)[0]), _windows_by_path(ref))
+
+
+def test_another_window_scheme_rebuilds(take_library, monkeypatch):
+    index_library(take_library, jobs=1)
+    monkeypatch.setattr(ss, "HOP_FRACTION", 0.25)
+    rep = index_library(take_library, jobs=1)
+    assert rep.rebuilt == "the windows of long takes changed" and rep.indexed == rep.clips
+    table = read_index(rep.index_path)[0]
+    take = load_clip(take_library / "takes" / "take_b.bvh")
+    assert len(_windows_by_path(table)["takes/take_b.bvh"]["start"]) == len(ss.window_ranges(take.n_frames, take.frame_time))
