@@ -219,6 +219,10 @@ def _cmd_index(args) -> int:
     print(f"{r.clips + len(r.scan_errors)} files: {ok} indexed, {len(problems)} failed; {r.frames} frames, "
           f"{motion:.1f} s of motion; {r.indexed} read, {r.reused} unchanged, {r.removed} removed, "
           f"in {r.seconds:.2f} s")
+    if len(lib.windows):
+        takes = len(set(lib.windows["parent"].tolist()))
+        print(f"{takes} long take(s) also indexed in {len(lib.windows)} overlapping windows, "
+              "so a query finds the matching stretch inside them")
     print(f"index: {r.index_path}")
     if problems:
         print(f"{len(problems)} file(s) could not be indexed:")
@@ -234,6 +238,7 @@ def _cmd_query(args) -> int:
     from .features import compute_features
     from .library import top_results
     from .loading import load_clip
+    from .subsequence import format_range
 
     if not os.path.exists(args.clip):
         raise MocapSearchError(f"{args.clip}: no such file")
@@ -244,24 +249,32 @@ def _cmd_query(args) -> int:
         raise MocapSearchError(f"{args.library}: the library holds no clip that could be indexed "
                                f"({len(lib)} file(s) failed)" if len(lib) else
                                f"{args.library}: the library holds no .bvh or .amc file")
-    scores = lib.score(feats, mirror=args.mirror)
+    scores = lib.score(feats, mirror=args.mirror, duration=clip.duration)
     self_row = lib.row_of(lib.relpath_of(args.clip) or "")
     rows = top_results(lib, scores, args.t, args.level, args.mirror, args.top, exclude=self_row)
     if args.json:
         out = {
             "query": args.clip, "t": args.t, "level": args.level, "mirror": args.mirror,
             "results": [{"rank": r.rank, "path": r.path, "sim": r.sim, "lsim": r.lsim, "csim": r.csim,
-                         "mirrored": r.mirrored} for r in rows],
+                         "mirrored": r.mirrored, "start": r.start, "end": r.end} for r in rows],
         }
         print(json.dumps(out, indent=1))
         return 0
     width = max([len(r.path) for r in rows] + [4])
+    ranges = [format_range(r.start, r.end) for r in rows]
+    rwidth = max(len(x) for x in ranges + [""])
     print(f"query {args.clip}  t={args.t:g}  L={args.level}{'  mirror' if args.mirror else ''}  "
           f"({int(lib.valid.sum())} clips)")
-    print(f"{'rank':>4}  {'clip':<{width}}  {'Sim':>6}  {'LSim':>6}  {'CSim':>6}")
-    for r in rows:
+    head = f"{'rank':>4}  {'clip':<{width}}  "
+    if rwidth:  # a long take matched in part: which stretch of it
+        head += f"{'range':<{rwidth}}  "
+    print(head + f"{'Sim':>6}  {'LSim':>6}  {'CSim':>6}")
+    for r, span in zip(rows, ranges):
         mark = "  (mirror image)" if r.mirrored else ""
-        print(f"{r.rank:>4}  {r.path:<{width}}  {r.sim:6.3f}  {r.lsim:6.3f}  {r.csim:6.3f}{mark}")
+        line = f"{r.rank:>4}  {r.path:<{width}}  "
+        if rwidth:
+            line += f"{span:<{rwidth}}  "
+        print(line + f"{r.sim:6.3f}  {r.lsim:6.3f}  {r.csim:6.3f}{mark}")
     if self_row is not None:
         print("(the query itself, a clip of this library, is left out)")
     return 0

@@ -38,7 +38,7 @@ def all_pairs(lib, mirror: bool = False):
     lsm = np.zeros((n, n, 7)) if mirror else None
     cs = np.zeros((n, n))
     for i in np.flatnonzero(lib.valid):
-        q = lib.score_row(int(i), mirror=mirror)
+        q = lib.score_row(int(i), mirror=mirror, windows=False)
         ls[i], cs[i] = q.ls, q.cs
         if mirror:
             lsm[i] = q.ls_mirror

@@ -74,6 +74,8 @@ def plan_export(library_root: str, rows, destination: str, query: str, t: float,
         taken.add(name)
         scores = {"rank": r.rank, "path": r.path, "sim": r.sim, "lsim": r.lsim, "csim": r.csim,
                   "label": getattr(r, "label", "")}
+        if getattr(r, "start", None) is not None:  # a long take matched in part: the seconds that matched
+            scores["start"], scores["end"] = r.start, r.end
         items.append(ExportItem(src, name, scores))
         if src.lower().endswith(".amc"):
             from .loading import find_asf_for

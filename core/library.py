@@ -12,6 +12,7 @@ from .errors import MocapSearchError
 from .features import ClipFeatures
 from .index import IndexTable, default_index_path, index_library, read_index
 from .similarity import QueryScores, score_library
+from .subsequence import eligible_windows
 
 __all__ = ["Library", "ResultRow", "top_results"]
 
@@ -20,11 +21,14 @@ class Library:
     """The clips of an indexed library folder and their features.
 
     Rows are sorted by library-relative path, so the row number is also the tie-break rank.
+    ``windows`` holds the window rows of long takes (parent row, start and stop frames and the
+    features of each), see :mod:`.subsequence`.
     """
 
     def __init__(self, root: str, table: IndexTable, index_path: str):
         self.root = os.path.abspath(root)
         self.table = table
+        self.windows = table.windows
         self.index_path = index_path
         self.paths: list[str] = list(table["path"])
         self.valid = table.valid
@@ -69,17 +73,44 @@ class Library:
         rel = rel.replace(os.sep, "/")
         return rel if rel in self._row else None
 
-    def score(self, feats: ClipFeatures, mirror: bool = True) -> QueryScores:
-        """Score a query's features against every clip."""
+    def score(self, feats: ClipFeatures, mirror: bool = True, duration: float | None = None) -> QueryScores:
+        """Score a query's features against every clip.
+
+        ``duration``: the query's length in seconds; with it, a long take scores as the best of
+        its whole row and its windows of about that length (:func:`.subsequence.eligible_windows`).
+        Without it, whole clips only.
+        """
         t = self.table
         return score_library(feats.ap, feats.sd, feats.gsd, t["ap"], t["sd"], t["gsd"],
-                             self.tiebreak, self.valid, mirror=mirror)
+                             self.tiebreak, self.valid, mirror=mirror, windows=self._windows_for(duration))
 
-    def score_row(self, i: int, mirror: bool = True) -> QueryScores:
-        """Score library clip ``i`` against every clip (itself included)."""
+    def score_row(self, i: int, mirror: bool = True, windows: bool = True) -> QueryScores:
+        """Score library clip ``i`` against every clip (itself included); ``windows=False``:
+        whole clips only (what the evaluation protocol compares)."""
         t = self.table
+        w = self._windows_for(float(t["duration"][i])) if windows else None
         return score_library(t["ap"][i], t["sd"][i], t["gsd"][i], t["ap"], t["sd"], t["gsd"],
-                             self.tiebreak, self.valid, mirror=mirror)
+                             self.tiebreak, self.valid, mirror=mirror, windows=w)
+
+    def _windows_for(self, duration: float | None):
+        """(ap, sd, gsd, parent, index) of the windows a query of ``duration`` s is compared with."""
+        w = self.windows
+        if duration is None or not len(w):
+            return None
+        index = np.flatnonzero(eligible_windows(w["duration"], duration))
+        if not index.size:
+            return None
+        return w["ap"][index], w["sd"][index], w["gsd"][index], w["parent"][index], index
+
+    def features_of(self, row: int, window: int = -1):
+        """(ap, sd, gsd) of clip ``row``, or of its window ``window`` (a row of ``windows``)."""
+        src = self.table if window < 0 else self.windows
+        k = row if window < 0 else window
+        return src["ap"][k], src["sd"][k], src["gsd"][k]
+
+    def window_frames(self, window: int) -> tuple[int, int]:
+        """``[start, stop)`` frames of window ``window`` in its clip."""
+        return int(self.windows["start"][window]), int(self.windows["stop"][window])
 
     def labels(self) -> list[str]:
         return list(self.table["label"])
@@ -94,6 +125,10 @@ class Library:
 
 @dataclass
 class ResultRow:
+    """One ranked clip. ``start``/``end``: the matched time range of a long take, seconds from
+    its start (``end`` is the end of its last frame); None when the clip matched whole.
+    ``window``: that range's row in ``Library.windows`` (-1 for a whole clip)."""
+
     rank: int
     row: int
     path: str
@@ -102,14 +137,25 @@ class ResultRow:
     csim: float
     label: str = ""
     mirrored: bool = False  # with a mirror query: the mirror image scored better
+    start: float | None = None
+    end: float | None = None
+    window: int = -1
 
 
 def top_results(lib: Library, scores: QueryScores, t: float, level: int, mirror: bool = False,
                 top: int | None = None, exclude: int | None = None) -> list[ResultRow]:
     """The ranked results as rows (rank from 1)."""
-    s, ls, cs = scores.scores(t, level, mirror)
-    order = scores.rank(t, level, mirror, top=top, exclude=exclude)
-    won = s > scores.scores(t, level, False)[0] if mirror else np.zeros(len(s), bool)
+    b = scores.best(t, level, mirror)
+    order = scores.rank(t, level, mirror, top=top, exclude=exclude, best=b)
     labels = lib.table["label"]
-    return [ResultRow(k + 1, int(i), lib.paths[i], float(s[i]), float(ls[i]), float(cs[i]), labels[i],
-                      bool(won[i])) for k, i in enumerate(order)]
+    out = []
+    for k, i in enumerate(order):
+        w = int(b.window[i])
+        start = end = None
+        if w >= 0:
+            ft = float(lib.table["frame_time"][i])
+            a, z = lib.window_frames(w)
+            start, end = a * ft, z * ft
+        out.append(ResultRow(k + 1, int(i), lib.paths[i], float(b.sim[i]), float(b.lsim[i]), float(b.csim[i]),
+                             labels[i], bool(b.mirrored[i]), start, end, w))
+    return out

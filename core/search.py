@@ -63,7 +63,7 @@ def run_query(library: Library, path: str, request_id: int = 0,
     clip, feats = got
     rel = library.relpath_of(path)
     row = library.row_of(rel) if rel else None
-    return Query(path, clip, feats, library.score(feats, mirror=True), row, request_id)
+    return Query(path, clip, feats, library.score(feats, mirror=True, duration=clip.duration), row, request_id)
 
 
 def run_library_query(library: Library, row: int, request_id: int = 0,

@@ -3,6 +3,8 @@
 A query against N clips yields, per clip, the seven per-level sums ``LS_0..LS_6`` and
 ``CSim`` (and, for a mirror query, the level sums of the mirror image); any ``t`` and
 ``L`` then rank from those eight numbers per clip without touching the features again.
+The windows of long takes (:mod:`.subsequence`) a query is compared with keep the same
+eight numbers each; a take scores as its best row.
 """
 
 from __future__ import annotations
@@ -14,7 +16,7 @@ import numpy as np
 from .features import HEAD_MIRROR_REGIONS, MIRROR_EFFECTORS, N_LEVELS, REGION_LEVEL
 
 __all__ = [
-    "ratio", "level_sums", "csim", "lsim", "sim", "QueryScores", "score_library",
+    "ratio", "level_sums", "csim", "lsim", "sim", "QueryScores", "WindowScores", "Best", "score_library",
     "mirror_arrays", "DEFAULT_T", "DEFAULT_LEVEL",
 ]
 
@@ -107,8 +109,66 @@ def sim(ls: np.ndarray, cs: np.ndarray, t: float, level: int) -> np.ndarray:
 
 
 @dataclass
+class WindowScores:
+    """What a query leaves per window row it is compared with (the windows of about its length).
+
+    Attributes
+    ----------
+    ls : (E, 7) ndarray, cs : (E,) ndarray, ls_mirror : (E, 7) ndarray or None
+        As :class:`QueryScores`, per window.
+    parent : (E,) int ndarray, ascending: the clip row each window is part of.
+    index : (E,) int ndarray: the window's row in the library's windows.
+    """
+
+    ls: np.ndarray
+    cs: np.ndarray
+    ls_mirror: np.ndarray | None
+    parent: np.ndarray
+    index: np.ndarray
+
+    def __post_init__(self):
+        p = self.parent
+        # Groups of one parent, for per-clip maxima in O(E) (reduceat).
+        self._starts = np.flatnonzero(np.r_[True, p[1:] != p[:-1]]) if len(p) else np.zeros(0, np.int64)
+        self._counts = np.diff(np.r_[self._starts, len(p)])
+
+
+@dataclass
+class Best:
+    """Per clip, the row that scores best at one (t, L, mirror): the whole clip or a window.
+
+    Attributes
+    ----------
+    sim, lsim, csim : (N,) ndarrays, of the winning row.
+    window : (N,) int ndarray, the winning window's row in the library's windows; -1: the whole clip.
+    mirrored : (N,) bool ndarray, the query's mirror image scored that (with a mirror query).
+    """
+
+    sim: np.ndarray
+    lsim: np.ndarray
+    csim: np.ndarray
+    window: np.ndarray
+    mirrored: np.ndarray
+
+
+def _rows_at(ls, ls_mirror, cs, t, level, mirror):
+    """(sim, lsim, mirrored) of rows at (t, L), the better of the query and its image with ``mirror``."""
+    s = sim(ls, cs, t, level)
+    ls_used = lsim(ls, level)
+    won = np.zeros(len(s), dtype=bool)
+    if mirror:
+        if ls_mirror is None:
+            raise ValueError("these scores were computed without the mirror image")
+        sm = sim(ls_mirror, cs, t, level)
+        won = sm > s
+        s = np.where(won, sm, s)
+        ls_used = np.where(won, lsim(ls_mirror, level), ls_used)
+    return s, ls_used, won
+
+
+@dataclass
 class QueryScores:
-    """What a query leaves per library clip; ranking at any t and L reads only this.
+    """What a query leaves per library clip (and window); ranking at any t and L reads only this.
 
     Attributes
     ----------
@@ -117,6 +177,10 @@ class QueryScores:
     ls_mirror : (N, 7) ndarray or None, per-level sums of the query's mirror image.
     tiebreak : (N,) int ndarray, rank of each clip's library-relative path (ties sort by it).
     valid : (N,) bool ndarray, clips that have features (failed files do not rank).
+    windows : WindowScores or None
+        The windows of long takes the query is compared with; a clip then scores as the best
+        of its whole row and its windows (a window only when strictly better). Re-ranking is
+        O(N + E) from these numbers.
     """
 
     ls: np.ndarray
@@ -124,24 +188,48 @@ class QueryScores:
     ls_mirror: np.ndarray | None
     tiebreak: np.ndarray
     valid: np.ndarray
+    windows: WindowScores | None = None
+
+    def best(self, t: float = DEFAULT_T, level: int = DEFAULT_LEVEL, mirror: bool = False) -> Best:
+        """Per clip, the scores of its best row and which row that is."""
+        s, ls_used, won = _rows_at(self.ls, self.ls_mirror, self.cs, t, level, mirror)
+        cs_used = self.cs
+        window = np.full(len(s), -1, dtype=np.int64)
+        w = self.windows
+        if w is not None and len(w.parent):
+            ws, wls, wwon = _rows_at(w.ls, w.ls_mirror, w.cs, t, level, mirror)
+            gmax = np.maximum.reduceat(ws, w._starts)
+            # The first window of each clip that reaches its maximum.
+            pos = np.arange(len(ws))
+            hit = np.where(ws == np.repeat(gmax, w._counts), pos, len(ws))
+            first = np.minimum.reduceat(hit, w._starts)
+            clip = w.parent[w._starts]
+            better = gmax > s[clip]
+            clip, first = clip[better], first[better]
+            s = s.copy()
+            s[clip] = ws[first]
+            ls_used = ls_used.copy()
+            ls_used[clip] = wls[first]
+            cs_used = cs_used.copy()
+            cs_used[clip] = w.cs[first]
+            won = won.copy()
+            won[clip] = wwon[first]
+            window[clip] = w.index[first]
+        return Best(s, ls_used, cs_used, window, won)
 
     def scores(self, t: float = DEFAULT_T, level: int = DEFAULT_LEVEL, mirror: bool = False):
-        """(sim, lsim, csim) per clip, (N,) each; with ``mirror`` the better of the query and its image."""
-        s = sim(self.ls, self.cs, t, level)
-        ls_used = lsim(self.ls, level)
-        if mirror:
-            if self.ls_mirror is None:
-                raise ValueError("these scores were computed without the mirror image")
-            sm = sim(self.ls_mirror, self.cs, t, level)
-            better = sm > s
-            s = np.where(better, sm, s)
-            ls_used = np.where(better, lsim(self.ls_mirror, level), ls_used)
-        return s, ls_used, self.cs
+        """(sim, lsim, csim) per clip, (N,) each, of its best row; with ``mirror`` the better of
+        the query and its image."""
+        b = self.best(t, level, mirror)
+        return b.sim, b.lsim, b.csim
 
     def rank(self, t: float = DEFAULT_T, level: int = DEFAULT_LEVEL, mirror: bool = False,
-             top: int | None = None, exclude: int | None = None) -> np.ndarray:
-        """Clip indices by descending Sim, ties by path; failed clips and ``exclude`` left out."""
-        s = self.scores(t, level, mirror)[0]
+             top: int | None = None, exclude: int | None = None, best: Best | None = None) -> np.ndarray:
+        """Clip indices by descending Sim, ties by path; failed clips and ``exclude`` left out.
+
+        ``best`` is :meth:`best` at the same (t, L, mirror), when the caller has it already.
+        """
+        s = (best or self.best(t, level, mirror)).sim
         keep = self.valid.copy()
         if exclude is not None:
             keep[exclude] = False
@@ -158,12 +246,26 @@ class QueryScores:
         return order if top is None else order[:top]
 
 
-def score_library(q_ap, q_sd, q_gsd, ap, sd, gsd, tiebreak, valid, mirror: bool = True) -> QueryScores:
-    """Score a query's features against a library's feature arrays (see :func:`level_sums`)."""
+def _level_and_global(q_ap, q_sd, q_gsd, ap, sd, gsd, mirror):
     ls = level_sums(q_ap, q_sd, ap, sd)
     ls_m = None
     if mirror:
         m_ap, m_sd = mirror_arrays(np.asarray(q_ap), np.asarray(q_sd))
         ls_m = level_sums(m_ap, m_sd, ap, sd)
-    cs = csim(q_gsd, gsd)
-    return QueryScores(ls, cs, ls_m, np.asarray(tiebreak), np.asarray(valid, dtype=bool))
+    return ls, csim(q_gsd, gsd), ls_m
+
+
+def score_library(q_ap, q_sd, q_gsd, ap, sd, gsd, tiebreak, valid, mirror: bool = True,
+                  windows=None) -> QueryScores:
+    """Score a query's features against a library's feature arrays (see :func:`level_sums`).
+
+    ``windows``: (ap, sd, gsd, parent, index) of the window rows to compare the query with
+    (parent ascending), or None.
+    """
+    ls, cs, ls_m = _level_and_global(q_ap, q_sd, q_gsd, ap, sd, gsd, mirror)
+    ws = None
+    if windows is not None:
+        w_ap, w_sd, w_gsd, parent, index = windows
+        w_ls, w_cs, w_lsm = _level_and_global(q_ap, q_sd, q_gsd, w_ap, w_sd, w_gsd, mirror)
+        ws = WindowScores(w_ls, w_cs, w_lsm, np.asarray(parent, dtype=np.int64), np.asarray(index, dtype=np.int64))
+    return QueryScores(ls, cs, ls_m, np.asarray(tiebreak), np.asarray(valid, dtype=bool), ws)

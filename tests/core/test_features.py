@@ -126,7 +126,7 @@ def test_rerank_from_cached_sums_equals_full_recompute(small_library):
     fresh = {(t, L): score_library(t_["ap"][0], t_["sd"][0], t_["gsd"][0], t_["ap"], t_["sd"], t_["gsd"],
                                    lib.tiebreak, lib.valid).rank(t, L)
              for t in (0.0, 0.3, 1.0) for L in (0, 3, 6)}
-    q = lib.score_row(0)
+    q = lib.score_row(0, windows=False)  # as the recompute (with windows: tests/core/test_subsequence.py)
     lib.table.columns["ap"] = lib.table.columns["sd"] = None  # features gone: ranking must not need them
     for (t, L), order in fresh.items():
         assert q.rank(t, L).tolist() == order.tolist()

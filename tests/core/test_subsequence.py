@@ -245,3 +245,139 @@ def test_another_window_scheme_rebuilds(take_library, monkeypatch):
     table = read_index(rep.index_path)[0]
     take = load_clip(take_library / "takes" / "take_b.bvh")
     assert len(_windows_by_path(table)["takes/take_b.bvh"]["start"]) == len(ss.window_ranges(take.n_frames, take.frame_time))
+
+
+# --------------------------------------------------------------------------- querying
+
+
+def _query(name):
+    path = need(BN2) / "data" / f"{name}.bvh"
+    clip = load_clip(path)
+    return path, clip, compute_features(clip)
+
+
+def test_a_take_scores_as_the_best_of_its_whole_row_and_its_windows_of_about_the_query_length(take_library):
+    from mocapsearch.core.library import Library
+    from mocapsearch.core.similarity import csim, level_sums, lsim, mirror_arrays
+
+    lib, _ = Library.open(take_library, jobs=1)
+    _, clip, q = _query("dataset-2_wave-left-hand_normal_013")
+    scores = lib.score(q, mirror=True, duration=clip.duration)
+    w = lib.windows
+    # Only the windows within a factor √2 of the query's length are compared.
+    ratio = w["duration"][scores.windows.index] / clip.duration
+    assert len(scores.windows.index) and np.all((ratio >= 2 ** -0.5 - 1e-12) & (ratio <= 2 ** 0.5 + 1e-12))
+    assert len(scores.windows.index) < len(w) / 3
+    ok = ss.eligible_windows(w["duration"], clip.duration)
+    t_ = lib.table
+    whole_ls = level_sums(q.ap, q.sd, t_["ap"], t_["sd"])
+    whole_lsm = level_sums(*mirror_arrays(q.ap, q.sd), t_["ap"], t_["sd"])
+    whole_cs = csim(q.gsd, t_["gsd"])
+    win_ls = level_sums(q.ap, q.sd, w["ap"], w["sd"])
+    win_lsm = level_sums(*mirror_arrays(q.ap, q.sd), w["ap"], w["sd"])
+    win_cs = csim(q.gsd, w["gsd"])
+    # Re-ranking needs none of the features: drop them.
+    for table in (lib.table, lib.windows):
+        table.columns["ap"] = table.columns["sd"] = None
+    seen_windows = set()
+    for t, L, mirror in ((0.5, 4, False), (0.0, 0, False), (1.0, 6, True), (0.75, 2, True)):
+        b = scores.best(t, L, mirror)
+        for i in range(len(lib)):
+            whole = t * lsim(whole_ls[i], L) + (1 - t) * whole_cs[i]
+            if mirror:
+                whole = max(whole, t * lsim(whole_lsm[i], L) + (1 - t) * whole_cs[i])
+            mine = np.flatnonzero(ok & (w["parent"] == i))
+            ws = t * lsim(win_ls[mine], L) + (1 - t) * win_cs[mine]
+            if mirror:
+                ws = np.maximum(ws, t * lsim(win_lsm[mine], L) + (1 - t) * win_cs[mine])
+            if mine.size and ws.max() > whole:
+                assert b.window[i] == mine[np.argmax(ws)]
+                assert b.sim[i] == pytest.approx(ws.max(), abs=1e-12)
+                seen_windows.add(lib.paths[i])
+            else:
+                assert b.window[i] == -1 and b.sim[i] == pytest.approx(whole, abs=1e-12)
+        order = scores.rank(t, L, mirror)
+        assert np.all(np.diff(np.round(b.sim[order], 12)) <= 0)
+    assert seen_windows == {"takes/take_a.bvh", "takes/take_b.bvh"}
+
+
+def test_results_name_the_matched_range_of_a_take(take_library):
+    from mocapsearch.core.library import Library, top_results
+
+    lib, _ = Library.open(take_library, jobs=1)
+    seg = write_long_take(take_library.parent / "scratch.bvh", TAKE_A)  # where each part lies
+    path, clip, q = _query("dataset-2_run_normal_011")  # another take of TAKE_A's run
+    rows = top_results(lib, lib.score(q, mirror=False, duration=clip.duration), 0.5, 4)
+    top = rows[0]
+    assert top.path == "takes/take_a.bvh" and top.window >= 0
+    ft = lib.table["frame_time"][top.row]
+    a, z = lib.window_frames(top.window)
+    assert (top.start, top.end) == (a * ft, z * ft)
+    true = seg[TAKE_A.index("dataset-2_run_normal_001")] * ft
+    assert ss.iou((top.start, top.end), tuple(true)) >= 0.5
+    # Ordinary clips match whole; one row per file.
+    assert all(r.start is None and r.end is None and r.window == -1 for r in rows if not r.path.startswith("takes/"))
+    assert len({r.path for r in rows}) == len(rows) == len(lib)
+    # Without a duration (the caller does not say how long the query is): whole clips only.
+    assert all(r.window == -1 for r in top_results(lib, lib.score(q, mirror=False), 0.5, 4))
+
+
+def test_find_similar_compares_library_clips_with_windows_too(take_library):
+    from mocapsearch.core.search import SearchSession
+
+    s = SearchSession()
+    from mocapsearch.core.library import Library
+
+    s.set_library(Library.open(take_library, jobs=1)[0])
+    row = s.library.row_of("dataset-2_wave-left-hand_normal_007.bvh")
+    s.find_similar(row)
+    by_path = {r.path: r for r in s.rows}
+    assert by_path["takes/take_a.bvh"].start is not None  # TAKE_A holds another wave-left-hand
+    # The evaluation protocol compares whole clips only.
+    q = s.library.score_row(row, windows=False)
+    assert q.windows is None
+
+
+def test_the_cli_names_the_range_of_a_window_match(take_library, capsys):
+    import json
+    import re
+
+    from mocapsearch.core.cli import main
+
+    assert main(["index", str(take_library), "-q"]) == 0
+    out = capsys.readouterr().out
+    assert re.search(r"2 long take\(s\) also indexed in \d+ overlapping windows", out)
+    query = str(need(BN2) / "data" / "dataset-2_run_normal_011.bvh")
+    assert main(["query", query, "-l", str(take_library), "-q"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[1].split() == ["rank", "clip", "range", "Sim", "LSim", "CSim"]
+    first = re.match(r"^\s+1\s+takes/take_a\.bvh\s+(\d+\.\d)–(\d+\.\d) s\s+\d\.\d{3}", lines[2])
+    assert first, lines[2]
+    start, end = float(first.group(1)), float(first.group(2))
+    seg = write_long_take(take_library.parent / "scratch.bvh", TAKE_A) / 30.0
+    assert ss.iou((start, end), tuple(seg[2])) >= 0.5  # the run
+    whole = [ln for ln in lines[2:] if "dataset-2_walk_normal_006.bvh" in ln][0]
+    assert "–" not in whole  # an ordinary clip matches whole: no range
+
+    assert main(["query", query, "-l", str(take_library), "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)["results"]
+    top = res[0]
+    assert top["path"] == "takes/take_a.bvh" and f"{top['start']:.1f}" == first.group(1)
+    assert f"{top['end']:.1f}" == first.group(2)
+    assert all(r["start"] is None and r["end"] is None for r in res if not r["path"].startswith("takes/"))
+
+
+def test_an_export_manifest_keeps_the_matched_range(take_library, tmp_path):
+    import json
+
+    from mocapsearch.core.export import plan_export, run_export
+    from mocapsearch.core.library import Library, top_results
+
+    lib, _ = Library.open(take_library, jobs=1)
+    path, clip, q = _query("dataset-2_run_normal_011")
+    rows = top_results(lib, lib.score(q, mirror=False, duration=clip.duration), 0.5, 4)[:2]
+    plan = plan_export(lib.root, rows, tmp_path / "out", str(path), 0.5, 4)
+    run_export(plan)
+    clips = json.loads((tmp_path / "out" / plan.manifest_name).read_text())["clips"]
+    assert (clips[0]["start"], clips[0]["end"]) == (rows[0].start, rows[0].end) and rows[0].start is not None
+    assert all("start" not in c for c, r in zip(clips, rows) if r.start is None)
