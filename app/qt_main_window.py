@@ -28,6 +28,7 @@ from mocapsearch.core.library import Library
 from mocapsearch.core.loading import is_motion_file, load_clip
 from mocapsearch.core.playback import display_clip
 from mocapsearch.core.search import SearchSession, run_library_query, run_query
+from mocapsearch.core.subsequence import format_range
 
 from .qt_explain import QtExplainPanel
 from .qt_models import (
@@ -98,7 +99,7 @@ class QtMainWindow(QMainWindow):
         self.session = SearchSession()
         self._workers: dict[str, Worker] = {}
         self._pending_open_query: str | None = None
-        self._display_cache: OrderedDict[str, object] = OrderedDict()
+        self._display_cache: OrderedDict[tuple, object] = OrderedDict()  # (path, frames or None) -> DisplayClip
         self._play_request = 0
         self.setWindowTitle("MocapSearch")
         self.setAcceptDrops(True)
@@ -660,10 +661,10 @@ class QtMainWindow(QMainWindow):
             self.explain_panel.clear()
             return
         r = self.results_model.rows[idx.row()]
-        t = lib.table
-        e = explain_pair(q.features.ap, q.features.sd, q.features.gsd, t["ap"][r.row], t["sd"][r.row],
-                         t["gsd"][r.row], self.session.t, self.session.level, self.session.mirror)
-        self.explain_panel.show_explanation(os.path.basename(r.path), e)
+        e = explain_pair(q.features.ap, q.features.sd, q.features.gsd, *lib.features_of(r.row, r.window),
+                         self.session.t, self.session.level, self.session.mirror)
+        span = format_range(r.start, r.end)
+        self.explain_panel.show_explanation(os.path.basename(r.path) + (f" {span}" if span else ""), e)
 
     # ------------------------------------------------------------------ player
     def _play(self, rows, autoplay=False):
@@ -673,24 +674,27 @@ class QtMainWindow(QMainWindow):
         lib = self.session.library
         self._play_request += 1
         rid = self._play_request
-        wanted = [(r.path, os.path.join(lib.root, r.path)) for r in rows]
+        # A long take matched in part plays that stretch, from its start (looping with the others).
+        wanted = [(r.path, (os.path.join(lib.root, r.path), lib.window_frames(r.window) if r.window >= 0 else None))
+                  for r in rows]
         cache = self._display_cache
 
         def job(worker):
             out = []
-            for rel, full in wanted:
-                d = cache.get(full)
+            for rel, key in wanted:
+                d = cache.get(key)
                 if d is None:
+                    full, frames = key
                     clip = load_clip(full)
-                    d = display_clip(clip, compute_features(clip), os.path.basename(rel))
-                out.append((full, d))
+                    d = display_clip(clip, compute_features(clip), os.path.basename(rel), frames)
+                out.append((key, d))
             return rid, out
 
         def done(result):
             got_id, out = result
-            for full, d in out:
-                cache[full] = d
-                cache.move_to_end(full)
+            for key, d in out:
+                cache[key] = d
+                cache.move_to_end(key)
             while len(cache) > 32:
                 cache.popitem(last=False)
             if got_id != self._play_request:

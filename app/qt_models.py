@@ -9,6 +9,8 @@ from PySide6.QtCore import QAbstractTableModel, QIdentityProxyModel, QModelIndex
 from PySide6.QtGui import QBrush, QColor, QPalette
 from PySide6.QtWidgets import QStyle, QStyledItemDelegate
 
+from mocapsearch.core.subsequence import format_range
+
 __all__ = ["LibraryTableModel", "LibraryFilterModel", "ResultsTableModel", "SimBarDelegate", "SORT_ROLE"]
 
 SORT_ROLE = Qt.UserRole + 1
@@ -297,9 +299,10 @@ class ResultsTableModel(QAbstractTableModel):
         r = self.rows[index.row()]
         c = index.column()
         if role == Qt.DisplayRole:
-            # The mirror mark first: eliding a long name must not hide it.
-            return (str(r.rank), ("⇋ " if r.mirrored else "") + _display(os.path.basename(r.path)),
-                    f"{r.sim:.3f}", f"{r.lsim:.3f}", f"{r.csim:.3f}", r.label)[c]
+            # The mirror mark first and the matched range last: the name is elided in the middle.
+            span = format_range(r.start, r.end)
+            name = ("⇋ " if r.mirrored else "") + _display(os.path.basename(r.path)) + (f"  {span}" if span else "")
+            return (str(r.rank), name, f"{r.sim:.3f}", f"{r.lsim:.3f}", f"{r.csim:.3f}", r.label)[c]
         if role == SORT_ROLE and c == 2:
             return r.sim
         if role == PATH_ROLE:
@@ -308,6 +311,8 @@ class ResultsTableModel(QAbstractTableModel):
             return r.row
         if role == Qt.ToolTipRole:
             tip = _display(r.path)
+            if r.start is not None:
+                tip += f"\nthe stretch {format_range(r.start, r.end)} of this take matched; playing it starts there"
             if r.mirrored:
                 tip += "\n(matched by the query's mirror image)"
             return tip

@@ -33,6 +33,8 @@ class DisplayClip:
     effectors : (5,) int ndarray, joints of head, hands and feet (METHOD.md order).
     frame_time : float
     name : str
+    first_frame : int
+        The clip's frame shown as frame 0: the start of the range shown (0 for a whole clip).
     """
 
     positions: np.ndarray
@@ -40,6 +42,7 @@ class DisplayClip:
     effectors: np.ndarray
     frame_time: float
     name: str
+    first_frame: int = 0
 
     @property
     def n_frames(self) -> int:
@@ -50,9 +53,15 @@ class DisplayClip:
         return max(self.n_frames - 1, 0) * self.frame_time
 
 
-def display_clip(clip: Clip, features: ClipFeatures, name: str = "") -> DisplayClip:
-    """World positions of every joint, normalised for side-by-side display."""
-    pos = clip.positions()  # (F, J, 3)
+def display_clip(clip: Clip, features: ClipFeatures, name: str = "",
+                 frames: tuple[int, int] | None = None) -> DisplayClip:
+    """World positions of every joint, normalised for side-by-side display.
+
+    ``frames``: only frames ``[start, stop)`` (the matched stretch of a long take), which then
+    play from their own start, placed and turned as a clip of their own would be.
+    """
+    start, stop = (0, clip.n_frames) if frames is None else (int(frames[0]), int(frames[1]))
+    pos = clip.positions(frames=slice(start, stop))  # (F, J, 3)
     a, sign = _AXES[features.up]
     U = np.zeros(3)
     U[a] = sign
@@ -70,7 +79,7 @@ def display_clip(clip: Clip, features: ClipFeatures, name: str = "") -> DisplayC
     out[..., 2] -= out[..., 2].min()  # lowest point of the clip on the floor
     bones = np.array([(int(p), j) for j, p in enumerate(clip.skeleton.parents) if p >= 0], dtype=np.int64)
     eff = np.array([features.roles.joints[r] for r in EFFECTORS], dtype=np.int64)
-    return DisplayClip(out.astype(np.float32), bones.reshape(-1, 2), eff, clip.frame_time, name)
+    return DisplayClip(out.astype(np.float32), bones.reshape(-1, 2), eff, clip.frame_time, name, start)
 
 
 def _upper_frame(p0: np.ndarray, features: ClipFeatures):
