@@ -12,32 +12,44 @@ best of its whole-clip score and the scores of its windows of about the query's 
 Cost: the take is read once, and its forward kinematics runs once per set of joints asked for
 (:class:`TakeFrames` keeps the positions of the whole take and hands out slices); each window
 then costs only the statistics of its own frames. :func:`window_ranges` gives about
-``2 Σ 1/w`` ≈ 10 windows per second of take.
+``2 Σ 1/w`` ≈ 10 windows per second of take, 10 kB each in the index (a minute of long takes
+adds about 6 MB).
 
-The scheme was chosen on the labelled Bandai-Namco data (``tools/eval_subsequence.py``
-measures it on long takes joined from real clips with :func:`join_clips`):
+The scheme was chosen on the labelled Bandai-Namco data. ``tools/eval_subsequence.py`` builds
+long takes by joining 3-5 real clips of different actions (:func:`join_clips`), indexes them and
+queries them with other takes of the same actions and styles; the figures below are its share
+of queries whose found range has IoU >= 0.5 with the true one (120 takes, 390 queries, seed 1,
+t = 0.5, L = 4; 89 % at t = 0.75):
 
+* **Length match** :data:`LENGTH_RATIO`: a query is compared with the windows whose length is
+  within a factor √2 of its own (and with whole clips). 95 % of the pairs of takes of one action
+  and style in bandai-namco-2 differ in duration by less than √2 (600 pairs; 90 %: 1.31).
+  Taking the best of *all* windows favours short ones (a two-second piece of a wave has the
+  occupancy of the whole wave, and there are many more pieces to be lucky with): 64 % instead
+  of 83 %.
 * **Lengths** :data:`WINDOW_SECONDS`: 2^(k/4) s for k = 1..16, 1.19 s to 16 s. The single-action
   clips of bandai-namco-2 last 1.17 s to 15.5 s (bandai-namco-1: median 5.1 s, 95 % under
-  11.6 s), so a query of any of them has windows of about its length. A quarter-octave series
-  was worth more than a finer hop at the same number of windows (IoU ≥ 0.5 for 79 % of the
-  queries against 77 % with half-octave lengths and hops of a quarter, t = 0.5).
-* **Hop** :data:`HOP_FRACTION`: half the length (50 % overlap): a window of the right length
-  lies within a quarter of its length of any segment, so its IoU with it is at least 0.6.
-  Halving the hop doubles the windows and gained 1.5 points.
-* **Length match** :data:`LENGTH_RATIO`: a query is compared with the windows whose length is
-  within a factor √2 of its own. 95 % of the pairs of takes of one action and style in
-  bandai-namco-2 differ in duration by less than √2 (600 pairs; 90 %: 1.31). Without this, the
-  best of all windows is too often a short one (a two-second piece of a wave has the same
-  occupancy as the whole wave, and more of them to be lucky with): IoU ≥ 0.5 for 61 % of the
-  queries instead of 79 %.
+  11.6 s), so a query of any of them has windows within √2 of its length; a longer query is
+  compared with whole clips only.
+* **Hop** :data:`HOP_FRACTION`: half the length (50 % overlap): a window of the right length lies
+  within a quarter of its length of any stretch, so its IoU with it is at least 0.6.
+  Against half-octave lengths with the same hop (4.3 windows a second: 81.3 %), or with a hop of
+  a quarter (8.1 a second: 82.8 %), this scheme (9.5 a second: 83.3 %) is the cheapest with a
+  margin over 80 %; quarter-octave lengths with a hop of a quarter give 84.9 % for twice the
+  windows.
 * **Long** :data:`LONG_TAKE_SECONDS`: 12 s, longer than 95 % of the single-action clips of both
   sets, so an ordinary library of single actions keeps one row per clip (and its query time).
+
+Of the queries missed at t = 0.5 (the tool lists them), a quarter found their own stretch but
+too little of it; most others are the method's own confusions: walk-turn-left with
+walk-turn-right, raise-up with a wave of the same hand, and between standing actions ``CSim``,
+whose pelvis spreads are a few millimetres of sway (so t = 0.75 does better).
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
@@ -47,7 +59,8 @@ from .skeleton import Clip
 __all__ = [
     "WINDOW_SECONDS", "HOP_FRACTION", "LENGTH_RATIO", "LONG_TAKE_SECONDS", "window_scheme",
     "is_long_take", "window_ranges", "eligible_windows", "TakeFrames", "window_rows",
-    "join_clips", "iou", "format_range",
+    "join_clips", "iou", "format_range", "TakePlan", "group_clips", "plan_long_takes", "write_takes",
+    "Localisation", "localise",
 ]
 
 #: Window lengths, seconds: a quarter-octave series from 2^(1/4) to 16 s.
@@ -225,3 +238,166 @@ def format_range(start: float | None, end: float | None) -> str:
     if start is None or end is None:
         return ""
     return f"{start:.1f}–{end:.1f} s"
+
+
+# --------------------------------------------------------------------------- evaluation
+
+
+@dataclass
+class TakePlan:
+    """A long take to build from labelled clips, and how to test it.
+
+    Attributes
+    ----------
+    name : str
+        File name of the take.
+    parts : list of str
+        The clips joined, in order (each of another action).
+    queries : list of str
+        For each part, a clip of the same action and style that is in no take.
+    labels : list of str
+        The action of each part.
+    """
+
+    name: str
+    parts: list[str]
+    queries: list[str]
+    labels: list[str]
+
+
+#: Bandai-Namco file names: ``dataset-<n>_<action>_<style>_<take>.bvh``.
+BANDAI_NAME = r"^dataset-\d+_(.+)_([^_]+)_(\d+)\.bvh$"
+
+
+def group_clips(folder: str, pattern: str = BANDAI_NAME) -> dict[tuple[str, str], list[str]]:
+    """The clips of ``folder`` by (action, style): the first two groups of ``pattern`` on the name."""
+    import os
+    import re
+
+    rx = re.compile(pattern)
+    groups: dict[tuple[str, str], list[str]] = {}
+    for name in sorted(os.listdir(folder)):
+        m = rx.match(name)
+        if m:
+            groups.setdefault((m.group(1), m.group(2)), []).append(os.path.join(folder, name))
+    return groups
+
+
+def plan_long_takes(groups: dict[tuple[str, str], list[str]], n_takes: int, seed: int = 0,
+                    seconds: dict[str, float] | None = None, parts: tuple[int, int] = (3, 5)) -> list[TakePlan]:
+    """Long takes of ``parts[0]..parts[1]`` clips of different actions of one style each.
+
+    Parameters
+    ----------
+    groups : {(action, style): [clip paths]}
+        Labelled clips; each group gives up to two clips as queries, which go into no take,
+        and the others are joined into takes (each as rarely as it can).
+    seconds : {clip path: duration}, optional
+        With it, a take gets more parts (up to ``parts[1]``) until it is long
+        (:data:`LONG_TAKE_SECONDS`), else it is drawn again.
+    """
+    rng = np.random.default_rng(seed)
+    queries, pool = {}, {}
+    for key, files in sorted(groups.items()):
+        files = sorted(files)
+        if len(files) < 2:
+            continue
+        order = [files[i] for i in rng.permutation(len(files))]
+        k = 2 if len(files) >= 4 else 1
+        queries[key], pool[key] = order[:k], order[k:]
+    styles = sorted({s for _, s in pool})
+    used = {f: 0 for files in pool.values() for f in files}
+    asked = {key: 0 for key in queries}
+    plans = []
+    for n in range(n_takes):
+        style = styles[n % len(styles)]
+        actions = sorted(a for a, s in pool if s == style)
+        for _attempt in range(100):
+            count = int(rng.integers(parts[0], parts[1] + 1))
+            chosen = [actions[i] for i in rng.permutation(len(actions))[:count]]
+            if seconds is None:
+                break
+            total = 0.0
+            for k, a in enumerate(chosen):
+                total += min(seconds[f] for f in pool[(a, style)])
+                if total > LONG_TAKE_SECONDS and k + 1 >= parts[0]:
+                    chosen = chosen[:k + 1]
+                    break
+            if total > LONG_TAKE_SECONDS:
+                break
+        clips, qs = [], []
+        for a in chosen:
+            key = (a, style)
+            # The least used clip of the group (ties at random), so takes share few clips.
+            cand = pool[key]
+            least = min(used[f] for f in cand)
+            pick = [f for f in cand if used[f] == least]
+            f = pick[int(rng.integers(len(pick)))]
+            used[f] += 1
+            clips.append(f)
+            qs.append(queries[key][asked[key] % len(queries[key])])
+            asked[key] += 1
+        plans.append(TakePlan(f"take_{n:03d}.bvh", clips, qs, list(chosen)))
+    return plans
+
+
+def write_takes(folder: str, plans: list[TakePlan], clips: dict[str, Clip]) -> list[tuple]:
+    """Write the takes of ``plans`` into ``folder`` (BVH); ``clips`` holds every part, read.
+
+    Returns the test cases, sorted by query: (query path, take name, (start, stop) frames of
+    its part, action).
+    """
+    import os
+
+    from .bvh import write_bvh
+
+    cases = []
+    for p in plans:
+        take, segments = join_clips([clips[f] for f in p.parts])
+        write_bvh(os.path.join(folder, p.name), take)
+        for q, (a, z), label in zip(p.queries, segments, p.labels):
+            cases.append((q, p.name, (int(a), int(z)), label))
+    return sorted(cases)
+
+
+@dataclass
+class Localisation:
+    """Where queries found their take's stretch: ``iou`` (Q,) with the true range, ``found``
+    (Q, 2) the ``[start, stop)`` frames found (the whole take when it matched whole)."""
+
+    iou: np.ndarray
+    found: np.ndarray
+
+
+def localise(library, cases, ts=(0.5,), level: int = 4, mirror: bool = False) -> dict[float, Localisation]:
+    """How well queries find their stretch of a take.
+
+    Parameters
+    ----------
+    library : Library
+    cases : iterable of (query path, take's library path, (start, stop) true frames, ...),
+        sorted by query (each query is read and scored once)
+    ts : the t values to rank at
+
+    Returns
+    -------
+    {t: Localisation}
+    """
+    from .features import compute_features
+    from .loading import load_clip
+
+    ious = {t: [] for t in ts}
+    found = {t: [] for t in ts}
+    cache = {}
+    for query, take, (a, z), *_ in cases:
+        if query not in cache:
+            clip = load_clip(query)
+            cache = {query: library.score(compute_features(clip), mirror=mirror, duration=clip.duration)}
+        scores = cache[query]
+        row = library.row_of(take)
+        for t in ts:
+            w = int(scores.best(t, level, mirror).window[row])
+            span = library.window_frames(w) if w >= 0 else (0, int(library.table["frames"][row]))
+            ious[t].append(iou(span, (a, z)))
+            found[t].append(span)
+    return {t: Localisation(np.array(ious[t]), np.array(found[t], dtype=np.int64).reshape(-1, 2)) for t in ts}

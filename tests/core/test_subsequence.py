@@ -381,3 +381,41 @@ def test_an_export_manifest_keeps_the_matched_range(take_library, tmp_path):
     clips = json.loads((tmp_path / "out" / plan.manifest_name).read_text())["clips"]
     assert (clips[0]["start"], clips[0]["end"]) == (rows[0].start, rows[0].end) and rows[0].start is not None
     assert all("start" not in c for c, r in zip(clips, rows) if r.start is None)
+
+
+# --------------------------------------------------------------------------- how well it finds the stretch
+
+
+def test_queries_find_their_stretch_of_long_takes_built_from_real_clips(tmp_path):
+    """80 long takes of 3-5 bandai-namco-2 clips of different actions (one style each), queried
+    with other takes of the same action and style that are in no long take: the found range
+    overlaps the true one with IoU >= 0.5 for at least 80 % of the queries at the paper's
+    t = 0.5, L = 4 (measured: 83 %; tools/eval_subsequence.py gives 81-84 % over other seeds).
+    Comparing each query with windows of every length, the best of them is a short piece too
+    often (64 % with 120 takes): the length match is what makes the figure."""
+    from mocapsearch.core.library import Library
+
+    groups = ss.group_clips(str(need(BN2) / "data"))
+    assert len(groups) == 40
+    clips = {f: load_clip(f) for files in groups.values() for f in files}
+    plans = ss.plan_long_takes(groups, 80, seed=0, seconds={f: c.duration for f, c in clips.items()})
+    queries = {q for p in plans for q in p.queries}
+    assert not queries & {f for p in plans for f in p.parts}  # no query is part of a take
+    root = tmp_path / "takes"
+    root.mkdir()
+    try:
+        cases = ss.write_takes(str(root), plans, clips)
+        rep = index_library(root, checkpoint_seconds=None)
+        lib, _ = Library.open(root, index_path=rep.index_path, update=False)
+        assert len(set(lib.windows["parent"].tolist())) == len(plans)  # every take is long
+        assert len(cases) > 200
+        ious = ss.localise(lib, cases, ts=(0.5,), level=4)[0.5].iou
+        share = float(np.mean(ious >= 0.5))
+        print(f"IoU >= 0.5 for {share:.1%} of {len(cases)} queries; median {np.median(ious):.2f}")
+        assert share >= 0.8
+        assert np.median(ious) >= 0.7
+        # Every action is found more often than not.
+        labels = np.array([c[3] for c in cases])
+        assert min(np.mean(ious[labels == a] >= 0.5) for a in set(labels)) > 0.5
+    finally:
+        shutil.rmtree(root)  # the index of 80 takes is over 150 MB
