@@ -153,6 +153,37 @@ def bench_query(index_path, n_rows_synthetic):
               f"{t_rerank * 1e3:12.2f}{t_rerank / t_query:15.3f}{mb:12.1f}")
 
 
+def bench_windows(data, tmp, n_takes=60):
+    """Query and re-rank over a library of long takes with their windows, against whole clips only."""
+    from mocapsearch.core import subsequence as ss
+    from mocapsearch.core.features import compute_features
+    from mocapsearch.core.library import Library
+    from mocapsearch.core.loading import load_clip
+
+    folder = os.path.join(data, "bandai-namco-2", "data")
+    groups = ss.group_clips(folder)
+    clips = {f: load_clip(f) for files in groups.values() for f in files}
+    plans = ss.plan_long_takes(groups, n_takes, seed=1, seconds={f: c.duration for f, c in clips.items()})
+    root = os.path.join(tmp, "takes")
+    os.makedirs(root)
+    ss.write_takes(root, plans, clips)
+    t_index, rep = best_of(lambda: index_library(root, index_path=os.path.join(tmp, "takes.h5"),
+                                                 checkpoint_seconds=None), repeat=1)
+    lib, _ = Library.open(root, index_path=rep.index_path, update=False)
+    query = load_clip(plans[0].queries[0])
+    feats = compute_features(query)
+    t_whole, whole = best_of(lambda: lib.score(feats, mirror=False))
+    t_query, scores = best_of(lambda: lib.score(feats, mirror=False, duration=query.duration))
+    t_rerank_whole, _ = best_of(lambda: whole.rank(0.37, 3, top=100), repeat=5)
+    t_rerank, _ = best_of(lambda: scores.rank(0.37, 3, top=100), repeat=5)
+    motion = float(lib.table["duration"].sum())
+    print(f"\nLong takes: {len(lib)} takes, {motion:.0f} s, {len(lib.windows)} windows, indexed in {t_index:.1f} s "
+          f"({motion / t_index:.0f} s of motion a second); a {query.duration:.1f} s query is compared with "
+          f"{len(scores.windows.index)} windows of about its length")
+    print(f"query: whole clips only {t_whole * 1e3:.2f} ms, with windows {t_query * 1e3:.2f} ms; "
+          f"re-rank: {t_rerank_whole * 1e3:.3f} ms, with windows {t_rerank * 1e3:.3f} ms")
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--data", default=DEFAULT_DATA, help="folder holding bandai-namco-1/ and bandai-namco-2/")
@@ -165,6 +196,7 @@ def main(argv=None):
         index_path = bench_index(os.path.abspath(args.data), tmp)
         bench_open(index_path, args.rows, tmp)
         bench_query(index_path, args.rows)
+        bench_windows(os.path.abspath(args.data), tmp)
 
 
 if __name__ == "__main__":

@@ -136,15 +136,19 @@ class WindowTable:
 
     def for_rows(self, rows: np.ndarray, n: int) -> "WindowTable":
         """The windows of clip rows ``rows`` (of a table of ``n`` rows), renumbered as
-        ``table.take(rows)`` renumbers those rows."""
-        if not len(self):
+        ``table.take(rows)`` renumbers those rows (a row taken twice has its windows twice)."""
+        rows = np.asarray(rows, dtype=np.int64)
+        if not len(self) or not len(rows):
             return WindowTable()
-        new_of = np.full(n, -1, dtype=np.int64)
-        new_of[rows] = np.arange(len(rows))
-        parent = new_of[self.columns["parent"]]
-        keep = np.flatnonzero(parent >= 0)
-        out = self.take(keep)
-        out.columns["parent"] = parent[keep]
+        order = np.argsort(rows, kind="stable")
+        ranked = rows[order]
+        parent = self.columns["parent"]
+        lo = np.searchsorted(ranked, parent, "left")
+        counts = np.searchsorted(ranked, parent, "right") - lo
+        which = np.repeat(np.arange(len(parent)), counts)  # each window once per copy of its row
+        nth = np.arange(len(which)) - np.repeat(np.cumsum(counts) - counts, counts)
+        out = self.take(which)
+        out.columns["parent"] = order[np.repeat(lo, counts) + nth]
         return out.in_order()
 
     @staticmethod

@@ -419,3 +419,34 @@ def test_queries_find_their_stretch_of_long_takes_built_from_real_clips(tmp_path
         assert min(np.mean(ious[labels == a] >= 0.5) for a in set(labels)) > 0.5
     finally:
         shutil.rmtree(root)  # the index of 80 takes is over 150 MB
+
+
+def test_a_long_take_is_read_once_and_goes_through_forward_kinematics_once(take_library, monkeypatch):
+    from mocapsearch.core import index as index_module
+    from mocapsearch.core import skeleton
+    from mocapsearch.core.index import ScanEntry, index_file
+
+    reads, passes = [], []
+    real_read, real_fk = index_module.read_bytes, skeleton._forward_kinematics
+    monkeypatch.setattr(index_module, "read_bytes", lambda p: reads.append(p) or real_read(p))
+    monkeypatch.setattr(skeleton, "_forward_kinematics", lambda sk, m, w: passes.append(len(m)) or real_fk(sk, m, w))
+    full = take_library / "takes" / "take_a.bvh"
+    st = full.stat()
+    kind, row = index_file(str(take_library), ScanEntry("takes/take_a.bvh", st.st_size, st.st_mtime_ns), {})
+    assert kind == "row" and not row["error"]
+    assert len(row["windows"]["start"]) > 100
+    assert reads == [str(full)]
+    assert passes == [row["frames"]]  # one pass over the whole take, for it and every window
+
+
+def test_taking_rows_carries_their_windows_along(take_library):
+    table = read_index(index_library(take_library, jobs=1).index_path)[0]
+    a = list(table["path"]).index("takes/take_a.bvh")
+    other = next(i for i, p in enumerate(table["path"]) if not p.startswith("takes/"))
+    mine = table.windows["parent"] == a
+    t = table.take([other, a, a])  # a row taken twice has its windows twice
+    assert list(t["path"]) == [table["path"][other], "takes/take_a.bvh", "takes/take_a.bvh"]
+    for k in (1, 2):
+        np.testing.assert_array_equal(t.windows["start"][t.windows["parent"] == k], table.windows["start"][mine])
+    assert len(t.windows) == 2 * mine.sum()
+    assert list(t.windows["parent"]) == sorted(t.windows["parent"])
