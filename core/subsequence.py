@@ -44,6 +44,12 @@ Of the queries missed at t = 0.5 (the tool lists them), a quarter found their ow
 too little of it; most others are the method's own confusions: walk-turn-left with
 walk-turn-right, raise-up with a wave of the same hand, and between standing actions ``CSim``,
 whose pelvis spreads are a few millimetres of sway (so t = 0.75 does better).
+
+Across files, in a library of 40 such takes and 55 single clips (``--takes 40 --with-clips``),
+windows raise mAP from 0.447 to 0.561 and P@10 from 0.431 to 0.601 (relevant: the clips of the
+query's action and the takes that hold it); but takes without the action also rise, from 1.1 to
+2.8 of the top ten: the best of many windows is a little optimistic, and nothing here corrects
+for how many windows a take had to try.
 """
 
 from __future__ import annotations

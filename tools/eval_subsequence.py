@@ -11,6 +11,9 @@ Run:  .venv/bin/python tools/eval_subsequence.py [--takes 120] [--seed 1] [--t 0
       [--all-lengths]  (compare a query with windows of every length: the max-over-windows
                         behaviour without the length match, for comparison)
       [--steps 2 --hop 0.25]  (another window scheme: lengths per octave, hop per length)
+      [--takes 40 --with-clips]  (also put the clips in no take into the library, and rank: mAP, P@10
+                        with relevant = clips of the query's action and takes holding it,
+                        whole clips only against with windows)
 """
 
 from __future__ import annotations
@@ -18,6 +21,7 @@ from __future__ import annotations
 import argparse
 import collections
 import os
+import shutil
 import sys
 import tempfile
 import time
@@ -25,12 +29,39 @@ import time
 import numpy as np
 
 from mocapsearch.core import subsequence as ss
+from mocapsearch.core.evaluate import metrics_for_ranking
+from mocapsearch.core.features import compute_features
 from mocapsearch.core.index import index_library
 from mocapsearch.core.library import Library
 from mocapsearch.core.loading import load_clip
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 DEFAULT_DATA = os.path.join(HERE, "..", "..", "shared", "data", "bandai-namco-2", "data")
+
+
+def ranking(lib, plans, groups, level: int) -> None:
+    """mAP, P@10 and takes in the top 10 over the library, whole clips only against with windows."""
+    action = {os.path.basename(f): a for (a, _), files in groups.items() for f in files}
+    holds = {p.name: set(p.labels) for p in plans}
+    queries = sorted({q for p in plans for q in p.queries})
+    out = collections.defaultdict(list)
+    for q in queries:
+        clip = load_clip(q)
+        feats = compute_features(clip)
+        a = action[os.path.basename(q)]
+        rel = np.array([a in holds[p] if p in holds else action.get(p) == a for p in lib.paths])
+        take = np.array([p in holds for p in lib.paths])
+        for how, duration in (("whole clips only", None), ("with windows", clip.duration)):
+            order = lib.score(feats, mirror=False, duration=duration).rank(0.5, level)
+            ap, p10, _ = metrics_for_ranking(order, rel[order])
+            top = order[:10]
+            out[how].append((ap, p10, np.sum(take[top] & rel[top]), np.sum(take[top] & ~rel[top])))
+    print(f"\nRanking {len(lib)} files ({len(plans)} takes) with {len(queries)} queries, t = 0.5: relevant = clips "
+          "of the query's action and takes that hold it")
+    for how, v in out.items():
+        m = np.mean(v, axis=0)
+        print(f"  {how:<17} mAP {m[0]:.3f}  P@10 {m[1]:.3f}  takes in the top 10: {m[2]:.1f} holding the action, "
+              f"{m[3]:.1f} not")
 
 
 def histogram(v: np.ndarray) -> str:
@@ -51,6 +82,8 @@ def main(argv=None) -> int:
     ap.add_argument("--steps", type=int, default=None,
                     help="window lengths per octave, 2^(k/steps) s up to 16 s (default: the shipped scheme)")
     ap.add_argument("--hop", type=float, default=None, help="hop as a fraction of the length (default: shipped)")
+    ap.add_argument("--with-clips", action="store_true",
+                    help="add the clips in no take to the library and report ranking figures too")
     args = ap.parse_args(argv)
     if not os.path.isdir(args.data):
         print(f"no data at {args.data} (give --data)", file=sys.stderr)
@@ -68,6 +101,11 @@ def main(argv=None) -> int:
     plans = ss.plan_long_takes(groups, args.takes, seed=args.seed, seconds=seconds)
     with tempfile.TemporaryDirectory(prefix="mocapsearch-subseq-") as root:
         cases = ss.write_takes(root, plans, clips)
+        if args.with_clips:
+            in_takes = {f for p in plans for f in p.parts} | {f for p in plans for f in p.queries}
+            for f in clips:
+                if f not in in_takes:
+                    shutil.copy2(f, root)
         t0 = time.perf_counter()
         rep = index_library(root, jobs=args.jobs, checkpoint_seconds=None)
         t_index = time.perf_counter() - t0
@@ -82,6 +120,8 @@ def main(argv=None) -> int:
         t0 = time.perf_counter()
         ious = ss.localise(lib, cases, ts=args.t, level=args.level)
         t_query = time.perf_counter() - t0
+        if args.with_clips:
+            ranking(lib, plans, groups, args.level)
     labels = np.array([c[3] for c in cases])
     parts = collections.defaultdict(list)  # take -> its parts: (start, stop, action)
     for _, take, (a, z), label in cases:
