@@ -48,7 +48,7 @@ import numpy as np
 from .errors import MocapSearchError
 from .features import HEAD_MIRROR_REGIONS, LEVEL_START, MIRROR_EFFECTORS, N_LEVELS
 from .motion import DESCRIPTOR_DIM, LOCAL_DIM, mirror_descriptor
-from .similarity import RankedScores
+from .similarity import Best, RankedScores, combine_windows, window_groups
 
 __all__ = [
     "EnhancedParams", "EnhancedScores", "Embedding", "fit_params", "choose_params", "load_params",
@@ -245,11 +245,47 @@ def similarity(terms: np.ndarray, tau: np.ndarray, t, level: int) -> np.ndarray:
 # -- scores of one query ----------------------------------------------------------------------
 
 @dataclass
-class EnhancedScores(RankedScores):
-    """What a query leaves per clip (see the module docstring); ranks at any t and L.
+class EnhancedWindowScores:
+    """The terms of the window rows a query is compared with (``parent`` ascending, ``index``
+    their rows in the library's windows); see :class:`~.similarity.WindowScores`."""
 
-    Same interface as :class:`~.similarity.QueryScores`: ``scores`` gives (Sim, local-only Sim,
-    global-only Sim) per clip, ``rank`` the ranked clip indices.
+    terms: np.ndarray
+    terms_mirror: np.ndarray | None
+    parent: np.ndarray
+    index: np.ndarray
+
+    def __post_init__(self):
+        self._starts, self._counts = window_groups(self.parent)
+
+
+def _rows_at(terms, terms_mirror, tau, t, level, mirror):
+    """(Sim, local-only Sim, global-only Sim, mirror won) of rows at (t, L)."""
+    if not 0.0 <= t <= 1.0:
+        raise ValueError(f"t must lie in [0, 1], not {t}")
+    level = int(level)
+    w = np.array([4 * t * t, 4 * (1 - t) ** 2, 8 * t * (1 - t)])
+    a = terms[:, 0, :] + terms[:, 1 + level, :]
+    d = a @ w
+    won = np.zeros(len(d), dtype=bool)
+    if mirror:
+        if terms_mirror is None:
+            raise ValueError("these scores were computed without the mirror image")
+        am = terms_mirror[:, 0, :] + terms_mirror[:, 1 + level, :]
+        dm = am @ w
+        won = dm < d  # the smaller distance is the greater Sim
+        d = np.where(won, dm, d)
+        a = np.where(won[:, None], am, a)
+    tau_l = tau[level]
+    s = 1.0 / (1.0 + np.maximum(d, 0.0) / tau_l)
+    return s, 1.0 / (1.0 + 4 * a[:, 0] / tau_l), 1.0 / (1.0 + 4 * a[:, 1] / tau_l), won
+
+
+@dataclass
+class EnhancedScores(RankedScores):
+    """What a query leaves per clip (and window; see the module docstring); ranks at any t and L.
+
+    Same interface as :class:`~.similarity.QueryScores`: ``best``/``scores`` give Sim, the
+    local-only (t = 1) and the global-only (t = 0) Sim per clip, ``rank`` the ranked clips.
     """
 
     terms: np.ndarray           # (N, 8, 3)
@@ -257,43 +293,33 @@ class EnhancedScores(RankedScores):
     tau: np.ndarray
     tiebreak: np.ndarray
     valid: np.ndarray
+    windows: EnhancedWindowScores | None = None
     method: str = "enhanced"
 
     @property
     def cs(self) -> np.ndarray:  # the length check of SearchSession.set_query
         return self.terms[:, 0, 0]
 
-    def sim_values(self, t: float, level: int, mirror: bool = False) -> np.ndarray:
-        if not 0.0 <= t <= 1.0:
-            raise ValueError(f"t must lie in [0, 1], not {t}")
-        # The better of the two is the one with the smaller distance: one similarity.
-        d = distance(self.terms, t, int(level))
-        if mirror:
-            if self.terms_mirror is None:
-                raise ValueError("these scores were computed without the mirror image")
-            np.minimum(d, distance(self.terms_mirror, t, int(level)), out=d)
-        return 1.0 / (1.0 + d / self.tau[int(level)])
-
-    def scores(self, t: float = 0.5, level: int = 2, mirror: bool = False):
-        if not 0.0 <= t <= 1.0:
-            raise ValueError(f"t must lie in [0, 1], not {t}")
-        level = int(level)
-        terms = self.terms
-        s = similarity(terms, self.tau, t, level)
-        if mirror:
-            if self.terms_mirror is None:
-                raise ValueError("these scores were computed without the mirror image")
-            sm = similarity(self.terms_mirror, self.tau, t, level)
-            better = sm > s
-            s = np.where(better, sm, s)
-            terms = np.where(better[:, None, None], self.terms_mirror, terms)
-        return s, similarity(terms, self.tau, 1.0, level), similarity(terms, self.tau, 0.0, level)
+    def best(self, t: float = 0.5, level: int = 2, mirror: bool = False) -> Best:
+        s, ls, cs, won = _rows_at(self.terms, self.terms_mirror, self.tau, t, level, mirror)
+        w = self.windows
+        if w is None or not len(w.parent):
+            return Best(s, ls, cs, np.full(len(s), -1, dtype=np.int64), won)
+        ws, wls, wcs, wwon = _rows_at(w.terms, w.terms_mirror, self.tau, t, level, mirror)
+        return combine_windows(s, ls, cs, won, w.parent, w.index, w._starts, w._counts, ws, wls, wcs, wwon)
 
 
-def score_embedding(q: Embedding, q_mirror: Embedding | None, lib: Embedding, tau, tiebreak, valid) -> EnhancedScores:
+def score_embedding(q: Embedding, q_mirror: Embedding | None, lib: Embedding, tau, tiebreak, valid,
+                    windows=None) -> EnhancedScores:
+    """``windows``: (Embedding of the window rows, parent, index) to compare with, or None."""
     terms = part_terms(q, lib)
     terms_m = part_terms(q_mirror, lib) if q_mirror is not None else None
-    return EnhancedScores(terms, terms_m, np.asarray(tau), np.asarray(tiebreak), np.asarray(valid, bool))
+    ws = None
+    if windows is not None:
+        w_e, parent, index = windows
+        ws = EnhancedWindowScores(part_terms(q, w_e), part_terms(q_mirror, w_e) if q_mirror is not None else None,
+                                  np.asarray(parent, dtype=np.int64), np.asarray(index, dtype=np.int64))
+    return EnhancedScores(terms, terms_m, np.asarray(tau), np.asarray(tiebreak), np.asarray(valid, bool), ws)
 
 
 # -- fitting ----------------------------------------------------------------------------------

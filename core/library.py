@@ -11,9 +11,10 @@ import numpy as np
 from .errors import MocapSearchError
 from .features import ClipFeatures
 from .index import IndexTable, default_index_path, index_library, read_index
+from .similarity import QueryScores, score_library
 from .enhanced import EnhancedParams, EnhancedScores, Embedding, default_params, embed, mirror_inputs, score_embedding
 from .methods import check_method
-from .similarity import QueryScores, score_library
+from .subsequence import eligible_windows
 
 __all__ = ["Library", "ResultRow", "top_results"]
 
@@ -22,18 +23,22 @@ class Library:
     """The clips of an indexed library folder and their features.
 
     Rows are sorted by library-relative path, so the row number is also the tie-break rank.
+    ``windows`` holds the window rows of long takes (parent row, start and stop frames and the
+    features of each), see :mod:`.subsequence`.
     """
 
     def __init__(self, root: str, table: IndexTable, index_path: str):
         self.root = os.path.abspath(root)
         self.table = table
+        self.windows = table.windows
+        self._params: EnhancedParams | None = None
+        self._embedding = None
+        self._window_embedding = None
         self.index_path = index_path
         self.paths: list[str] = list(table["path"])
         self.valid = table.valid
         self.tiebreak = np.arange(len(self.paths))
         self._row = {p: i for i, p in enumerate(self.paths)}
-        self._params: EnhancedParams | None = None
-        self._embedding = None
 
     def __len__(self) -> int:
         return len(self.paths)
@@ -73,25 +78,49 @@ class Library:
         rel = rel.replace(os.sep, "/")
         return rel if rel in self._row else None
 
-    def score(self, feats: ClipFeatures, mirror: bool = True, method: str = "paper"):
+    def score(self, feats: ClipFeatures, mirror: bool = True, duration: float | None = None,
+              method: str = "paper"):
         """Score a query's features against every clip: :class:`QueryScores` for the paper's
-        method, :class:`~.enhanced.EnhancedScores` for the enhanced one."""
+        method, :class:`~.enhanced.EnhancedScores` for the enhanced one.
+
+        ``duration``: the query's length in seconds; with it, a long take scores as the best of
+        its whole row and its windows of about that length (:func:`.subsequence.eligible_windows`).
+        Without it, whole clips only.
+        """
         if check_method(method) == "enhanced":
             if feats.motion is None:
                 raise MocapSearchError("these features have no motion descriptor (computed by an older version)")
-            return self._score_enhanced(feats.motion, feats.ap, mirror)
+            return self._score_enhanced(feats.motion, feats.ap, mirror, duration)
         t = self.table
         return score_library(feats.ap, feats.sd, feats.gsd, t["ap"], t["sd"], t["gsd"],
-                             self.tiebreak, self.valid, mirror=mirror)
+                             self.tiebreak, self.valid, mirror=mirror, windows=self._windows_for(duration))
 
-    def score_row(self, i: int, mirror: bool = True, method: str = "paper"):
-        """Score library clip ``i`` against every clip (itself included)."""
+    def score_row(self, i: int, mirror: bool = True, windows: bool = True, method: str = "paper"):
+        """Score library clip ``i`` against every clip (itself included); ``windows=False``:
+        whole clips only (what the evaluation protocol compares)."""
         t = self.table
+        duration = float(t["duration"][i]) if windows else None
         if check_method(method) == "enhanced":
             # Its projection from the library's own (so Δ = 0 exactly against itself).
-            return self._score_enhanced(t["motion"][i], t["ap"][i], mirror, self.embedding().take(i))
+            return self._score_enhanced(t["motion"][i], t["ap"][i], mirror, duration, self.embedding().take(i))
+        w = self._windows_for(duration)
         return score_library(t["ap"][i], t["sd"][i], t["gsd"][i], t["ap"], t["sd"], t["gsd"],
-                             self.tiebreak, self.valid, mirror=mirror)
+                             self.tiebreak, self.valid, mirror=mirror, windows=w)
+
+    def _eligible(self, duration: float | None):
+        w = self.windows
+        if duration is None or not len(w):
+            return None
+        index = np.flatnonzero(eligible_windows(w["duration"], duration))
+        return index if index.size else None
+
+    def _windows_for(self, duration: float | None):
+        """(ap, sd, gsd, parent, index) of the windows a query of ``duration`` s is compared with."""
+        index = self._eligible(duration)
+        if index is None:
+            return None
+        w = self.windows
+        return w["ap"][index], w["sd"][index], w["gsd"][index], w["parent"][index], index
 
     def embedding(self, params: EnhancedParams | None = None) -> Embedding:
         """The enhanced method's projection of every clip (computed once per parameters)."""
@@ -101,11 +130,23 @@ class Library:
             self._embedding = (params, embed(params, t["motion"], t["ap"]))
         return self._embedding[1]
 
-    def _score_enhanced(self, motion, ap, mirror: bool, q=None) -> EnhancedScores:
+    def window_embedding(self, params: EnhancedParams | None = None) -> Embedding:
+        """The projection of every window row (see :meth:`embedding`)."""
+        params = params or self.params
+        if self._window_embedding is None or self._window_embedding[0] is not params:
+            w = self.windows
+            self._window_embedding = (params, embed(params, w["motion"], w["ap"]))
+        return self._window_embedding[1]
+
+    def _score_enhanced(self, motion, ap, mirror: bool, duration=None, q=None) -> EnhancedScores:
         p = self.params
         q = embed(p, motion, ap) if q is None else q
         qm = embed(p, *mirror_inputs(motion, ap)) if mirror else None
-        return score_embedding(q, qm, self.embedding(p), p.tau, self.tiebreak, self.valid)
+        index = self._eligible(duration)
+        windows = None
+        if index is not None:
+            windows = (self.window_embedding(p).take(index), self.windows["parent"][index], index)
+        return score_embedding(q, qm, self.embedding(p), p.tau, self.tiebreak, self.valid, windows)
 
     @property
     def params(self) -> EnhancedParams:
@@ -117,6 +158,16 @@ class Library:
     @params.setter
     def params(self, value: EnhancedParams | None) -> None:
         self._params = value
+
+    def features_of(self, row: int, window: int = -1):
+        """(ap, sd, gsd) of clip ``row``, or of its window ``window`` (a row of ``windows``)."""
+        src = self.table if window < 0 else self.windows
+        k = row if window < 0 else window
+        return src["ap"][k], src["sd"][k], src["gsd"][k]
+
+    def window_frames(self, window: int) -> tuple[int, int]:
+        """``[start, stop)`` frames of window ``window`` in its clip."""
+        return int(self.windows["start"][window]), int(self.windows["stop"][window])
 
     def labels(self) -> list[str]:
         return list(self.table["label"])
@@ -131,6 +182,10 @@ class Library:
 
 @dataclass
 class ResultRow:
+    """One ranked clip. ``start``/``end``: the matched time range of a long take, seconds from
+    its start (``end`` is the end of its last frame); None when the clip matched whole.
+    ``window``: that range's row in ``Library.windows`` (-1 for a whole clip)."""
+
     rank: int
     row: int
     path: str
@@ -139,14 +194,25 @@ class ResultRow:
     csim: float
     label: str = ""
     mirrored: bool = False  # with a mirror query: the mirror image scored better
+    start: float | None = None
+    end: float | None = None
+    window: int = -1
 
 
 def top_results(lib: Library, scores: QueryScores | EnhancedScores, t: float, level: int, mirror: bool = False,
                 top: int | None = None, exclude: int | None = None) -> list[ResultRow]:
     """The ranked results as rows (rank from 1)."""
-    s, ls, cs = scores.scores(t, level, mirror)
-    order = scores.rank(t, level, mirror, top=top, exclude=exclude)
-    won = s > scores.scores(t, level, False)[0] if mirror else np.zeros(len(s), bool)
+    b = scores.best(t, level, mirror)
+    order = scores.rank(t, level, mirror, top=top, exclude=exclude, best=b)
     labels = lib.table["label"]
-    return [ResultRow(k + 1, int(i), lib.paths[i], float(s[i]), float(ls[i]), float(cs[i]), labels[i],
-                      bool(won[i])) for k, i in enumerate(order)]
+    out = []
+    for k, i in enumerate(order):
+        w = int(b.window[i])
+        start = end = None
+        if w >= 0:
+            ft = float(lib.table["frame_time"][i])
+            a, z = lib.window_frames(w)
+            start, end = a * ft, z * ft
+        out.append(ResultRow(k + 1, int(i), lib.paths[i], float(b.sim[i]), float(b.lsim[i]), float(b.csim[i]),
+                             labels[i], bool(b.mirrored[i]), start, end, w))
+    return out

@@ -43,18 +43,19 @@ class Query:
     method: str = "paper"
 
 
-def _score(library: Library, feats: ClipFeatures, row: int | None, method: str):
+def _score(library: Library, feats: ClipFeatures, row: int | None, method: str, duration: float | None):
     # A library clip's scores come from its indexed features (the same numbers as every
     # other clip's, so its own Sim is exactly 1).
     if row is not None and method == "enhanced":
         return library.score_row(row, mirror=True, method=method)
-    return library.score(feats, mirror=True, method=method)
+    return library.score(feats, mirror=True, duration=duration, method=method)
 
 
 def rescored(library: Library, query: Query, method: str, request_id: int | None = None) -> Query:
     """``query`` scored by another method (no file is read again; O(N): run it on a worker
     for a large library)."""
-    return Query(query.path, query.clip, query.features, _score(library, query.features, query.library_row, method),
+    return Query(query.path, query.clip, query.features,
+                 _score(library, query.features, query.library_row, method, query.clip.duration),
                  query.library_row, query.request_id if request_id is None else request_id, method)
 
 
@@ -85,7 +86,7 @@ def run_query(library: Library, path: str, request_id: int = 0,
     clip, feats = got
     rel = library.relpath_of(path)
     row = library.row_of(rel) if rel else None
-    return Query(path, clip, feats, _score(library, feats, row, method), row, request_id, method)
+    return Query(path, clip, feats, _score(library, feats, row, method, clip.duration), row, request_id, method)
 
 
 def run_library_query(library: Library, row: int, request_id: int = 0,

@@ -96,7 +96,7 @@ def paper_pair_scores(lib, rows) -> PaperPairScores:
     ls = np.zeros((rows.size, len(lib), N_LEVELS))
     cs = np.zeros((rows.size, len(lib)))
     for k, i in enumerate(rows):
-        q = lib.score_row(int(i), mirror=False)
+        q = lib.score_row(int(i), mirror=False, windows=False)
         ls[k], cs[k] = q.ls, q.cs
     return PaperPairScores(ls, cs)
 
