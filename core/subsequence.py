@@ -375,7 +375,8 @@ class Localisation:
     found: np.ndarray
 
 
-def localise(library, cases, ts=(0.5,), level: int = 4, mirror: bool = False) -> dict[float, Localisation]:
+def localise(library, cases, ts=(0.5,), level: int = 4, mirror: bool = False,
+             method: str = "paper") -> dict[float, Localisation]:
     """How well queries find their stretch of a take.
 
     Parameters
@@ -398,7 +399,8 @@ def localise(library, cases, ts=(0.5,), level: int = 4, mirror: bool = False) ->
     for query, take, (a, z), *_ in cases:
         if query not in cache:
             clip = load_clip(query)
-            cache = {query: library.score(compute_features(clip), mirror=mirror, duration=clip.duration)}
+            cache = {query: library.score(compute_features(clip), mirror=mirror, duration=clip.duration,
+                                          method=method)}
         scores = cache[query]
         row = library.row_of(take)
         for t in ts:

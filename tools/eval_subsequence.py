@@ -8,6 +8,7 @@ compared with the true one; printed: the share with IoU >= 0.5, the IoU distribu
 action, at each t.
 
 Run:  .venv/bin/python tools/eval_subsequence.py [--takes 120] [--seed 1] [--t 0.5 0.75 1]
+      [--method paper|enhanced] [--level L]
       [--all-lengths]  (compare a query with windows of every length: the max-over-windows
                         behaviour without the length match, for comparison)
       [--steps 2 --hop 0.25]  (another window scheme: lengths per octave, hop per length)
@@ -75,7 +76,8 @@ def main(argv=None) -> int:
     ap.add_argument("--takes", type=int, default=120, help="long takes to build (default 120)")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--t", type=float, nargs="+", default=[0.5, 0.75, 1.0])
-    ap.add_argument("--level", type=int, default=4)
+    ap.add_argument("--method", choices=("paper", "enhanced"), default="paper")
+    ap.add_argument("--level", type=int, default=None, help="default: the method's (paper 4, enhanced fitted)")
     ap.add_argument("--jobs", type=int, default=None)
     ap.add_argument("--all-lengths", action="store_true",
                     help="compare queries with windows of every length (no length match)")
@@ -85,6 +87,10 @@ def main(argv=None) -> int:
     ap.add_argument("--with-clips", action="store_true",
                     help="add the clips in no take to the library and report ranking figures too")
     args = ap.parse_args(argv)
+    if args.level is None:
+        from mocapsearch.core.methods import default_controls
+
+        args.level = default_controls(args.method)[1]
     if not os.path.isdir(args.data):
         print(f"no data at {args.data} (give --data)", file=sys.stderr)
         return 2
@@ -116,9 +122,10 @@ def main(argv=None) -> int:
         print(f"{len(plans)} takes ({long_takes} long), {motion:.0f} s of motion, {len(lib.windows)} windows "
               f"({len(lib.windows) / motion:.1f} a second), index {index_mb:.1f} MB, indexed in {t_index:.1f} s")
         print(f"{len(cases)} queries (another take of the same action and style, in no long take); "
-              f"windows within a factor {ss.LENGTH_RATIO:.3g} of the query's length; L = {args.level}")
+              f"windows within a factor {ss.LENGTH_RATIO:.3g} of the query's length; method {args.method}, "
+              f"L = {args.level}")
         t0 = time.perf_counter()
-        ious = ss.localise(lib, cases, ts=args.t, level=args.level)
+        ious = ss.localise(lib, cases, ts=args.t, level=args.level, method=args.method)
         t_query = time.perf_counter() - t0
         if args.with_clips:
             ranking(lib, plans, groups, args.level)

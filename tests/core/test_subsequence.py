@@ -409,14 +409,17 @@ def test_queries_find_their_stretch_of_long_takes_built_from_real_clips(tmp_path
         lib, _ = Library.open(root, index_path=rep.index_path, update=False)
         assert len(set(lib.windows["parent"].tolist())) == len(plans)  # every take is long
         assert len(cases) > 200
-        ious = ss.localise(lib, cases, ts=(0.5,), level=4)[0.5].iou
-        share = float(np.mean(ious >= 0.5))
-        print(f"IoU >= 0.5 for {share:.1%} of {len(cases)} queries; median {np.median(ious):.2f}")
-        assert share >= 0.8
-        assert np.median(ious) >= 0.7
-        # Every action is found more often than not.
         labels = np.array([c[3] for c in cases])
-        assert min(np.mean(ious[labels == a] >= 0.5) for a in set(labels)) > 0.5
+        # The paper's method at its defaults, and the enhanced one (the app's default) at its own
+        # (tools/eval_subsequence.py --method enhanced: 94.6 % of 390 queries).
+        for method, level, want in (("paper", 4, 0.8), ("enhanced", lib.params.level, 0.9)):
+            ious = ss.localise(lib, cases, ts=(0.5,), level=level, method=method)[0.5].iou
+            share = float(np.mean(ious >= 0.5))
+            print(f"{method}: IoU >= 0.5 for {share:.1%} of {len(cases)} queries; median {np.median(ious):.2f}")
+            assert share >= want, method
+            assert np.median(ious) >= 0.7, method
+            # Every action is found more often than not.
+            assert min(np.mean(ious[labels == a] >= 0.5) for a in set(labels)) > 0.5, method
     finally:
         shutil.rmtree(root)  # the index of 80 takes is over 150 MB
 
