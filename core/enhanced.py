@@ -25,7 +25,8 @@ and a clip ``B``, with ``Δ = y(A) − y(B)``::
 so ``t`` weighs local against global (t = 0.5 is the fitted metric as learned, t = 1 uses
 the effectors only, t = 0 the whole-body path only) and ``L`` sets the spatial resolution
 of the occupancy part. ``Sim(A, A) = 1``, ``0 < Sim ≤ 1``. ``τ_L`` is the median distance
-of training pairs, so that Sim reads alike at every level. A query keeps, per clip and per
+of two takes of one action among the training clips: Sim reads 0.5 for a typical other take
+of the query's action, alike at every level. A query keeps, per clip and per
 part, ``‖Δ_local‖²``, ``‖Δ_global‖²`` and ``Δ_local·Δ_global`` (8 parts × 3 numbers):
 any t or L re-ranks from those, O(N), with no feature recomputed.
 
@@ -362,7 +363,7 @@ def fit_params(motion: np.ndarray, ap: np.ndarray, labels, reg: float = 0.1, alp
     """Fit the metric on labelled clips (descriptors (N, 104), AP (N, 5, 127), labels (N,)).
     ``lda=False`` leaves the discriminant part out (for the ablation study)."""
     base = _fit_metric(motion, ap, labels, reg, lda)
-    return with_alpha(base, motion, ap, alpha, t, level, meta)
+    return with_alpha(base, motion, ap, alpha, t, level, meta, labels)
 
 
 def _fit_metric(motion, ap, labels, reg, use_lda: bool = True) -> EnhancedParams:
@@ -392,17 +393,27 @@ def _fit_metric(motion, ap, labels, reg, use_lda: bool = True) -> EnhancedParams
 
 
 def with_alpha(base: EnhancedParams, motion, ap, alpha: float, t: float = 0.5, level: int = 2,
-               meta: dict | None = None) -> EnhancedParams:
+               meta: dict | None = None, labels=None) -> EnhancedParams:
     """``base`` with its Mahalanobis part scaled by ``alpha`` and τ measured on the training
-    clips ``motion``, ``ap`` (the median distance of their pairs at t = 0.5, per level)."""
+    clips ``motion``, ``ap``: per level, the median distance at t = 0.5 of pairs of takes of
+    one action (of any two clips without ``labels``). So Sim reads 0.5 for a typical other
+    take of the query's action, near 1 for a near-duplicate and near 0 for another action.
+    τ only scales the numbers: no ranking depends on it."""
     p = EnhancedParams(base.mu, base.sd, base.white * alpha, base.ap_mu, base.ap_sd, base.lda,
                        np.ones(N_LEVELS), t, level, dict(base.meta, alpha=alpha, **(meta or {})))
     e = embed(p, motion, ap, dtype=np.float64)
     n = len(e.local)
-    rng = np.random.default_rng(0)
-    i = rng.integers(0, n, size=min(5000, n * n))
-    j = rng.integers(0, n, size=i.size)
-    i, j = i[i != j], j[i != j]
+    if labels is not None:
+        lab = np.asarray(labels, dtype=object)
+        i, j = np.nonzero((lab[:, None] == lab[None]) & ~np.eye(n, dtype=bool))
+        if i.size > 20000:
+            keep = np.random.default_rng(0).choice(i.size, 20000, replace=False)
+            i, j = i[keep], j[keep]
+    else:
+        rng = np.random.default_rng(0)
+        i = rng.integers(0, n, size=min(5000, n * n))
+        j = rng.integers(0, n, size=i.size)
+        i, j = i[i != j], j[i != j]
     if not i.size:
         return p
     dl = e.local[i] - e.local[j]
@@ -466,7 +477,7 @@ def choose_params(motion, ap, labels, groups, regs=(0.03, 0.1, 0.3), alphas=(0.5
         for reg in regs:
             base = _fit_metric(motion[tr], ap[tr], labels[tr], reg, lda)
             for alpha in alphas:
-                p = with_alpha(base, motion[tr], ap[tr], alpha)
+                p = with_alpha(base, motion[tr], ap[tr], alpha, labels=labels[tr])
                 terms, _ = _fold_scores(p, motion, ap, q)
                 grid = table[(reg, alpha)]
                 for a, t in enumerate(T_GRID):
