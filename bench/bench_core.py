@@ -108,7 +108,10 @@ def bench_open(index_path, n_rows, tmp):
     """Opening an index of ``n_rows`` (real rows repeated) against reading its bytes with numpy."""
     from mocapsearch.core.index import write_index
 
+    from mocapsearch.core.index import IndexTable
+
     table, _ = read_index(index_path)
+    table = IndexTable(table.columns)  # whole clips: a take's windows would repeat with it
     rows = np.random.default_rng(1).integers(0, len(table), n_rows)
     big = table.take(rows)
     big.columns["path"] = np.array([f"clips/{k:07d}_{p}" for k, p in enumerate(big["path"])], dtype=object)

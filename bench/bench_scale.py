@@ -43,7 +43,7 @@ def rss_mb() -> float:
 
 def main(argv=None):
     from mocapsearch.core.enhanced import default_params, embed, mirror_inputs, score_embedding
-    from mocapsearch.core.index import index_library, read_index, write_index
+    from mocapsearch.core.index import IndexTable, index_library, read_index, write_index
     from mocapsearch.core.similarity import score_library
 
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -58,7 +58,8 @@ def main(argv=None):
                             checkpoint_seconds=None)
         table, _ = read_index(rep.index_path)
         ok = np.flatnonzero(table.valid)
-        real = table.take(ok)
+        # Whole clips only: a take's windows would be copied with every repetition of it.
+        real = IndexTable({k: v[ok] for k, v in table.columns.items()})
         params = default_params()
         rng = np.random.default_rng(0)
         print(f"{len(real)} real clips; rows below repeat them with noise\n")

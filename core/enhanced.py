@@ -212,24 +212,29 @@ _TERM_CHUNK = 512
 
 
 def part_terms(q: Embedding, lib: Embedding) -> np.ndarray:
-    """(N, 8, 3): per part, ‖Δ_local‖², ‖Δ_global‖², Δ_local·Δ_global of the query against each clip.
+    """(N, 8, 3): per part, ‖Δ_local‖², ‖Δ_global‖², Δ_local·Δ_global of the query against each clip."""
+    return part_terms_many([q], lib)[0]
 
-    In chunks of rows, so the temporaries stay in the cache (one pass over the projection)."""
+
+def part_terms_many(queries: list, lib: Embedding) -> list:
+    """:func:`part_terms` of several queries (a query and its mirror image) in one pass over
+    the library's projection, in chunks of rows small enough to stay in the cache."""
     n = len(lib.local)
     starts = lib.bounds[:-1]
-    out = np.empty((n, len(starts), 3))
-    ql = np.asarray(q.local, dtype=lib.local.dtype)
-    qg = np.asarray(q.glob, dtype=lib.glob.dtype)
+    outs = [np.empty((n, len(starts), 3)) for _ in queries]
+    qs = [(np.asarray(q.local, dtype=lib.local.dtype), np.asarray(q.glob, dtype=lib.glob.dtype)) for q in queries]
     for a in range(0, n, _TERM_CHUNK):
         b = min(n, a + _TERM_CHUNK)
-        dl = lib.local[a:b] - ql
-        dg = lib.glob[a:b] - qg
-        out[a:b, :, 2] = np.add.reduceat(dl * dg, starts, axis=1)
-        dl *= dl
-        dg *= dg
-        out[a:b, :, 0] = np.add.reduceat(dl, starts, axis=1)
-        out[a:b, :, 1] = np.add.reduceat(dg, starts, axis=1)
-    return out
+        L, G = lib.local[a:b], lib.glob[a:b]
+        for (ql, qg), out in zip(qs, outs):
+            dl = L - ql
+            dg = G - qg
+            out[a:b, :, 2] = np.add.reduceat(dl * dg, starts, axis=1)
+            dl *= dl
+            dg *= dg
+            out[a:b, :, 0] = np.add.reduceat(dl, starts, axis=1)
+            out[a:b, :, 1] = np.add.reduceat(dg, starts, axis=1)
+    return outs
 
 
 def distance(terms: np.ndarray, t, level: int) -> np.ndarray:
@@ -313,13 +318,13 @@ class EnhancedScores(RankedScores):
 def score_embedding(q: Embedding, q_mirror: Embedding | None, lib: Embedding, tau, tiebreak, valid,
                     windows=None) -> EnhancedScores:
     """``windows``: (Embedding of the window rows, parent, index) to compare with, or None."""
-    terms = part_terms(q, lib)
-    terms_m = part_terms(q_mirror, lib) if q_mirror is not None else None
+    qs = [q] if q_mirror is None else [q, q_mirror]
+    terms, terms_m = (part_terms_many(qs, lib) + [None])[:2]
     ws = None
     if windows is not None:
         w_e, parent, index = windows
-        ws = EnhancedWindowScores(part_terms(q, w_e), part_terms(q_mirror, w_e) if q_mirror is not None else None,
-                                  np.asarray(parent, dtype=np.int64), np.asarray(index, dtype=np.int64))
+        wt, wt_m = (part_terms_many(qs, w_e) + [None])[:2]
+        ws = EnhancedWindowScores(wt, wt_m, np.asarray(parent, dtype=np.int64), np.asarray(index, dtype=np.int64))
     return EnhancedScores(terms, terms_m, np.asarray(tau), np.asarray(tiebreak), np.asarray(valid, bool), ws)
 
 
