@@ -423,9 +423,12 @@ def _read_features(ds, shape, dt) -> np.ndarray:
     except (AttributeError, RuntimeError):  # HDF5 without chunk queries
         pass
     out = np.empty(ds.shape, dtype=ds.dtype)
-    step = ds.chunks[0] if ds.chunks else max(n, 1)
-    for start in range(0, n, step):  # one chunk a call: the GIL is free in between
-        out[start:start + step] = ds[start:start + step]
+    if n == 0:
+        return out
+    step = ds.chunks[0] if ds.chunks else n
+    for start in range(0, n, step):  # one chunk a call, straight into place: the GIL is free in between
+        sel = np.s_[start:min(start + step, n)]
+        ds.read_direct(out, sel, sel)
     return out
 
 
@@ -443,6 +446,19 @@ def read_index(path: str) -> tuple[IndexTable, dict]:
     path = os.fspath(path)
     if not os.path.exists(path):
         raise IndexFileError(path, "no index file here")
+    # Checksums of the numeric columns run on other threads while the next columns are read
+    # (zlib.crc32 releases the GIL): on two cores the check costs little of the opening time.
+    pool = cf.ThreadPoolExecutor(max_workers=2, thread_name_prefix="index-crc")
+    pending: dict[str, cf.Future] = {}
+    try:
+        return _read_index(path, h5py, pool, pending)
+    finally:
+        for fut in pending.values():
+            fut.cancel()
+        pool.shutdown(wait=True)
+
+
+def _read_index(path, h5py, pool, pending):
     try:
         with h5py.File(path, "r") as f:
             attrs = {k: (v.decode() if isinstance(v, bytes) else v) for k, v in f.attrs.items()}
@@ -451,15 +467,23 @@ def read_index(path: str) -> tuple[IndexTable, dict]:
             if int(attrs.get("format_version", -1)) != INDEX_FORMAT_VERSION:
                 raise IndexVersionError(path, attrs.get("format_version"), INDEX_FORMAT_VERSION)
             cols = {}
+            str_sums = {}
             for c in _STR_COLUMNS:
-                cols[c] = np.array(f["clips"][c].asstr(errors="surrogateescape")[...], dtype=object)
+                # The stored bytes are what the checksum covers: check them as read, then decode.
+                raw = f["clips"][c][...]
+                str_sums[c] = zlib.crc32(b"\x00".join(raw.tolist()))
+                cols[c] = np.array([b.decode("utf-8", "surrogateescape") for b in raw.tolist()] if len(raw)
+                                   else [], dtype=object)
             for c in list(_NUM_COLUMNS) + list(_BYTES_COLUMNS):
                 cols[c] = f["clips"][c][...]
+                pending[c] = pool.submit(_checksum, c, cols[c])
             for c, (shape, dt) in _FEATURE_COLUMNS.items():
                 cols[c] = _read_features(f["features"][c], shape, dt)
+                pending[c] = pool.submit(_checksum, c, cols[c])
             wcols = {}
             for c in _WINDOW_KEYS + WINDOW_COLUMNS:
                 wcols[c] = _read_features(f["windows"][c], *_column_spec(c))
+                pending[f"windows/{c}"] = pool.submit(_checksum, c, wcols[c])
         sums = json.loads(attrs["checksums"]) if "checksums" in attrs else None
     except IndexFileError:
         raise
@@ -478,10 +502,12 @@ def read_index(path: str) -> tuple[IndexTable, dict]:
         if not isinstance(sums, dict):
             raise IndexFileError(path, "the index file is damaged (its checksums cannot be read)")
         for c in ALL_COLUMNS:
-            if sums.get(c) != _checksum(c, cols[c]):
+            got = pending.pop(c).result() if c in pending else str_sums[c]
+            if sums.get(c) != got:
                 raise IndexFileError(path, f"the index file is damaged: column {c} does not match its checksum")
         for c in _WINDOW_KEYS + WINDOW_COLUMNS:
-            if sums.get(f"windows/{c}") != _checksum(c, wcols[c]):
+            got = pending.pop(f"windows/{c}").result()
+            if sums.get(f"windows/{c}") != got:
                 raise IndexFileError(path, f"the index file is damaged: column windows/{c} does not match its checksum")
     windows = WindowTable(wcols)
     _check_windows(path, windows, cols, int(attrs.get("window_rows", -1)))
