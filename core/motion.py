@@ -143,7 +143,7 @@ def _sign_changes(v: np.ndarray) -> np.ndarray:
 
 
 def motion_descriptor(local: np.ndarray, pelvis: np.ndarray, heading: np.ndarray,
-                      frame_time: float, pelvis_sd: np.ndarray) -> np.ndarray:
+                      frame_time: float, pelvis_sd: np.ndarray, rate: float = RATE) -> np.ndarray:
     """The descriptor (DESCRIPTOR_DIM,) of one clip.
 
     Parameters
@@ -154,11 +154,13 @@ def motion_descriptor(local: np.ndarray, pelvis: np.ndarray, heading: np.ndarray
     heading : (F,) heading angles (rad, unwrapped), see :func:`heading_angles`.
     frame_time : seconds per frame.
     pelvis_sd : (3,) the paper's σ.
+    rate : the rate the signals are resampled to; lower only for a huge clip read in chunks,
+        whose frames are thinned to bound memory (core/streaming.py).
     """
-    loc = resample(np.asarray(local, dtype=np.float64), frame_time)
-    g = resample(np.asarray(pelvis, dtype=np.float64), frame_time)
-    yaw = resample(np.asarray(heading, dtype=np.float64), frame_time)
-    dt = 1.0 / RATE
+    loc = resample(np.asarray(local, dtype=np.float64), frame_time, rate)
+    g = resample(np.asarray(pelvis, dtype=np.float64), frame_time, rate)
+    yaw = resample(np.asarray(heading, dtype=np.float64), frame_time, rate)
+    dt = 1.0 / rate
     n = len(loc)
     X = loc.reshape(n, 15)
     out = []

@@ -136,7 +136,7 @@ def stream_bvh_features(path: str, role_override: dict | None = None, up: str | 
                 raise MotionFileError(path, "the motion data could not be read", line + 1)
             clip = Clip(skeleton, motion, frame_time, path=path)
             if acc is None:
-                acc = _Accumulator(clip, role_override, path)
+                acc = _Accumulator(clip, role_override, path, n_frames)
                 if acc.fallback:
                     return None
             if not acc.add(clip):
@@ -150,8 +150,13 @@ def stream_bvh_features(path: str, role_override: dict | None = None, up: str | 
     return feats, n_frames, frame_time, skeleton.n_joints, digest.hexdigest()
 
 
+#: At most this many frames are kept for the motion descriptor of a streamed clip: a long
+#: one is thinned further than to RATE fps (its descriptor then sees slower signals).
+DESCRIPTOR_FRAMES = 65536
+
+
 class _Accumulator:
-    def __init__(self, clip: Clip, role_override, path):
+    def __init__(self, clip: Clip, role_override, path, n_frames: int):
         self.path = path
         self.roles = map_roles(clip, role_override)
         self.names = list(self.roles.joints)
@@ -167,6 +172,7 @@ class _Accumulator:
         self.n = 0
         # Every step-th frame, for the motion descriptor (which resamples to RATE fps anyway).
         self.step = max(1, int(1.0 / (clip.frame_time * RATE))) if clip.frame_time > 0 else 1
+        self.step = max(self.step, -(-n_frames // DESCRIPTOR_FRAMES))
         self.frame_time = clip.frame_time
         self.kept = []  # (local (k, 5, 3), pelvis (k, 3), upper forward (k, 3)) float32 per chunk
 
@@ -245,5 +251,7 @@ class _Accumulator:
         check_finite(gsd, empty, self.path)
         local, pelvis, fwd = (np.concatenate([k[i] for k in self.kept]).astype(np.float64) for i in range(3))
         g = np.stack([pelvis @ e, pelvis @ U, pelvis @ h], axis=-1) / scale
-        motion = motion_descriptor(local, g, heading_angles(fwd, e, h), self.frame_time * self.step, gsd)
+        ft = self.frame_time * self.step
+        rate = min(RATE, 1.0 / ft) if ft > 0 else RATE
+        motion = motion_descriptor(local, g, heading_angles(fwd, e, h), ft, gsd, rate)
         return ClipFeatures(ap, sd, gsd, self.radii.copy(), scale, up_axis, empty, self.roles, motion)
