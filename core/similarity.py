@@ -78,13 +78,25 @@ def level_sums(q_ap: np.ndarray, q_sd: np.ndarray, ap: np.ndarray, sd: np.ndarra
     onehot[np.arange(cells.size), _CELL_LEVEL[cells]] = 1.0 / _J
     ap2 = ap.reshape(n, -1)
     sd2 = sd.reshape(n, -1, 3)
+    # Arithmetic per cell in the library's precision (float32 for an index: the stored
+    # precision; ratios of equal numbers stay exactly 1), sums in float64: a clip against
+    # itself sums exactly as before.
+    dt = np.result_type(ap.dtype, sd.dtype)
+    qa32 = qa.astype(dt)
+    qs32 = qs.astype(dt)[None]
+    small = dt.type(1e-6)
     for start in range(0, n, CHUNK):
         stop = min(start + CHUNK, n)
-        a = ap2[start:stop, cells].astype(np.float64)
-        s = sd2[start:stop, cells, :].astype(np.float64)
-        r = ratio(qs[None], s).mean(axis=-1)
-        S = np.where(a > 0, (qa + a) * 0.5 * r, 0.0)
-        out[start:stop] = S @ onehot
+        a = ap2[start:stop, cells]
+        s = sd2[start:stop, cells, :]
+        hi = np.maximum(qs32, s)
+        lo = np.minimum(qs32, s)
+        tiny = hi < small
+        one = dt.type(1.0)
+        r = np.where(tiny, one, lo / np.where(tiny, one, hi))
+        r = (r[..., 0] + r[..., 1] + r[..., 2]) / dt.type(3.0)
+        S = np.where(a > 0, (qa32 + a) * dt.type(0.5) * r, dt.type(0.0))
+        out[start:stop] = S.astype(np.float64) @ onehot
     # Rounding can put a clip with itself a hair above 1 (1 + 1e-8 against float32 rows).
     return np.clip(out, 0.0, 1.0, out=out)
 
