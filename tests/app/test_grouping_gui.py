@@ -50,6 +50,7 @@ def click_arrow(qtbot, view, top_row):
 
 def test_grouping_folds_near_duplicates_into_rows_that_expand(qtbot, make_window, bn2_dir):
     w = make_window()
+    w.session.set_controls(method="paper")  # the threshold and direct_sim are the paper's
     lib = open_library(qtbot, w, bn2_dir)
     run_query(qtbot, w, bn2_dir / "dataset-2_walk_active_001.bvh")
     view, model = w.results_view, w.results_model
@@ -95,6 +96,7 @@ def test_grouping_folds_near_duplicates_into_rows_that_expand(qtbot, make_window
 
 def test_a_selected_collapsed_group_exports_whole_and_a_member_plays(qtbot, make_window, bn2_dir, tmp_path):
     w = make_window()
+    w.session.set_controls(method="paper")  # the explanation below is the paper's
     open_library(qtbot, w, bn2_dir)
     run_query(qtbot, w, bn2_dir / "dataset-2_run_normal_001.bvh")
     group_on(qtbot, w, 0.80)

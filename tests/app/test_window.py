@@ -267,6 +267,7 @@ def test_find_similar_from_the_library_browser(qtbot, make_window, demo_lib):
 
 def test_selected_results_play_beside_the_query(qtbot, make_window, demo_lib):
     w = make_window()
+    w.session.set_controls(method="paper")  # the explanation below is the paper's
     open_library(qtbot, w, demo_lib)
     run_query(qtbot, w, demo_lib / "walk_slow-large.bvh")
     with qtbot.waitSignal(w.players_loaded, timeout=WAIT):
