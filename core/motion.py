@@ -43,7 +43,7 @@ from __future__ import annotations
 import numpy as np
 
 __all__ = [
-    "RATE", "BLOCKS", "DESCRIPTOR_DIM", "LOCAL_DIM", "MIRROR_INDEX", "MIRROR_SIGN",
+    "RATE", "BLOCKS", "BLOCK_TITLES", "DESCRIPTOR_DIM", "LOCAL_DIM", "MIRROR_INDEX", "MIRROR_SIGN",
     "motion_descriptor", "mirror_descriptor", "resample", "heading_angles",
 ]
 
@@ -56,6 +56,14 @@ BLOCKS = (
     ("coupling", 4), ("zero_cross", 15),
     ("pelvis_vel", 6), ("turning", 4), ("pelvis_sd", 3), ("height", 2),
 )
+#: What each block says, in a few words a user reads (the table above), by block name.
+BLOCK_TITLES = {
+    "mean": "where the effectors are", "std": "how far they spread", "range": "their range",
+    "speed": "speed", "vstd": "speed changes", "accel": "acceleration",
+    "coupling": "limbs moving together", "zero_cross": "oscillation",
+    "pelvis_vel": "pelvis velocity", "turning": "turning", "pelvis_sd": "pelvis spread",
+    "height": "pelvis height",
+}
 DESCRIPTOR_DIM = sum(n for _, n in BLOCKS)  # 104
 LOCAL_DIM = sum(n for name, n in BLOCKS[:8])  # 89
 

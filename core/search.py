@@ -42,6 +42,14 @@ class Query:
     request_id: int = 0
     method: str = "paper"
 
+    def enhanced_inputs(self, library: Library):
+        """(motion descriptor (104,), AP (5, 127)) the enhanced method scores this query from:
+        a library clip's indexed row (as :func:`_score` does), else the file's features."""
+        if self.library_row is not None:
+            t = library.table
+            return t["motion"][self.library_row], t["ap"][self.library_row]
+        return self.features.motion, self.features.ap
+
 
 def _score(library: Library, feats: ClipFeatures, row: int | None, method: str):
     # A library clip's scores come from its indexed features (the same numbers as every
