@@ -41,6 +41,7 @@ class ExportPlan:
     t: float
     level: int
     mirror: bool
+    method: str | None = None  # the similarity method that ranked the clips (None: not said)
 
 
 def _free_name(name: str, taken: set[str]) -> str:
@@ -55,8 +56,10 @@ def _free_name(name: str, taken: set[str]) -> str:
 
 
 def plan_export(library_root: str, rows, destination: str, query: str, t: float, level: int,
-                mirror: bool = False, manifest_name: str = "mocapsearch-export.json") -> ExportPlan:
+                mirror: bool = False, manifest_name: str = "mocapsearch-export.json",
+                method: str | None = None) -> ExportPlan:
     """Destination names for result ``rows`` (ResultRow-like: path, rank, sim, lsim, csim, label).
+    ``method`` names the similarity method in the manifest: t, L and the scores are its.
 
     Names are kept; one that collides with a file already there, or with another clip of
     the same export, gets a `` (2)`` suffix. An AMC clip brings its ASF skeleton along.
@@ -88,14 +91,17 @@ def plan_export(library_root: str, rows, destination: str, query: str, t: float,
                 taken.add(aname)
                 items.append(ExportItem(asf, aname, {"skeleton_of": name}))
     manifest = _free_name(manifest_name, taken)
-    return ExportPlan(destination, items, manifest, query, t, level, mirror)
+    return ExportPlan(destination, items, manifest, query, t, level, mirror, method)
 
 
 def _manifest(plan: ExportPlan) -> bytes:
     """The manifest as UTF-8 JSON. A file name that is not UTF-8 (its bytes arrive as lone
     surrogates) is written as its JSON ``\\udcXX`` escapes, which read back to the same name."""
+    head = {"query": plan.query}
+    if plan.method is not None:
+        head["method"] = plan.method
     return json.dumps({
-        "query": plan.query, "t": plan.t, "level": plan.level, "mirror": plan.mirror,
+        **head, "t": plan.t, "level": plan.level, "mirror": plan.mirror,
         "exported": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         "clips": [dict(it.scores, file=it.name, source=it.source) for it in plan.items],
     }, indent=1, ensure_ascii=False).encode("utf-8", "backslashreplace")

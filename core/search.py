@@ -185,13 +185,16 @@ class SearchSession:
     # -- controls ------------------------------------------------------------------------
     def set_controls(self, t: float | None = None, level: int | None = None,
                      mirror: bool | None = None, top: int | None = None, group_threshold=KEEP,
-                     method: str | None = None) -> None:
+                     method: str | None = None, rescore: bool = True) -> None:
         """Change any of the controls (None, or KEEP for ``group_threshold``, leaves one as it is);
         a change re-ranks. ``group_threshold``: a Sim in [0, 1], or None to stop grouping.
 
         ``method`` (``"enhanced"`` or ``"paper"``): the query is scored again (O(N), no file
         read) and t and L start from the method's defaults unless given in the same call:
-        the two methods' scales differ, so a t tuned for one means little for the other."""
+        the two methods' scales differ, so a t tuned for one means little for the other.
+        With ``rescore=False`` the query is not scored here: the ranking stays empty
+        (:attr:`awaiting_rescore`) until :meth:`set_query` takes it scored by the new method
+        (:func:`rescored`, which the window runs on a worker for a large library)."""
         changed = False
         if method is not None and check_method(method) != self.method:
             self.method = method
@@ -200,7 +203,7 @@ class SearchSession:
             level = l0 if level is None else level
             if self.library is not None:
                 self._pairs = ResultPairs(self.library, method)
-                if self.query is not None:
+                if self.query is not None and rescore and self.query.method != method:
                     self.query = rescored(self.library, self.query, method)
             changed = True
         if t is not None:
@@ -238,9 +241,15 @@ class SearchSession:
         """The results as groups of near-duplicates in rank order (each alone when grouping is off)."""
         return self._groups
 
+    @property
+    def awaiting_rescore(self) -> bool:
+        """The method changed with ``rescore=False`` and the query's scores are still the
+        other method's: nothing is ranked until :meth:`set_query` takes it scored again."""
+        return self.query is not None and self.query.method != self.method
+
     def _rerank(self) -> None:
         q, lib = self.query, self.library
-        if q is None or lib is None:
+        if q is None or lib is None or self.awaiting_rescore:
             self._rows = []
         else:
             self._rows = top_results(lib, q.scores, self.t, self.level, self.mirror, self.top,

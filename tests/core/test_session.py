@@ -127,7 +127,8 @@ def test_export_copies_keeps_names_never_overwrites_and_writes_a_manifest(sessio
     dest.mkdir()
     first = os.path.basename(rows[0].path)
     (dest / first).write_text("already here")
-    plan = plan_export(lib.root, rows, dest, session.query.path, session.t, session.level)
+    plan = plan_export(lib.root, rows, dest, session.query.path, session.t, session.level,
+                       method=session.method)
     names = [it.name for it in plan.items]
     assert names[0] == first.replace(".bvh", " (2).bvh")
     assert names[1:] == [os.path.basename(r.path) for r in rows[1:]]
@@ -137,6 +138,7 @@ def test_export_copies_keeps_names_never_overwrites_and_writes_a_manifest(sessio
         assert (dest / name).read_bytes() == open(os.path.join(lib.root, r.path), "rb").read()
     manifest = json.loads((dest / plan.manifest_name).read_text())
     assert manifest["t"] == session.t and manifest["level"] == session.level
+    assert manifest["method"] == "enhanced"  # t, L and the scores are that method's
     assert [c["file"] for c in manifest["clips"]] == names
     assert manifest["clips"][0]["sim"] == pytest.approx(rows[0].sim)
     assert len(written) == 4
@@ -186,3 +188,33 @@ def test_switching_the_method_rescores_and_resets_the_controls(session):
     # A query that finished under the other method is scored by the current one.
     stale = run_query(lib, os.path.join(lib.root, lib.paths[1]), session.next_request_id(), method="paper")
     assert session.set_query(stale) and session.query.method == "enhanced"
+
+
+def test_a_method_switch_without_rescoring_ranks_nothing_until_the_rescored_query_arrives(session):
+    from mocapsearch.core.search import rescored
+
+    lib = session.library
+    q = session.find_similar(0)
+    assert session.rows and not session.awaiting_rescore
+    shown = []
+    session.events.ranking.connect(lambda rows: shown.append(list(rows)))
+    session.set_controls(method="paper", rescore=False)
+    assert session.method == "paper" and (session.t, session.level) == (0.5, 4)
+    assert session.query is q and session.awaiting_rescore  # the enhanced scores, kept as they are
+    assert session.rows == [] and shown[-1] == []  # never the old method's ranking under the new name
+    session.set_controls(t=0.7)  # the controls still move; still nothing ranked
+    assert session.rows == [] and session.t == 0.7
+    done = rescored(lib, q, "paper", q.request_id)  # what the window runs on a worker
+    assert session.set_query(done) and not session.awaiting_rescore
+    assert session.query.method == "paper"
+    assert [r.path for r in session.rows] == \
+        [lib.paths[i] for i in lib.score_row(0).rank(0.7, 4, top=session.top, exclude=0)]
+    # Switching back before a rescoring arrives: the query is that method's again, nothing awaits.
+    session.set_controls(method="enhanced", rescore=False)
+    assert session.awaiting_rescore
+    session.set_controls(method="paper", rescore=False)
+    assert not session.awaiting_rescore and session.rows
+    # A rescoring that a newer query overtook is dropped.
+    late = rescored(lib, session.query, "enhanced", session.query.request_id)
+    session.find_similar(1)
+    assert not session.set_query(late) and session.query.library_row == 1
