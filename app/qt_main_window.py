@@ -14,7 +14,7 @@ from collections import OrderedDict
 from PySide6.QtCore import QItemSelectionModel, QSettings, Qt, QTimer, Signal
 from PySide6.QtGui import QAction, QKeySequence
 from PySide6.QtWidgets import (
-    QAbstractItemView, QCheckBox, QDockWidget, QDoubleSpinBox, QFileDialog, QFormLayout, QFrame,
+    QAbstractItemView, QCheckBox, QComboBox, QDockWidget, QDoubleSpinBox, QFileDialog, QFormLayout, QFrame,
     QHBoxLayout, QHeaderView, QLabel, QLineEdit, QMainWindow, QMessageBox, QProgressBar, QPushButton,
     QSlider, QSpinBox, QTableView, QToolButton, QTreeView, QVBoxLayout, QWidget,
 )
@@ -27,8 +27,9 @@ from mocapsearch.core.grouping import DEFAULT_GROUP_THRESHOLD
 from mocapsearch.core.index import index_library, read_index, with_scan_errors
 from mocapsearch.core.library import Library
 from mocapsearch.core.loading import is_motion_file, load_clip
+from mocapsearch.core.methods import DEFAULT_METHOD, METHODS, default_controls, method_name, method_title
 from mocapsearch.core.playback import display_clip
-from mocapsearch.core.search import SearchSession, run_library_query, run_query
+from mocapsearch.core.search import SearchSession, rescored, run_library_query, run_query
 
 from .qt_explain import QtExplainPanel
 from .qt_models import (
@@ -37,10 +38,13 @@ from .qt_models import (
 from .qt_player import QtPlayer, skeleton_color
 from .qt_workers import Worker
 
-__all__ = ["QtMainWindow", "MAX_PLAYED_RESULTS"]
+__all__ = ["QtMainWindow", "MAX_PLAYED_RESULTS", "RESCORE_ON_WORKER_ABOVE"]
 
 #: Results shown in the player beside the query.
 MAX_PLAYED_RESULTS = 4
+#: Libraries of more clips than this re-score a query for another method on a worker (the
+#: paper's method takes about 0.2 s per 20,000 clips; a smaller library is done at once).
+RESCORE_ON_WORKER_ABOVE = 20_000
 _RECENT_MAX = 8
 
 
@@ -102,6 +106,9 @@ class QtMainWindow(QMainWindow):
         self._display_cache: OrderedDict[str, object] = OrderedDict()
         self._play_request = 0
         self.tuning_dialog = None  # made on first use (Tools → Tuning…)
+        self.rescore_on_worker_above = RESCORE_ON_WORKER_ABOVE
+        self._shown_query = None  # the query the label and the player show
+        self._kept_selection = None  # (paths, current) kept while a rescoring ranks nothing
         self.setWindowTitle("MocapSearch")
         self.setAcceptDrops(True)
         self._size_to_screen()
@@ -183,6 +190,13 @@ class QtMainWindow(QMainWindow):
         lay = QVBoxLayout(w)
         lay.setContentsMargins(4, 4, 4, 4)
         form = QFormLayout()
+        self.method_combo = QComboBox()
+        for k, m in enumerate(METHODS):
+            self.method_combo.addItem(method_name(m), m)
+            self.method_combo.setItemData(k, self._method_tip(m), Qt.ToolTipRole)
+        self.method_combo.setToolTip(self._method_tip(self.session.method))
+        self.method_combo.currentIndexChanged.connect(self._on_method_chosen)
+        form.addRow("Method", self.method_combo)
         self.t_slider = QSlider(Qt.Horizontal)
         self.t_slider.setRange(0, 100)
         self.t_slider.setToolTip("t: weight of the local (pose) similarity against the global (travel) one")
@@ -275,6 +289,12 @@ class QtMainWindow(QMainWindow):
         self.group_check.toggled.connect(self._controls_changed)
         self.group_spin.valueChanged.connect(self._controls_changed)
 
+    @staticmethod
+    def _method_tip(method: str) -> str:
+        t0, l0 = default_controls(method)
+        return (f"{method_title(method)}.\nChoosing it re-ranks the results and resets t and L "
+                f"to its defaults (t = {t0:.2f}, L = {l0}).")
+
     def _build_explain_dock(self):
         dock = QDockWidget("Why this result", self)
         dock.setObjectName("explainDock")
@@ -365,13 +385,21 @@ class QtMainWindow(QMainWindow):
         if state is None or not self.restoreState(state):
             # First start: room for names in both lists; the player takes the rest.
             QTimer.singleShot(0, self._default_dock_sizes)
-        self.t_slider.setValue(int(round(float(s.value("search/t", 0.5)) * 100)))
-        self.level_slider.setValue(int(s.value("search/level", 4)))
+        # The method first: t and L are read as that method's. Settings from before the
+        # method choice hold the paper's t and L, which mean little for another method.
+        method = s.value("search/method")
+        self.session.set_controls(method=method if method in METHODS else DEFAULT_METHOD)
+        t0, l0 = default_controls(self.session.method)
+        if method in METHODS:
+            t0, l0 = float(s.value("search/t", t0)), int(s.value("search/level", l0))
+        self.t_slider.setValue(int(round(t0 * 100)))
+        self.level_slider.setValue(l0)
         self.mirror_check.setChecked(s.value("search/mirror", False) in (True, "true"))
         self.top_spin.setValue(int(s.value("search/top", 100)))
         self.group_spin.setValue(float(s.value("search/group_threshold", DEFAULT_GROUP_THRESHOLD)))
         self.group_check.setChecked(s.value("search/group", False) in (True, "true"))
         self._apply_controls()
+        self._on_controls_change()  # the method's name and headers, even if nothing changed
         pb = self.player.playback
         pb.set_speed(float(s.value("player/speed", 1.0)))
         pb.set_loop(s.value("player/loop", True) in (True, "true"))
@@ -397,6 +425,7 @@ class QtMainWindow(QMainWindow):
         s = self.settings
         s.setValue("window/geometry", self.saveGeometry())
         s.setValue("window/state", self.saveState())
+        s.setValue("search/method", self.session.method)
         s.setValue("search/t", self.session.t)
         s.setValue("search/level", self.session.level)
         s.setValue("search/mirror", self.session.mirror)
@@ -521,6 +550,8 @@ class QtMainWindow(QMainWindow):
         self.cancel_button.hide()
 
     def _on_library_change(self, lib):
+        self._shown_query = None
+        self._kept_selection = None
         self.library_model.set_library(lib)
         self._show_failure_columns(self.failed_only.isChecked())
         self.results_model.set_rows([])
@@ -580,8 +611,11 @@ class QtMainWindow(QMainWindow):
             self.show_error("Open a library first: File → Open Library Folder, or drop a folder here.")
             return
         rid = self.session.next_request_id()
+        method = self.session.method
         self._stop_worker("query")
-        self._run_query_worker(lambda worker: run_query(lib, path, rid, worker.cancelled), os.path.basename(path))
+        self._stop_worker("rescore")
+        self._run_query_worker(lambda worker: run_query(lib, path, rid, worker.cancelled, method),
+                               os.path.basename(path))
 
     def find_similar(self, row: int | None = None) -> None:
         """Query with a library clip (the selected one by default)."""
@@ -595,8 +629,11 @@ class QtMainWindow(QMainWindow):
             self.show_error(f"{lib.paths[row]} could not be indexed: {lib.table['error'][row]}")
             return
         rid = self.session.next_request_id()
+        method = self.session.method
         self._stop_worker("query")
-        self._run_query_worker(lambda worker: run_library_query(lib, row, rid, worker.cancelled), lib.paths[row])
+        self._stop_worker("rescore")
+        self._run_query_worker(lambda worker: run_library_query(lib, row, rid, worker.cancelled, method),
+                               lib.paths[row])
 
     def _run_query_worker(self, fn, name):
         def job(worker):
@@ -614,10 +651,50 @@ class QtMainWindow(QMainWindow):
         if result is None:
             return
         query, self._query_display = result
-        if self.session.set_query(query):
-            lib = self.session.library
-            self.status_label.setText(f"{int(lib.valid.sum())} clips ranked"
-                                      f"{f' ({len(lib) - int(lib.valid.sum())} could not be indexed)' if not lib.valid.all() else ''}")
+        s = self.session
+        if query.method != s.method and self._rescores_on_worker():
+            # The method was changed while the query ran: score it again off the UI thread.
+            if s.is_current(query.request_id):
+                self._rescore_on_worker(query)
+            return
+        if s.set_query(query):
+            self._say_ranked()
+
+    def _say_ranked(self):
+        lib = self.session.library
+        failed = len(lib) - int(lib.valid.sum())
+        self.status_label.setText(f"{int(lib.valid.sum())} clips ranked by the {method_name(self.session.method)} "
+                                  f"method{f' ({failed} could not be indexed)' if failed else ''}")
+
+    # ------------------------------------------------------------------ method
+    def _rescores_on_worker(self) -> bool:
+        lib = self.session.library
+        return lib is not None and len(lib) > self.rescore_on_worker_above
+
+    def _on_method_chosen(self, index):
+        method = self.method_combo.itemData(index)
+        s = self.session
+        self.method_combo.setToolTip(self._method_tip(method))
+        if method == s.method:
+            return
+        if not self._rescores_on_worker():
+            s.set_controls(method=method)  # O(N), a few milliseconds: here and now
+            return
+        self._stop_worker("rescore")
+        s.set_controls(method=method, rescore=False)  # t and L follow now; the ranking waits
+        if s.awaiting_rescore and "query" not in self._workers:
+            self._rescore_on_worker(s.query)
+        # (A query still running arrives scored by the old method: _on_query_done rescores it.)
+
+    def _rescore_on_worker(self, query):
+        lib, method = self.session.library, self.session.method
+        w = Worker(lambda worker: rescored(lib, query, method), "rescore", self)
+        self.status_label.setText(f"Re-scoring {len(lib)} clips with the {method_name(method)} method…")
+        self._start_worker("rescore", w, self._on_rescored, self._on_query_failed)
+
+    def _on_rescored(self, query):
+        if query.method == self.session.method and self.session.set_query(query):
+            self._say_ranked()
 
     def _on_query_failed(self, message):
         # The previous query, ranking and player stay as they were.
@@ -626,6 +703,10 @@ class QtMainWindow(QMainWindow):
         self.query_failed.emit(message)
 
     def _on_query_change(self, query):
+        rescored_only = self._shown_query is not None and query.clip is self._shown_query.clip
+        self._shown_query = query
+        if rescored_only:
+            return  # the same clip scored by another method: label and player stay
         lib = self.session.library
         name = lib.paths[query.library_row] if query.library_row is not None else query.path
         self.query_label.setText(f"Query: <b>{os.path.basename(name)}</b> "
@@ -671,6 +752,14 @@ class QtMainWindow(QMainWindow):
         self.group_spin.setEnabled(grouped)
         self.t_label.setText(f"t = {self.t_slider.value() / 100:.2f}")
         self.level_label.setText(f"L = {self.level_slider.value()}")
+        k = self.method_combo.findData(s.method)
+        if self.method_combo.currentIndex() != k:
+            self.method_combo.blockSignals(True)
+            self.method_combo.setCurrentIndex(k)
+            self.method_combo.blockSignals(False)
+            self.method_combo.setToolTip(self._method_tip(s.method))
+        self.results_dock.setWindowTitle(f"Results — {method_name(s.method)}")
+        self.results_model.set_method(s.method)
 
     def show_tuning(self) -> None:
         """Open the tuning window (mAP over t × L of the open library)."""
@@ -687,6 +776,11 @@ class QtMainWindow(QMainWindow):
         selected = {model.row_at(i).path for i in view.selectionModel().selectedRows()}
         current = model.row_at(view.currentIndex())
         current = current.path if current is not None else None
+        if self.session.awaiting_rescore:  # the list empties until the rescored query comes
+            if self._kept_selection is None:
+                self._kept_selection = (selected, current)
+        elif self._kept_selection is not None:
+            (selected, current), self._kept_selection = self._kept_selection, None
         expanded = {g.leader.path for k, g in enumerate(model.groups)
                     if g.members and view.isExpanded(model.index(k, 0))}
         groups = self.session.groups
@@ -715,9 +809,12 @@ class QtMainWindow(QMainWindow):
         lib = self.session.library
         n = int(lib.valid.sum()) - (1 if self.session.query and self.session.query.library_row is not None else 0) \
             if lib is not None else 0
-        text = f"{len(rows)} of {n} clips shown" if rows else ""
+        name = method_name(self.session.method)
+        text = f"{len(rows)} of {n} clips shown, ranked by the {name} method" if rows else ""
         if rows and grouped:
             text += f", in {len(groups)} rows (near-duplicates folded)"
+        if self.session.awaiting_rescore:
+            text = f"Re-scoring {len(lib)} clips with the {name} method…"
         self.results_count.setText(text)
         self._update_explanation()
         self.ranking_shown.emit()
@@ -831,7 +928,7 @@ class QtMainWindow(QMainWindow):
         self.settings.setValue("export/last", destination)
         lib = self.session.library
         plan = plan_export(lib.root, rows, destination, q.path, self.session.t, self.session.level,
-                           self.session.mirror)
+                           self.session.mirror, method=self.session.method)
         try:
             written = run_export(plan)
         except Exception as exc:  # noqa: BLE001 - ExportError or a surprise: say it, lose nothing
@@ -893,7 +990,9 @@ class QtMainWindow(QMainWindow):
         QMessageBox.about(self, "About MocapSearch",
                           f"<h3>MocapSearch {__version__}</h3>"
                           "<p>Finds similar motions in a motion-capture library (BVH, ASF/AMC).</p>"
-                          "<p>Ranking: Takebayashi, Nishio and Kobori, <i>Similarity Retrieval for "
+                          "<p>Ranking (Results → Method): <b>Enhanced</b>, a metric learned across "
+                          "styles over how the effectors and the body move and where the effectors go; "
+                          "or <b>Paper</b>, Takebayashi, Nishio and Kobori, <i>Similarity Retrieval for "
                           "Motion Capture Data</i>: Sim = t·LSim + (1−t)·CSim.</p><p>MIT licence.</p>")
 
     def _start_worker(self, kind, w, on_success, on_failure, on_progress=None):

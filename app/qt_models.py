@@ -259,25 +259,46 @@ def _swatch(colour: str):
 
 
 class ResultsTreeModel(QAbstractItemModel):
-    """The ranked results: rank, clip, Sim (drawn as a bar), LSim, CSim, label, group.
+    """The ranked results: rank, clip, Sim (drawn as a bar), Local and Global (Sim at t = 1 and
+    at t = 0: LSim and CSim for the paper's method), label, group.
 
     One top-level row per group of near-duplicates (:class:`mocapsearch.core.grouping.ResultGroup`):
     its leader, with the other members as child rows. With grouping off every group is one
     result, so the tree is the flat ranked list. ``rows`` is always every result in rank order.
     """
 
-    COLUMNS = ("#", "Clip", "Sim", "LSim", "CSim", "Label", "Similar")
+    COLUMNS = ("#", "Clip", "Sim", "Local", "Global", "Label", "Similar")
     GROUP_COLUMN = 6
-    TIPS = ("rank", "library clip", "Sim = t·LSim + (1−t)·CSim", "local similarity LSim(L)",
-            "global similarity CSim", "label",
+    TIPS = ("rank", "library clip", "", "", "", "label",
             "near-duplicates folded under this result (their Sim to it at the current t and L "
             "reaches the threshold); for a folded result, its Sim to the one it is folded under")
+    #: The Sim, Local and Global columns' tooltips by method: both methods' Local is Sim at
+    #: t = 1 and Global Sim at t = 0, but what those measure differs.
+    METHOD_TIPS = {
+        "paper": ("Sim = t·LSim + (1−t)·CSim (the paper's method)",
+                  "LSim(L), the local similarity: where the head, hands and feet spend their time "
+                  "around their limbs, levels 0..L (Sim at t = 1)",
+                  "CSim, the global similarity: how alike the pelvis spreads through the world "
+                  "(Sim at t = 0)"),
+        "enhanced": ("Sim(t, L) = 1 / (1 + d(t, L) / τ_L), d a distance learned across styles "
+                     "(the enhanced method)",
+                     "Sim at t = 1: the head, hands and feet alone (how they move, and where they "
+                     "go at level L)",
+                     "Sim at t = 0: the whole body's path alone (pelvis velocity, turning, height)"),
+    }
 
     def __init__(self, parent=None):
         super().__init__(parent)
         self.rows = []
         self.groups = []
         self.played: dict[str, str] = {}  # path -> colour of its skeleton in the player
+        self.method = "enhanced"
+
+    def set_method(self, method: str) -> None:
+        """Which method's numbers the columns show (their tooltips say what they measure)."""
+        if method != self.method:
+            self.method = method
+            self.headerDataChanged.emit(Qt.Horizontal, 2, 4)
 
     def set_played(self, colours: dict[str, str]) -> None:
         """Mark the rows shown in the player with their skeleton's colour (in the # column)."""
@@ -348,6 +369,8 @@ class ResultsTreeModel(QAbstractItemModel):
         if orientation == Qt.Horizontal and role == Qt.DisplayRole:
             return self.COLUMNS[section]
         if orientation == Qt.Horizontal and role == Qt.ToolTipRole:
+            if 2 <= section <= 4:
+                return self.METHOD_TIPS[self.method][section - 2]
             return self.TIPS[section]
         return None
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from .errors import MocapSearchError
 
-__all__ = ["METHODS", "DEFAULT_METHOD", "check_method", "default_controls", "method_title"]
+__all__ = ["METHODS", "DEFAULT_METHOD", "check_method", "default_controls", "method_title", "method_name"]
 
 #: ``paper``: the reference method of METHOD.md; ``enhanced``: :mod:`.enhanced`.
 METHODS = ("enhanced", "paper")
@@ -16,6 +16,9 @@ _TITLES = {
 }
 
 
+_NAMES = {"paper": "Paper (Takebayashi et al.)", "enhanced": "Enhanced"}
+
+
 def check_method(method: str) -> str:
     if method not in METHODS:
         raise MocapSearchError(f"unknown method {method!r}: choose one of {', '.join(METHODS)}")
@@ -24,6 +27,11 @@ def check_method(method: str) -> str:
 
 def method_title(method: str) -> str:
     return _TITLES[check_method(method)]
+
+
+def method_name(method: str) -> str:
+    """The method's short name, as a menu or a header shows it."""
+    return _NAMES[check_method(method)]
 
 
 def default_controls(method: str) -> tuple[float, int]:

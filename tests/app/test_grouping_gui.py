@@ -12,7 +12,7 @@ from mocapsearch.app.qt_models import ResultsTreeModel
 from mocapsearch.core.similarity import csim, level_sums, sim
 
 from ..conftest import BN2, need
-from .test_window import WAIT, open_library, run_query
+from .test_window import WAIT, choose_method, open_library, run_query
 
 pytestmark = pytest.mark.realdata
 G = ResultsTreeModel.GROUP_COLUMN
@@ -50,7 +50,7 @@ def click_arrow(qtbot, view, top_row):
 
 def test_grouping_folds_near_duplicates_into_rows_that_expand(qtbot, make_window, bn2_dir):
     w = make_window()
-    w.session.set_controls(method="paper")  # the threshold and direct_sim are the paper's
+    choose_method(qtbot, w, "paper")  # the threshold and direct_sim are the paper's
     lib = open_library(qtbot, w, bn2_dir)
     run_query(qtbot, w, bn2_dir / "dataset-2_walk_active_001.bvh")
     view, model = w.results_view, w.results_model
@@ -96,7 +96,7 @@ def test_grouping_folds_near_duplicates_into_rows_that_expand(qtbot, make_window
 
 def test_a_selected_collapsed_group_exports_whole_and_a_member_plays(qtbot, make_window, bn2_dir, tmp_path):
     w = make_window()
-    w.session.set_controls(method="paper")  # the explanation below is the paper's
+    choose_method(qtbot, w, "paper")  # the explanation below is the paper's
     open_library(qtbot, w, bn2_dir)
     run_query(qtbot, w, bn2_dir / "dataset-2_run_normal_001.bvh")
     group_on(qtbot, w, 0.80)

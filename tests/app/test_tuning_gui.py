@@ -12,7 +12,7 @@ from PySide6.QtCore import Qt
 import mocapsearch.app.qt_tuning as qt_tuning
 from mocapsearch.core.tuning import map_grid
 
-from .test_window import WAIT, open_library, run_query
+from .test_window import WAIT, choose_method, open_library, run_query
 
 
 def open_tuning(qtbot, w):
@@ -58,9 +58,10 @@ def test_the_heatmap_shows_the_map_of_every_t_and_level(qtbot, make_window, demo
 def test_clicking_a_cell_sets_t_and_level_and_marks_it(qtbot, make_window, demo_lib):
     w = make_window()
     lib = open_library(qtbot, w, demo_lib)
+    choose_method(qtbot, w, "paper")
     run_query(qtbot, w, demo_lib / "walk_fast-small.bvh")
     view = open_tuning(qtbot, w)
-    assert view.current_cell() == (5, 4, True)  # t = 0.5, L = 4 to start with
+    assert view.current_cell() == (5, 4, True)  # t = 0.5, L = 4 to start with: the paper's
     assert view.marker.isVisible() and view.marker.rect().center().toTuple() == pytest.approx((4, 5))
     with qtbot.waitSignal(w.ranking_shown, timeout=5000):
         qtbot.mouseClick(view.plot_widget.viewport(), Qt.LeftButton, pos=view.cell_center(3, 2))

@@ -29,6 +29,19 @@ def run_query(qtbot, w, path):
         w.open_query(str(path))
 
 
+def choose_method(qtbot, w, method):
+    """Pick a method in the results' Method box, as a user does; returns once it has ranked."""
+    combo = w.method_combo
+    k = combo.findData(method)
+    assert k >= 0
+    if w.session.query is not None and w.session.method != method:
+        with qtbot.waitSignal(w.ranking_shown, timeout=WAIT):
+            combo.setCurrentIndex(k)
+    else:
+        combo.setCurrentIndex(k)
+    assert w.session.method == method and combo.currentText() == combo.itemText(k)
+
+
 def drop(w, paths):
     """A real drag-enter + drop of local files on the window, as a file manager sends them."""
     mime = QMimeData()
@@ -169,6 +182,7 @@ def test_export_writes_files_and_manifest_and_never_overwrites(qtbot, make_windo
         assert (dest / p).read_bytes() == (demo_lib / p).read_bytes()
     manifest = json.loads((dest / "mocapsearch-export.json").read_text())
     assert manifest["t"] == w.session.t and manifest["level"] == w.session.level
+    assert manifest["method"] == w.session.method == "enhanced"
     assert manifest["query"].endswith("jump_fast-small.bvh")
     assert [c["path"] for c in manifest["clips"]] == chosen
     assert "Exported 3 file(s)" in w.message_bar.label.text()
@@ -267,7 +281,7 @@ def test_find_similar_from_the_library_browser(qtbot, make_window, demo_lib):
 
 def test_selected_results_play_beside_the_query(qtbot, make_window, demo_lib):
     w = make_window()
-    w.session.set_controls(method="paper")  # the explanation below is the paper's
+    choose_method(qtbot, w, "paper")  # the explanation below is the paper's
     open_library(qtbot, w, demo_lib)
     run_query(qtbot, w, demo_lib / "walk_slow-large.bvh")
     with qtbot.waitSignal(w.players_loaded, timeout=WAIT):
@@ -293,7 +307,8 @@ def test_settings_persist(qtbot, make_window, demo_lib):
     open_library(qtbot, w, demo_lib)
     w.t_slider.setValue(30)
     w.level_slider.setValue(2)
-    qtbot.waitUntil(lambda: w.session.level == 2, timeout=3000)
+    # (Both: L = 2 is already the enhanced method's default.)
+    qtbot.waitUntil(lambda: (w.session.t, w.session.level) == (0.3, 2), timeout=3000)
     w.close()
     w2 = make_window()
     assert w2.t_slider.value() == 30 and w2.level_slider.value() == 2
