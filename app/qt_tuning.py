@@ -1,9 +1,11 @@
 """The tuning view: mAP of the open library over t × L as a heatmap; a click sets t and L.
 
 It mirrors a :class:`mocapsearch.core.search.SearchSession`: the session's library is what
-it measures (on a worker, with progress and cancel), the session's (t, L) is the marked cell,
-and a click on a cell calls ``session.set_controls`` (the window's sliders follow the session).
-The numbers come from :func:`mocapsearch.core.tuning.map_grid`.
+it measures and the session's method is how (on a worker, with progress and cancel; a
+method change computes it again), the session's (t, L) is the marked cell, and a click on a
+cell calls ``session.set_controls`` (the window's sliders follow the session). The numbers
+come from :func:`mocapsearch.core.tuning.map_grid` with the method's scorer
+(:func:`mocapsearch.core.tuning.pair_scores_for`).
 """
 
 from __future__ import annotations
@@ -16,7 +18,8 @@ from PySide6.QtWidgets import (
     QDialog, QGraphicsRectItem, QHBoxLayout, QLabel, QProgressBar, QPushButton, QVBoxLayout, QWidget,
 )
 
-from mocapsearch.core.tuning import MAX_QUERIES, SEED, map_grid, tuning_queries, untunable_reason
+from mocapsearch.core.methods import method_name
+from mocapsearch.core.tuning import MAX_QUERIES, SEED, map_grid, pair_scores_for, tuning_queries, untunable_reason
 
 from .qt_workers import Worker
 
@@ -35,14 +38,17 @@ class QtTuningView(QWidget):
     """
 
     grid_shown = Signal()
+    #: The method of the grid shown or being computed changed (the dialog's title follows).
+    method_shown = Signal(str)
 
     def __init__(self, session, parent=None):
         super().__init__(parent)
         self.session = session
         #: Queries evaluated at most (a bigger library is sampled, fixed seed).
         self.max_queries = MAX_QUERIES
-        self.grid = None  # the TuningGrid shown, for self._grid_library
+        self.grid = None  # the TuningGrid shown, for self._grid_library and self.grid_method
         self._grid_library = None
+        self.grid_method = None  # the method of the grid shown, or being computed
         self._worker: Worker | None = None
         self._texts: list = []
 
@@ -114,6 +120,8 @@ class QtTuningView(QWidget):
         """Compute the grid of the session's library on a worker (replacing a running one)."""
         self.cancel()
         lib = self.session.library
+        method = self.session.method
+        self._set_method(method)
         reason = untunable_reason(lib)
         if reason is not None:
             self._show_message(reason)
@@ -121,11 +129,12 @@ class QtTuningView(QWidget):
         self.message.hide()
         self.plot_widget.show()
         max_queries = self.max_queries
+        scorer = pair_scores_for(method)
 
         def job(worker):
             queries, _ = tuning_queries(lib, max_queries, SEED)
-            return map_grid(lib, queries=queries, progress=lambda d, t: worker.report((d, t)),
-                            cancelled=worker.cancelled)
+            return map_grid(lib, queries=queries, pair_scores=scorer,
+                            progress=lambda d, t: worker.report((d, t)), cancelled=worker.cancelled)
 
         w = Worker(job, "tuning", self)
         self._worker = w
@@ -136,7 +145,8 @@ class QtTuningView(QWidget):
         self.progress_bar.setRange(0, 0)
         self.progress_bar.setFormat("starting…")
         self._set_busy(True)
-        self.summary.setText(f"Computing mAP over t × L for <b>{len(lib)}</b> clips…")
+        self.summary.setText(f"Computing mAP over t × L for <b>{len(lib)}</b> clips with the "
+                             f"<b>{method_name(method)}</b> method…")
         w.start()
 
     def cancel(self) -> None:
@@ -234,12 +244,13 @@ class QtTuningView(QWidget):
                    f"(at most {self.max_queries}, seed {g.seed}) query the whole library.")
         else:
             who = f"All <b>{g.queries}</b> labelled clips query all the others (METHOD.md §6)."
+        method = f"<b>{method_name(self.grid_method)}</b> method"
         best = g.best()
         s = self.session
         now = g.value(s.t, s.level)
         current = (f"current t = {s.t:.2f}, L = {s.level}: mAP <b>{now:.3f}</b>" if now is not None
                    else f"current t = {s.t:.2f}, L = {s.level} lies between rows (dashed)")
-        self.summary.setText(f"mAP of this library over t × L. {who}<br>"
+        self.summary.setText(f"mAP of this library over t × L, ranked by the {method}. {who}<br>"
                              f"Best: t = {best[0]:.1f}, L = {best[1]}: mAP <b>{best[2]:.3f}</b> (bold); "
                              f"{current} (<span style='color:{_MARK}'>red frame</span>). "
                              "Click a cell to search with its t and L.")
@@ -279,7 +290,12 @@ class QtTuningView(QWidget):
             ev.accept()
             self.session.set_controls(t=self.grid.ts[i], level=self.grid.levels[j])
 
-    def _on_library_change(self, lib) -> None:
+    def _set_method(self, method) -> None:
+        if method != self.grid_method:
+            self.grid_method = method
+            self.method_shown.emit(method or self.session.method)
+
+    def _clear_grid(self) -> None:
         self.cancel()
         self.grid = None
         self._grid_library = None
@@ -288,6 +304,9 @@ class QtTuningView(QWidget):
         self._texts = []
         self.image.clear()
         self.marker.hide()
+
+    def _on_library_change(self, lib) -> None:
+        self._clear_grid()
         if lib is None:
             self._show_message("Open a labelled library to see how well each t and L retrieves its clips.")
         elif self.isVisible():
@@ -296,13 +315,23 @@ class QtTuningView(QWidget):
             self.summary.setText("")
 
     def _on_controls_change(self) -> None:
+        if self.grid_method is not None and self.grid_method != self.session.method:
+            # Another method ranks now: this grid (or the one computing) is not its mAP.
+            self._clear_grid()
+            self._set_method(self.session.method)
+            if self.isVisible() and self.session.library is not None:
+                self.start()
+            else:
+                self.summary.setText("")
+            return
         self._update_marker()
         self._update_summary()
 
     def showEvent(self, event):
         super().showEvent(event)
         lib = self.session.library
-        if lib is not None and self._grid_library is not lib and not self.is_computing():
+        stale = self._grid_library is not lib or self.grid_method != self.session.method
+        if lib is not None and stale and not self.is_computing():
             self.start()
 
 
@@ -311,10 +340,14 @@ class QtTuningDialog(QDialog):
 
     def __init__(self, session, parent=None):
         super().__init__(parent)
-        self.setWindowTitle("Tuning — mAP over t × L")
         self.setModal(False)
         self.view = QtTuningView(session, self)
+        self.view.method_shown.connect(self._on_method_shown)
+        self._on_method_shown(session.method)
         lay = QVBoxLayout(self)
         lay.setContentsMargins(0, 0, 0, 0)
         lay.addWidget(self.view)
         self.resize(660, 640)
+
+    def _on_method_shown(self, method: str) -> None:
+        self.setWindowTitle(f"Tuning — mAP over t × L, {method_name(method)} method")

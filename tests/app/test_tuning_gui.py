@@ -10,7 +10,8 @@ import pytest
 from PySide6.QtCore import Qt
 
 import mocapsearch.app.qt_tuning as qt_tuning
-from mocapsearch.core.tuning import map_grid
+from mocapsearch.core.methods import default_controls, method_name
+from mocapsearch.core.tuning import map_grid, pair_scores_for
 
 from .test_window import WAIT, choose_method, open_library, run_query
 
@@ -34,11 +35,16 @@ def cell_texts(view) -> np.ndarray:
     return out
 
 
-def test_the_heatmap_shows_the_map_of_every_t_and_level(qtbot, make_window, demo_lib):
+@pytest.mark.parametrize("method", ["enhanced", "paper"])
+def test_the_heatmap_shows_the_map_of_every_t_and_level(qtbot, make_window, demo_lib, method):
     w = make_window()
     lib = open_library(qtbot, w, demo_lib)
+    choose_method(qtbot, w, method)
     view = open_tuning(qtbot, w)
-    expected = map_grid(lib)
+    expected = map_grid(lib, pair_scores=pair_scores_for(method))  # the method the window ranks by
+    assert view.grid_method == method
+    assert f"ranked by the <b>{method_name(method)}</b> method" in view.summary.text()
+    assert w.tuning_dialog.windowTitle() == f"Tuning — mAP over t × L, {method_name(method)} method"
     assert view.grid.map.shape == (11, 7)
     np.testing.assert_allclose(view.grid.map, expected.map)
     assert len(view._texts) == 77
@@ -99,11 +105,10 @@ def test_progress_and_cancel_then_compute_again(qtbot, make_window, demo_lib, mo
     gate = threading.Event()
     real = qt_tuning.map_grid
 
-    def gated(lib, **kw):
+    def gated(lib, pair_scores, **kw):
         def scorer(lib_, rows):
             gate.wait(20)  # held until the test has looked at the busy view
-            from mocapsearch.core.tuning import paper_pair_scores
-            return paper_pair_scores(lib_, rows)
+            return pair_scores(lib_, rows)
 
         return real(lib, pair_scores=scorer, **kw)
 
@@ -151,3 +156,41 @@ def test_the_colour_bar_reads_in_map_units(qtbot, make_window, demo_lib):
     assert axis.labelText == "mAP" and axis.autoSIPrefixScale == 1.0  # no "(x0.001)" scaling
     ticks = [v for level in axis.tickValues(*view.colorbar.levels(), 400) for v in level[1]]
     assert ticks and all(0 <= v <= 1 for v in ticks)
+
+
+def test_switching_the_method_computes_the_grid_of_the_new_method(qtbot, make_window, demo_lib):
+    w = make_window()
+    lib = open_library(qtbot, w, demo_lib)
+    run_query(qtbot, w, demo_lib / "wave-both-hands_fast-small.bvh")
+    view = open_tuning(qtbot, w)
+    enhanced = view.grid.map.copy()
+    np.testing.assert_allclose(enhanced, map_grid(lib, pair_scores=pair_scores_for("enhanced")).map)
+    t0, l0 = default_controls("enhanced")
+    assert view.current_cell() == (round(t0 * 10), l0, True)
+    with qtbot.waitSignal(view.grid_shown, timeout=WAIT):
+        choose_method(qtbot, w, "paper")
+    assert view.grid_method == "paper"
+    np.testing.assert_allclose(view.grid.map, map_grid(lib).map)  # the paper's grid now
+    assert not np.allclose(view.grid.map, enhanced)
+    np.testing.assert_allclose(cell_texts(view), np.round(view.grid.map, 3))
+    assert "ranked by the <b>Paper (Takebayashi et al.)</b> method" in view.summary.text()
+    assert "Paper (Takebayashi et al.)" in w.tuning_dialog.windowTitle()
+    assert view.current_cell() == (5, 4, True)  # the paper's t and L, which the switch set
+    # A click still searches with that cell's t and L, by the method shown.
+    with qtbot.waitSignal(w.ranking_shown, timeout=5000):
+        qtbot.mouseClick(view.plot_widget.viewport(), Qt.LeftButton, pos=view.cell_center(8, 1))
+    assert (w.session.method, w.session.t, w.session.level) == ("paper", 0.8, 1)
+    assert (w.t_slider.value(), w.level_slider.value()) == (80, 1)
+
+
+def test_a_method_switch_while_the_tuning_window_is_closed_recomputes_on_opening(qtbot, make_window, demo_lib):
+    w = make_window()
+    lib = open_library(qtbot, w, demo_lib)
+    view = open_tuning(qtbot, w)
+    assert view.grid_method == "enhanced"
+    w.tuning_dialog.close()
+    choose_method(qtbot, w, "paper")
+    assert view.grid is None and not view.is_computing()  # forgotten, not recomputed unseen
+    view = open_tuning(qtbot, w)
+    assert view.grid_method == "paper"
+    np.testing.assert_allclose(view.grid.map, map_grid(lib).map)
