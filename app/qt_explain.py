@@ -1,25 +1,96 @@
-"""A small pyqtgraph panel explaining the selected result's score."""
+"""A small pyqtgraph panel explaining the selected result's score, for either method."""
 
 from __future__ import annotations
 
 import numpy as np
 import pyqtgraph as pg
-from PySide6.QtWidgets import QHBoxLayout, QLabel, QVBoxLayout, QWidget
+from PySide6.QtCore import Qt
+from PySide6.QtWidgets import QHBoxLayout, QLabel, QStackedWidget, QVBoxLayout, QWidget
+
+from mocapsearch.core.motion import BLOCK_TITLES, BLOCKS, LOCAL_DIM
 
 __all__ = ["QtExplainPanel"]
 
 _EFFECTORS = ("head", "left hand", "right hand", "left foot", "right foot")
 _GLOBAL = ("right", "up", "forward")
+_SIMS = ("Sim", "local", "global")
+_PARTS = ("Mahalanobis", "LDA")
+_LOCAL_BLOCKS = {name for k, (name, _) in enumerate(BLOCKS) if sum(n for _, n in BLOCKS[:k]) < LOCAL_DIM}
 _BLUE = (52, 152, 219)
 _GREY = (189, 195, 199)
 _ORANGE = (230, 126, 34)
+_GREEN = (39, 174, 96)
+_PURPLE = (142, 68, 173)
+_TEXT = "#222"
+
+_PAPER_TIP = ("LSim by effector: each effector's similarity (their mean is LSim)\n"
+              "by level: LS_k, the local similarity at each level (blue: the levels averaged)\n"
+              "CSim ratios: min/max of the pelvis spreads, right / up / forward")
+_ENHANCED_TIP = ("similarity: Sim at the current t and L; local: Sim at t = 1 (the head, hands "
+                 "and feet alone); global: Sim at t = 0 (the pelvis' path alone)\n"
+                 "share of the distance: how much of the learned distance d(t, L) comes from the "
+                 "Mahalanobis part (the motion descriptor) and from the LDA part (the descriptor "
+                 "with the occupancy of level L)\n"
+                 "how far apart: per block of the motion descriptor, the root-mean-square "
+                 "difference of the two clips in standard deviations of the training clips "
+                 "(blue: local, weighed by t; orange: global, weighed by 1 − t)")
+
+
+def _plot(title, minimum=(120, 110)):
+    w = pg.PlotWidget(background="w")
+    w.setMinimumSize(*minimum)
+    p = w.getPlotItem()
+    p.setTitle(title, size="9pt", color=_TEXT)
+    p.setMouseEnabled(False, False)
+    p.hideButtons()
+    p.setMenuEnabled(False)
+    for name in ("left", "bottom"):
+        ax = p.getAxis(name)
+        ax.setPen(pg.mkPen("#666"))
+        ax.setTextPen(pg.mkPen(_TEXT))
+    return w, p
+
+
+def _hbars(title, names, colour, minimum=(120, 110), value_labels=False):
+    """Horizontal bars, one per name (names need room), first on top; optional value labels."""
+    w, p = _plot(title, minimum)
+    n = len(names)
+    p.setXRange(0, 1, padding=0.02)
+    p.setYRange(-0.6, n - 0.4, padding=0)
+    p.invertY(True)
+    p.getAxis("left").setTicks([list(enumerate(names))])
+    p.getAxis("bottom").setTicks([[(0, "0"), (0.5, ".5"), (1, "1")]])
+    w._bars = pg.BarGraphItem(x0=np.zeros(n), y=np.arange(n), width=np.zeros(n), height=0.7,
+                              brush=pg.mkBrush(*colour))
+    p.addItem(w._bars)
+    w._labels = []
+    if value_labels:
+        for k in range(n):
+            t = pg.TextItem("", color=_TEXT, anchor=(0, 0.5))
+            t.setPos(0, k)
+            p.addItem(t)
+            w._labels.append(t)
+    return w
+
+
+def _set_labels(w, values, texts, right_edge, inside_from=0.6):
+    """Each bar's value written just past its end (inside it, in white, on a long bar)."""
+    for label, v, text in zip(w._labels, values, texts):
+        inside = v > inside_from * right_edge
+        label.setText(text)
+        label.setColor("#fff" if inside else _TEXT)
+        label.setAnchor((1, 0.5) if inside else (0, 0.5))
+        label.setPos(v, label.pos().y())
 
 
 class QtExplainPanel(QWidget):
-    """Each effector's part of LSim, each level's LS_k, and the three ratios of CSim.
+    """Why the selected result scored as it did, in the terms of the method that ranked it.
 
-    Named items are horizontal bars (their names need room); levels are columns. Three
-    plot widgets side by side, so Qt shares the dock's width between them.
+    The paper's method: each effector's part of LSim, each level's LS_k, the three ratios of
+    CSim. The enhanced method (:func:`mocapsearch.core.explain.explain_enhanced`): Sim with
+    its local-only and global-only values, the two parts' shares of the distance, and how far
+    the clips lie apart on each block of the motion descriptor. Named items are horizontal
+    bars (their names need room); levels are columns.
     """
 
     HINT = "Select a result to see why it scored as it did."
@@ -28,48 +99,54 @@ class QtExplainPanel(QWidget):
         super().__init__(parent)
         pg.setConfigOptions(antialias=True)
         self.title = QLabel(self.HINT)
-        self.setToolTip("LSim by effector: each effector's similarity (their mean is LSim)\n"
-                        "by level: LS_k, the local similarity at each level (blue: the levels averaged)\n"
-                        "CSim ratios: min/max of the pelvis spreads, right / up / forward")
         self.title.setWordWrap(True)
-        self._eff = self._hbars("by effector", _EFFECTORS, _BLUE)
-        self._lvl = self._columns("by level", 7)
-        self._glb = self._hbars("CSim ratios", _GLOBAL, _ORANGE)
-        row = QHBoxLayout()
-        row.setSpacing(2)
-        for w, stretch in ((self._eff, 5), (self._lvl, 4), (self._glb, 4)):
-            row.addWidget(w, stretch)
+        self.stack = QStackedWidget()
+        self.stack.addWidget(self._paper_page())
+        self.stack.addWidget(self._enhanced_page())
         lay = QVBoxLayout(self)
         lay.setContentsMargins(4, 4, 4, 4)
         lay.addWidget(self.title)
-        lay.addLayout(row, 1)
+        lay.addWidget(self.stack, 1)
         self.explanation = None
+        self.set_method("paper")
 
-    def _plot(self, title):
-        w = pg.PlotWidget(background="w")
-        w.setMinimumSize(120, 130)
-        p = w.getPlotItem()
-        p.setTitle(title, size="9pt")
-        p.setMouseEnabled(False, False)
-        p.hideButtons()
-        p.setMenuEnabled(False)
-        return w, p
+    # ------------------------------------------------------------------ pages
+    def _paper_page(self):
+        page = QWidget()
+        self._eff = _hbars("by effector", _EFFECTORS, _BLUE)
+        self._lvl = self._columns("by level", 7)
+        self._glb = _hbars("CSim ratios", _GLOBAL, _ORANGE)
+        row = QHBoxLayout(page)
+        row.setContentsMargins(0, 0, 0, 0)
+        row.setSpacing(2)
+        for w, stretch in ((self._eff, 5), (self._lvl, 4), (self._glb, 4)):
+            row.addWidget(w, stretch)
+        return page
 
-    def _hbars(self, title, names, colour):
-        w, p = self._plot(title)
-        n = len(names)
-        p.setXRange(0, 1, padding=0.02)
-        p.setYRange(-0.6, n - 0.4, padding=0)
-        p.invertY(True)  # first item on top
-        p.getAxis("left").setTicks([list(enumerate(names))])
-        p.getAxis("bottom").setTicks([[(0, "0"), (0.5, ".5"), (1, "1")]])
-        w._bars = pg.BarGraphItem(x0=np.zeros(n), y=np.arange(n), width=np.zeros(n), height=0.7,
-                                  brush=pg.mkBrush(*colour))
-        p.addItem(w._bars)
-        return w
+    def _enhanced_page(self):
+        page = QWidget()
+        self._sims = _hbars("similarity", _SIMS, _BLUE, (130, 90), value_labels=True)
+        self._parts = _hbars("share of d(t, L)", _PARTS, _PURPLE, (130, 80), value_labels=True)
+        self._parts.getPlotItem().getAxis("bottom").setTicks([[(0, "0"), (0.5, "50%"), (1, "100%")]])
+        names = [BLOCK_TITLES[name] for name, _ in BLOCKS]
+        self._blocks = _hbars("how far apart (training SDs)", names, _BLUE, (240, 200), value_labels=True)
+        # Local blocks (weighed by t) above the line, the whole body's path (1 − t) below it.
+        n_local = sum(1 for name, _ in BLOCKS if name in _LOCAL_BLOCKS)
+        self._blocks.getPlotItem().addItem(pg.InfiniteLine(pos=n_local - 0.5, angle=0,
+                                                           pen=pg.mkPen("#999", style=Qt.DashLine)))
+        left = QVBoxLayout()
+        left.setSpacing(2)
+        left.addWidget(self._sims, 3)
+        left.addWidget(self._parts, 2)
+        row = QHBoxLayout(page)
+        row.setContentsMargins(0, 0, 0, 0)
+        row.setSpacing(2)
+        row.addLayout(left, 3)
+        row.addWidget(self._blocks, 5)
+        return page
 
     def _columns(self, title, n):
-        w, p = self._plot(title)
+        w, p = _plot(title)
         p.setYRange(0, 1, padding=0.02)
         p.setXRange(-0.6, n - 0.4, padding=0)
         p.getAxis("bottom").setTicks([[(k, str(k)) for k in range(n)]])
@@ -78,15 +155,31 @@ class QtExplainPanel(QWidget):
         p.addItem(w._bars)
         return w
 
+    # ------------------------------------------------------------------ showing
+    @property
+    def method(self) -> str:
+        return "enhanced" if self.stack.currentIndex() == 1 else "paper"
+
+    def set_method(self, method: str) -> None:
+        """Show the page of ``method`` (empty until a result is explained)."""
+        self.stack.setCurrentIndex(1 if method == "enhanced" else 0)
+        self.setToolTip(_ENHANCED_TIP if method == "enhanced" else _PAPER_TIP)
+
     def clear(self, text: str = HINT) -> None:
         self.explanation = None
         self.title.setText(text)
         self._eff._bars.setOpts(width=np.zeros(5))
         self._lvl._bars.setOpts(height=np.zeros(7))
         self._glb._bars.setOpts(width=np.zeros(3))
+        for w in (self._sims, self._parts, self._blocks):
+            n = len(w._labels)
+            w._bars.setOpts(width=np.zeros(n))
+            for label in w._labels:
+                label.setText("")
 
     def show_explanation(self, name: str, e) -> None:
-        """Show a :class:`mocapsearch.core.explain.Explanation`."""
+        """Show a :class:`mocapsearch.core.explain.Explanation` (the paper's method)."""
+        self.set_method("paper")
         self.explanation = e
         mirrored = " (mirror image)" if e.mirrored else ""
         self.title.setText(f"<b>{name}</b>{mirrored}: Sim {e.sim:.3f} = {e.t:.2f} × LSim {e.lsim:.3f} "
@@ -96,3 +189,30 @@ class QtExplainPanel(QWidget):
         brushes = [pg.mkBrush(*(_BLUE if k <= e.level else _GREY)) for k in range(7)]
         self._lvl._bars.setOpts(height=e.effector_level.sum(axis=0), brushes=brushes)
         self._glb._bars.setOpts(width=e.global_ratios)
+
+    def show_enhanced(self, name: str, e) -> None:
+        """Show a :class:`mocapsearch.core.explain.EnhancedExplanation`."""
+        self.set_method("enhanced")
+        self.explanation = e
+        mirrored = " (its mirror image)" if e.mirrored else ""
+        order = np.argsort(-e.block_difference, kind="stable")[:2]
+        most = " and ".join(BLOCK_TITLES[e.blocks[k][0]] for k in order if e.block_difference[k] > 0)
+        differ = f"; they differ most in {most}" if most else "; their motion features are the same"
+        self.title.setText(f"<b>{name}</b>{mirrored}: Sim {e.sim:.3f} at t = {e.t:.2f}, L = {e.level} "
+                           f"(local only {e.local_sim:.3f}, global only {e.global_sim:.3f}){differ}.")
+        sims = np.array([e.sim, e.local_sim, e.global_sim])
+        self._sims._bars.setOpts(width=sims, brushes=[pg.mkBrush(*c) for c in (_BLUE, _GREEN, _ORANGE)])
+        _set_labels(self._sims, sims, [f"{v:.3f}" for v in sims], 1.0)
+        shares = np.array([e.mahalanobis_share, e.lda_share])
+        self._parts._bars.setOpts(width=shares)
+        _set_labels(self._parts, shares, [f"{100 * v:.0f}%" for v in shares] if e.distance > 0 else ["", ""], 1.0)
+        d = np.asarray(e.block_difference, dtype=float)
+        # A fixed scale up to 2 SDs, so that bars compare across results; wider when needed.
+        right = max(2.0, float(d.max()) * 1.25)
+        p = self._blocks.getPlotItem()
+        p.setXRange(0, right, padding=0.02)
+        step = 0.5 if right <= 3 else 1.0 if right <= 6 else 2.0 if right <= 12 else 5.0
+        p.getAxis("bottom").setTicks([[(v, f"{v:g}") for v in np.arange(0, right + 1e-9, step)]])
+        self._blocks._bars.setOpts(width=d, brushes=[pg.mkBrush(*(_BLUE if local else _ORANGE))
+                                                     for local in e.block_local])
+        _set_labels(self._blocks, d, [f"{v:.2f}" for v in d], right, inside_from=0.75)

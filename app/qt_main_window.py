@@ -20,7 +20,7 @@ from PySide6.QtWidgets import (
 )
 
 from mocapsearch import __version__
-from mocapsearch.core.explain import explain_pair
+from mocapsearch.core.explain import explain_enhanced, explain_pair
 from mocapsearch.core.export import plan_export, run_export
 from mocapsearch.core.features import compute_features
 from mocapsearch.core.grouping import DEFAULT_GROUP_THRESHOLD
@@ -419,7 +419,7 @@ class QtMainWindow(QMainWindow):
 
     def _default_dock_sizes(self):
         self.resizeDocks([self.library_dock, self.results_dock], [290, 560], Qt.Horizontal)
-        self.resizeDocks([self.results_dock, self.explain_dock], [560, 230], Qt.Vertical)
+        self.resizeDocks([self.results_dock, self.explain_dock], [530, 270], Qt.Vertical)
 
     def save_settings(self):
         s = self.settings
@@ -861,15 +861,24 @@ class QtMainWindow(QMainWindow):
     def _update_explanation(self):
         q, lib = self.session.query, self.session.library
         idx = self.results_view.currentIndex()
+        self.explain_panel.set_method(self.session.method)
         if q is None or lib is None or not idx.isValid() or \
                 not self.results_view.selectionModel().isRowSelected(idx.row(), idx.parent()):
             self.explain_panel.clear()
             return
         r = self.results_model.row_at(idx)
+        s = self.session
+        name = os.path.basename(r.path)
+        if q.method == "enhanced":
+            motion, ap = q.enhanced_inputs(lib)
+            # The image that won the row (⇋) is the one explained, as it is the one ranked.
+            self.explain_panel.show_enhanced(name, explain_enhanced(lib, motion, ap, r.row, s.t, s.level,
+                                                                    mirrored=r.mirrored))
+            return
         t = lib.table
         e = explain_pair(q.features.ap, q.features.sd, q.features.gsd, t["ap"][r.row], t["sd"][r.row],
-                         t["gsd"][r.row], self.session.t, self.session.level, self.session.mirror)
-        self.explain_panel.show_explanation(os.path.basename(r.path), e)
+                         t["gsd"][r.row], s.t, s.level, s.mirror)
+        self.explain_panel.show_explanation(name, e)
 
     # ------------------------------------------------------------------ player
     def _play(self, rows, autoplay=False):

@@ -58,8 +58,8 @@ BLOCKS = (
 )
 #: What each block says, in a few words a user reads (the table above), by block name.
 BLOCK_TITLES = {
-    "mean": "where the effectors are", "std": "how far they spread", "range": "their range",
-    "speed": "speed", "vstd": "speed changes", "accel": "acceleration",
+    "mean": "where the effectors are", "std": "how far they spread", "range": "how far they reach",
+    "speed": "speed", "vstd": "velocity variation", "accel": "acceleration",
     "coupling": "limbs moving together", "zero_cross": "oscillation",
     "pelvis_vel": "pelvis velocity", "turning": "turning", "pelvis_sd": "pelvis spread",
     "height": "pelvis height",
