@@ -23,7 +23,7 @@ from mocapsearch import __version__
 from mocapsearch.core.explain import explain_enhanced, explain_pair
 from mocapsearch.core.export import plan_export, run_export
 from mocapsearch.core.features import compute_features
-from mocapsearch.core.grouping import DEFAULT_GROUP_THRESHOLD
+from mocapsearch.core.grouping import default_group_threshold
 from mocapsearch.core.index import index_library, read_index, with_scan_errors
 from mocapsearch.core.library import Library
 from mocapsearch.core.loading import is_motion_file, load_clip
@@ -397,7 +397,8 @@ class QtMainWindow(QMainWindow):
         self.level_slider.setValue(l0)
         self.mirror_check.setChecked(s.value("search/mirror", False) in (True, "true"))
         self.top_spin.setValue(int(s.value("search/top", 100)))
-        self.group_spin.setValue(float(s.value("search/group_threshold", DEFAULT_GROUP_THRESHOLD)))
+        self.group_spin.setValue(float(s.value("search/group_threshold",
+                                               default_group_threshold(self.session.method))))
         self.group_check.setChecked(s.value("search/group", False) in (True, "true"))
         self._apply_controls()
         self._on_controls_change()  # the method's name and headers, even if nothing changed
@@ -678,6 +679,8 @@ class QtMainWindow(QMainWindow):
         self.method_combo.setToolTip(self._method_tip(method))
         if method == s.method:
             return
+        # The methods' Sim scales differ: the grouping threshold starts from the new one's default.
+        self.group_spin.setValue(default_group_threshold(method))
         if not self._rescores_on_worker():
             s.set_controls(method=method)  # O(N), a few milliseconds: here and now
             return
@@ -875,7 +878,8 @@ class QtMainWindow(QMainWindow):
             motion, ap = q.enhanced_inputs(lib)
             # The image that won the row (⇋) is the one explained, as it is the one ranked.
             self.explain_panel.show_enhanced(name, explain_enhanced(lib, motion, ap, r.row, s.t, s.level,
-                                                                    mirrored=r.mirrored, window=r.window))
+                                                                    mirrored=r.mirrored, window=r.window,
+                                                                    query_row=q.library_row))
             return
         e = explain_pair(q.features.ap, q.features.sd, q.features.gsd, *lib.features_of(r.row, r.window),
                          s.t, s.level, s.mirror)

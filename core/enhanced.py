@@ -241,7 +241,7 @@ def distance(terms: np.ndarray, t, level: int) -> np.ndarray:
     """``d(t, L)`` from :func:`part_terms` (..., 8, 3)."""
     a = terms[..., 0, :] + terms[..., 1 + level, :]
     d = a @ np.array([4 * t * t, 4 * (1 - t) ** 2, 8 * t * (1 - t)])
-    return np.maximum(d, 0.0, out=d)
+    return np.maximum(d, 0.0)
 
 
 def similarity(terms: np.ndarray, tau: np.ndarray, t, level: int) -> np.ndarray:

@@ -47,9 +47,14 @@ class Explanation:
 
 
 def _effector_level(qa, qs, a, s):
+    # The ranking's arithmetic (similarity.level_sums): per cell in the clip's precision,
+    # sums in float64, so the parts add up to the number the results list shows.
+    dt = np.result_type(a.dtype, s.dtype)
+    qa, qs = qa.astype(dt), qs.astype(dt)
     both = (qa > 0) & (a > 0)
-    r = ratio(qs, s).mean(axis=-1)
-    S = np.where(both, (qa + a) * 0.5 * r, 0.0)  # (5, 127)
+    r = ratio(qs, s).astype(dt)
+    r = (r[..., 0] + r[..., 1] + r[..., 2]) / dt.type(3.0)
+    S = np.where(both, (qa + a) * dt.type(0.5) * r, dt.type(0.0)).astype(np.float64)  # (5, 127)
     out = np.zeros((5, N_LEVELS))
     for k in range(N_LEVELS):
         out[:, k] = S[:, REGION_LEVEL == k].sum(axis=1) / 5
@@ -58,7 +63,8 @@ def _effector_level(qa, qs, a, s):
 
 def explain_pair(q_ap, q_sd, q_gsd, ap, sd, gsd, t: float, level: int, mirror: bool = False) -> Explanation:
     """Explain ``Sim(t, L)`` of a query against one clip (with ``mirror``: the better image)."""
-    q_ap, q_sd, ap, sd = (np.asarray(x, dtype=np.float64) for x in (q_ap, q_sd, ap, sd))
+    q_ap, q_sd = (np.asarray(x, dtype=np.float64) for x in (q_ap, q_sd))
+    ap, sd = np.asarray(ap), np.asarray(sd)
     el = _effector_level(q_ap, q_sd, ap, sd)
     g = ratio(np.asarray(q_gsd), np.asarray(gsd))
     cs = float(g.mean())
@@ -124,7 +130,7 @@ class EnhancedExplanation:
 
 
 def explain_enhanced(lib, query_motion, query_ap, row: int, t: float, level: int,
-                     mirrored: bool = False, window: int = -1) -> EnhancedExplanation:
+                     mirrored: bool = False, window: int = -1, query_row: int | None = None) -> EnhancedExplanation:
     """Explain the enhanced method's ``Sim(t, L)`` of a query against library clip ``row``.
 
     Parameters
@@ -140,6 +146,9 @@ def explain_enhanced(lib, query_motion, query_ap, row: int, t: float, level: int
         Explain the query's mirror image instead (the results row it won, ``⇋``).
     window : int
         The window of a long take that matched (a row of ``lib.windows``), -1 for the whole clip.
+    query_row : int, optional
+        The query's own library row when it is a library clip: its projection is then the
+        library's, as in the ranking (so the numbers agree to the last digit).
     """
     from .enhanced import distance, embed, mirror_inputs, part_terms
 
@@ -153,7 +162,8 @@ def explain_enhanced(lib, query_motion, query_ap, row: int, t: float, level: int
         motion, ap = mirror_inputs(motion, ap)
     # The ranking's own arithmetic (float32 projections, part_terms), so the numbers agree.
     other = lib.embedding(p).take([row]) if window < 0 else lib.window_embedding(p).take([window])
-    terms = part_terms(embed(p, motion, ap), other)[0]  # (8, 3)
+    q = lib.embedding(p).take(query_row) if (query_row is not None and not mirrored) else embed(p, motion, ap)
+    terms = part_terms(q, other)[0]  # (8, 3)
     tau = float(p.tau[level])
 
     def sim_at(tt):

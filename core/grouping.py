@@ -23,13 +23,21 @@ from .features import N_LEVELS
 from .library import ResultRow
 from .similarity import csim, level_sums, sim
 
-__all__ = ["DEFAULT_GROUP_THRESHOLD", "MAX_GROUPED", "ResultGroup", "ResultPairs", "assign_leaders",
+__all__ = ["DEFAULT_GROUP_THRESHOLD", "GROUP_THRESHOLDS", "default_group_threshold", "MAX_GROUPED", "ResultGroup", "ResultPairs", "assign_leaders",
            "group_results"]
 
 #: The threshold the window offers first. On bandai-namco-2 (t = 0.5, L = 4), two takes of one
 #: action in one style have Sim 0.74 (median) and 0.87 (95th percentile), at most 0.91; so 0.9
 #: folds only results about as alike as a clip's best retake, while 0.8 folds ordinary retakes.
 DEFAULT_GROUP_THRESHOLD = 0.9
+#: Per method: the two methods' Sim scales differ. On bandai-namco-2 two takes of one action and
+#: style score 0.74 on average (at most 0.91) by the paper's method, 0.57 (95 % below 0.81) by
+#: the enhanced one, whose other actions score about 0.02.
+GROUP_THRESHOLDS = {"paper": 0.9, "enhanced": 0.8}
+
+
+def default_group_threshold(method: str) -> float:
+    return GROUP_THRESHOLDS.get(method, DEFAULT_GROUP_THRESHOLD)
 #: Results considered for grouping (the pair scores are O(n²)); later ones stay single rows.
 MAX_GROUPED = 500
 

@@ -20,7 +20,8 @@ def select(qtbot, w, k):
 def core_explanation(w, r):
     s, lib = w.session, w.session.library
     motion, ap = s.query.enhanced_inputs(lib)
-    return explain_enhanced(lib, motion, ap, r.row, s.t, s.level, mirrored=r.mirrored)
+    return explain_enhanced(lib, motion, ap, r.row, s.t, s.level, mirrored=r.mirrored, window=r.window,
+                            query_row=s.query.library_row)
 
 
 def test_the_enhanced_panel_shows_the_core_s_numbers_as_labelled_bars(qtbot, make_window, demo_lib):

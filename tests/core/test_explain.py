@@ -38,7 +38,7 @@ def test_a_clip_against_itself_has_sim_one_and_no_difference(lib):
     t_ = lib.table
     for row in (0, 7):
         for t, level in CONTROLS:
-            e = explain_enhanced(lib, t_["motion"][row], t_["ap"][row], row, t, level)
+            e = explain_enhanced(lib, t_["motion"][row], t_["ap"][row], row, t, level, query_row=row)
             assert e.sim == pytest.approx(1.0, abs=1e-12) and e.distance == pytest.approx(0.0, abs=1e-9)
             assert e.local_sim == pytest.approx(1.0, abs=1e-12) and e.global_sim == pytest.approx(1.0, abs=1e-12)
             assert np.all(e.block_difference == 0) and np.all(e.block_share == 0)
@@ -50,9 +50,11 @@ def test_the_numbers_are_the_ranking_s_and_the_shares_add_up(lib):
     q = run_query(lib, path, method="enhanced")
     motion, ap = q.enhanced_inputs(lib)  # a library clip scores from its index row
     for t, level in CONTROLS:
-        s, local, glob = q.scores.scores(t, level)
+        b = q.scores.best(t, level)
+        s, local, glob = b.sim, b.lsim, b.csim
         for row in range(len(lib)):
-            e = explain_enhanced(lib, motion, ap, row, t, level)
+            # The row the ranking used: the query's own projection, the window that won.
+            e = explain_enhanced(lib, motion, ap, row, t, level, window=int(b.window[row]), query_row=q.library_row)
             assert e.sim == pytest.approx(s[row], abs=1e-12)
             assert e.local_sim == pytest.approx(local[row], abs=1e-12)
             assert e.global_sim == pytest.approx(glob[row], abs=1e-12)
@@ -91,14 +93,16 @@ def test_mirrored_explains_the_mirror_image_of_the_query(lib):
     q = run_query(lib, os.path.join(lib.root, lib.paths[5]), method="enhanced")
     motion, ap = q.enhanced_inputs(lib)
     m_motion, m_ap = mirror_inputs(motion, ap)
-    s_mirror_query = q.scores.scores(0.5, 2, mirror=True)[0]
+    best_m = q.scores.best(0.5, 2, mirror=True)
+    s_mirror_query = best_m.sim
     for row in range(len(lib)):
-        e = explain_enhanced(lib, motion, ap, row, 0.5, 2, mirrored=True)
-        direct = explain_enhanced(lib, m_motion, m_ap, row, 0.5, 2)
+        w = int(best_m.window[row])
+        e = explain_enhanced(lib, motion, ap, row, 0.5, 2, mirrored=True, window=w)
+        direct = explain_enhanced(lib, m_motion, m_ap, row, 0.5, 2, window=w)
         assert e.mirrored and not direct.mirrored
         assert e.sim == pytest.approx(direct.sim, abs=1e-12)
         np.testing.assert_allclose(e.block_difference, direct.block_difference)
-        plain = explain_enhanced(lib, motion, ap, row, 0.5, 2)
+        plain = explain_enhanced(lib, motion, ap, row, 0.5, 2, window=w, query_row=q.library_row)
         # The ranking with Mirror takes the better image: one of the two explanations is its Sim.
         assert max(e.sim, plain.sim) == pytest.approx(s_mirror_query[row], abs=1e-12)
     # A right-hand wave's mirror image is a left-hand wave: it explains differently.
@@ -122,6 +126,7 @@ def test_a_query_from_outside_the_library_explains_with_its_own_features(lib, tm
     assert q.library_row is None
     motion, ap = q.enhanced_inputs(lib)
     assert motion is q.features.motion
-    s = q.scores.scores(0.5, 2)[0]
+    b = q.scores.best(0.5, 2)
     for row in range(len(lib)):
-        assert explain_enhanced(lib, motion, ap, row, 0.5, 2).sim == pytest.approx(s[row], abs=1e-12)
+        e = explain_enhanced(lib, motion, ap, row, 0.5, 2, window=int(b.window[row]))
+        assert e.sim == pytest.approx(b.sim[row], abs=1e-12)
