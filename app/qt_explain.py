@@ -194,7 +194,7 @@ class QtExplainPanel(QWidget):
         """Show a :class:`mocapsearch.core.explain.EnhancedExplanation`."""
         self.set_method("enhanced")
         self.explanation = e
-        mirrored = " (its mirror image)" if e.mirrored else ""
+        mirrored = " (matched by the query's mirror image)" if e.mirrored else ""
         order = np.argsort(-e.block_difference, kind="stable")[:2]
         most = " and ".join(BLOCK_TITLES[e.blocks[k][0]] for k in order if e.block_difference[k] > 0)
         differ = f"; they differ most in {most}" if most else "; their motion features are the same"

@@ -107,6 +107,7 @@ class QtMainWindow(QMainWindow):
         self._play_request = 0
         self.tuning_dialog = None  # made on first use (Tools → Tuning…)
         self.rescore_on_worker_above = RESCORE_ON_WORKER_ABOVE
+        self._name_width = None  # the library's Name column width before “Failed only”
         self._shown_query = None  # the query the label and the player show
         self._kept_selection = None  # (paths, current) kept while a rescoring ranks nothing
         self.setWindowTitle("MocapSearch")
@@ -574,7 +575,13 @@ class QtMainWindow(QMainWindow):
         for c in range(1, self.library_model.columnCount() - 1):
             self.library_view.setColumnHidden(c, failed_only or (c == 1 and flat))
         if failed_only:
+            if self._name_width is None:
+                self._name_width = self.library_view.columnWidth(0)
             self.library_view.resizeColumnToContents(0)  # the rest of the width for the reason
+        elif self._name_width is not None:
+            # Back to the width it had: fitted to "cut.bvh", names of the whole library were cut.
+            self.library_view.setColumnWidth(0, self._name_width)
+            self._name_width = None
 
     def _library_row(self, proxy_index=None) -> int | None:
         if proxy_index is None:
@@ -679,6 +686,8 @@ class QtMainWindow(QMainWindow):
             return
         if not self._rescores_on_worker():
             s.set_controls(method=method)  # O(N), a few milliseconds: here and now
+            if s.query is not None:
+                self._say_ranked()
             return
         self._stop_worker("rescore")
         s.set_controls(method=method, rescore=False)  # t and L follow now; the ranking waits

@@ -80,6 +80,7 @@ def test_switching_the_method_reranks_resets_t_and_l_and_says_which_ranked(qtbot
         [f"{sim[r.row]:.3f}", f"{ls[r.row]:.3f}", f"{cs[r.row]:.3f}"]
     assert w.results_dock.windowTitle() == "Results — Paper (Takebayashi et al.)"
     assert "ranked by the Paper (Takebayashi et al.) method" in w.results_count.text()
+    assert "ranked by the Paper (Takebayashi et al.) method" in w.status_label.text()
     assert "LSim" in header(w, 3, Qt.ToolTipRole) and "CSim" in header(w, 4, Qt.ToolTipRole)
     assert method_title("paper") in w.method_combo.toolTip()
     # And back: the enhanced defaults again, the enhanced ranking again.

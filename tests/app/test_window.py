@@ -228,6 +228,7 @@ def test_failed_files_are_listed_in_the_library(qtbot, make_window, demo_lib):
     lib = open_library(qtbot, w, demo_lib)
     assert len(lib.failures()) == 2
     assert "could not be indexed" in w.message_bar.label.text()
+    name_width = w.library_view.columnWidth(0)
     w.failed_only.setChecked(True)
     assert w.library_proxy.rowCount() == 2
     names = {w.library_proxy.index(r, 0).data() for r in range(2)}
@@ -239,6 +240,10 @@ def test_failed_files_are_listed_in_the_library(qtbot, make_window, demo_lib):
     assert shown == [0, 7]
     status = {w.library_proxy.index(r, 7).data() for r in range(2)}
     assert all(s.startswith("failed: ") for s in status) and any("empty" in s for s in status)
+    # Unticked, names have their room back (fitted to the two failures, they were cut short).
+    assert w.library_view.columnWidth(0) < name_width
+    w.failed_only.setChecked(False)
+    assert w.library_view.columnWidth(0) == name_width
 
 
 def test_the_failure_note_survives_the_query_rerun_on_reopening(qtbot, make_window, demo_lib):
