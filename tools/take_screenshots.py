@@ -4,11 +4,14 @@ Run under a virtual screen:
 
     xvfb-run -a -s "-screen 0 1600x1000x24" .venv/bin/python tools/take_screenshots.py OUT_DIR [--big LIB] [--takes LIB]
 
-States: the demo library with a query and three results playing; mirror on; a library
-holding broken files (failed-only filter); a broken dropped file; an export; the tuning
-window after a click on a cell (alone, and over the window); near-duplicate groups with one
-expanded (``--takes`` a library of repeated takes, else the demo library); indexing a large
-library in progress (with ``--big``, e.g. ../shared/data).
+States: the demo library with a query and three results playing, ranked by the enhanced
+method, its "Why this result" panel (and a close-up of it); the Method box open; the same
+query ranked by the paper's method, with the paper's panel; mirror on (a row won by the
+mirror image explained); a library holding broken files (failed-only filter); a broken
+dropped file; an export; the tuning window of each method after a click on a cell (alone,
+and over the window); near-duplicate groups with one expanded (``--takes`` a library of
+repeated takes, else the demo library); indexing a large library in progress (with
+``--big``, e.g. ../shared/data).
 """
 
 from __future__ import annotations
@@ -49,6 +52,7 @@ def main(argv=None) -> int:
     from PySide6.QtWidgets import QApplication
 
     from mocapsearch.app.qt_main_window import QtMainWindow, demo_library_path
+    from mocapsearch.core.methods import default_controls
 
     app = QApplication.instance() or QApplication(sys.argv[:1])
     tmp = tempfile.mkdtemp(prefix="mocapsearch-shots-")
@@ -103,9 +107,30 @@ def main(argv=None) -> int:
     w.player.playback.play()
     pause(1.5)
     shot(w, "1-query-and-results-playing.png")
+    shot(w.explain_dock, "1b-why-this-result-enhanced.png")
+
+    # The Method box, open; then the paper's method ranks the same query.
+    w.method_combo.showPopup()
+    screen(w, "1c-method-box-open.png")
+    w.method_combo.hidePopup()
+    ranked.clear()
+    w.method_combo.setCurrentIndex(w.method_combo.findData("paper"))
+    wait(lambda: ranked and w.session.method == "paper")
+    pause(0.5)
+    shot(w, "1d-paper-method.png")
+    shot(w.explain_dock, "1e-why-this-result-paper.png")
+    ranked.clear()
+    w.method_combo.setCurrentIndex(w.method_combo.findData("enhanced"))
+    wait(lambda: ranked and w.session.method == "enhanced")
 
     w.mirror_check.setChecked(True)
     pause(0.5)
+    m = w.results_model
+    won = next((k for k, r in enumerate(m.rows) if r.mirrored), None)
+    if won is not None:  # a row the mirror image won, explained
+        played.clear()
+        w.select_results([won])
+        wait(lambda: played)
     shot(w, "2-mirror-on.png")
     w.mirror_check.setChecked(False)
 
@@ -134,18 +159,27 @@ def main(argv=None) -> int:
     shot(w, "5-library-with-failed-files.png")
     w.failed_only.setChecked(False)
 
-    # Tools → Tuning…: the grid of the demo library, then a click on the cell t = 0.3, L = 2.
+    # Tools → Tuning…: the grid of the demo library, then a click on the cell t = 0.3, L = 3;
+    # then the paper's method: its grid is computed, a click on t = 0.3, L = 2.
     wait(lambda: w.session.query is not None and not w.active_workers())
     w.tuning_action.trigger()
     view = w.tuning_dialog.view
     wait(lambda: view.grid is not None)
+    QTest.mouseClick(view.plot_widget.viewport(), Qt.LeftButton, Qt.NoModifier, view.cell_center(3, 3))
+    wait(lambda: w.session.t == 0.3 and w.session.level == 3)
+    shot(w.tuning_dialog, "6-tuning-enhanced.png")
+    screen(w, "6-tuning-beside-the-window.png")
+    w.method_combo.setCurrentIndex(w.method_combo.findData("paper"))
+    wait(lambda: view.grid is not None and view.grid_method == "paper")
     QTest.mouseClick(view.plot_widget.viewport(), Qt.LeftButton, Qt.NoModifier, view.cell_center(3, 2))
     wait(lambda: w.session.t == 0.3 and w.session.level == 2)
-    shot(w.tuning_dialog, "6-tuning.png")
-    screen(w, "6-tuning-beside-the-window.png")
+    shot(w.tuning_dialog, "6b-tuning-paper.png")
     w.tuning_dialog.close()
+    w.method_combo.setCurrentIndex(w.method_combo.findData("enhanced"))
 
-    # Near-duplicate groups: a walk query, grouping at Sim ≥ 0.80, the first group expanded.
+    # Near-duplicate groups: a walk query at the enhanced method's defaults, grouping at
+    # Sim ≥ 0.95 (its takes of one action lie closer than the paper's: 0.97 across styles on
+    # bandai-namco-2, against the paper's 0.74 within one), the first group expanded.
     takes = lib_dir
     if args.takes:
         takes = link_library(args.takes, os.path.join(tmp, "takes"))
@@ -153,12 +187,12 @@ def main(argv=None) -> int:
         w.open_library(takes)
         wait(lambda: loaded, timeout=300)
     walk = next(p for p in sorted(w.session.library.paths) if "walk_" in p and "turn" not in p)
-    w.session.set_controls(t=0.5, level=4)
+    w.session.set_controls(t=default_controls("enhanced")[0], level=default_controls("enhanced")[1])
     ranked.clear()
     w.open_query(os.path.join(takes, walk))
     wait(lambda: ranked and w.session.query is not None
          and w.session.library.paths[w.session.query.library_row] == walk)
-    w.group_spin.setValue(0.80)
+    w.group_spin.setValue(0.95)
     w.group_check.setChecked(True)
     wait(lambda: w.results_model.rowCount() < len(w.results_model.rows))
     m = w.results_model
