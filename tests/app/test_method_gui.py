@@ -8,6 +8,7 @@ import numpy as np
 from PySide6.QtCore import QPoint, QSettings, Qt
 
 import mocapsearch.app.qt_main_window as qt_main_window
+from mocapsearch.app.qt_workers import Worker
 from mocapsearch.core.methods import default_controls, method_title
 
 from .test_window import WAIT, choose_method, open_library, run_query
@@ -180,3 +181,35 @@ def test_a_query_running_while_the_method_changes_arrives_rescored(qtbot, make_w
     assert shown(w) == expected_paths(w, "paper", 0.5, 4)
     scores = np.array([r.sim for r in w.results_model.rows])
     assert np.all(np.diff(scores) <= 1e-12)
+
+
+def test_switching_back_before_the_rescoring_arrives_shows_the_first_ranking_and_drops_the_late_one(
+        qtbot, make_window, demo_lib, monkeypatch):
+    gate = threading.Event()
+    real = qt_main_window.rescored
+    finished = []
+
+    def held(*args, **kwargs):
+        gate.wait(20)
+        try:
+            return real(*args, **kwargs)
+        finally:
+            finished.append(1)
+
+    monkeypatch.setattr(qt_main_window, "rescored", held)
+    w = make_window()
+    w.rescore_on_worker_above = 10
+    open_library(qtbot, w, demo_lib)
+    run_query(qtbot, w, demo_lib / "bow_fast-large.bvh")
+    before = shown(w)
+    w.method_combo.setCurrentIndex(w.method_combo.findData("paper"))
+    assert w.results_model.rowCount() == 0
+    w.method_combo.setCurrentIndex(w.method_combo.findData("enhanced"))
+    assert w.session.method == "enhanced" and shown(w) == before  # its scores were still there
+    assert "ranked by the Enhanced method" in w.results_count.text()
+    gate.set()
+    # The late worker is deleted only after its result and its end were delivered.
+    qtbot.waitUntil(lambda: bool(finished) and not any(x.name == "rescore" for x in w.findChildren(Worker)),
+                    timeout=WAIT)
+    assert w.session.method == "enhanced" and w.session.query.method == "enhanced"
+    assert shown(w) == before
