@@ -42,8 +42,9 @@ __all__ = ["QtMainWindow", "MAX_PLAYED_RESULTS", "RESCORE_ON_WORKER_ABOVE"]
 
 #: Results shown in the player beside the query.
 MAX_PLAYED_RESULTS = 4
-#: Libraries of more clips than this re-score a query for another method on a worker (the
-#: paper's method takes about 0.2 s per 20,000 clips; a smaller library is done at once).
+#: Libraries of more clips than this re-score a query for another method on a worker (a
+#: query of 100,000 clips takes 0.5 s by the README's figures, so this many about 0.1 s: a
+#: smaller library is done at once, without the list emptying meanwhile).
 RESCORE_ON_WORKER_ABOVE = 20_000
 _RECENT_MAX = 8
 
