@@ -43,8 +43,9 @@ __all__ = ["QtMainWindow", "MAX_PLAYED_RESULTS", "RESCORE_ON_WORKER_ABOVE"]
 
 #: Results shown in the player beside the query.
 MAX_PLAYED_RESULTS = 4
-#: Libraries of more clips than this re-score a query for another method on a worker (the
-#: paper's method takes about 0.2 s per 20,000 clips; a smaller library is done at once).
+#: Libraries of more clips than this re-score a query for another method on a worker (a
+#: query of 100,000 clips takes 0.5 s by the README's figures, so this many about 0.1 s: a
+#: smaller library is done at once, without the list emptying meanwhile).
 RESCORE_ON_WORKER_ABOVE = 20_000
 _RECENT_MAX = 8
 
@@ -108,6 +109,7 @@ class QtMainWindow(QMainWindow):
         self._play_request = 0
         self.tuning_dialog = None  # made on first use (Tools → Tuning…)
         self.rescore_on_worker_above = RESCORE_ON_WORKER_ABOVE
+        self._name_width = None  # the library's Name column width before “Failed only”
         self._shown_query = None  # the query the label and the player show
         self._kept_selection = None  # (paths, current) kept while a rescoring ranks nothing
         self.setWindowTitle("MocapSearch")
@@ -576,7 +578,13 @@ class QtMainWindow(QMainWindow):
         for c in range(1, self.library_model.columnCount() - 1):
             self.library_view.setColumnHidden(c, failed_only or (c == 1 and flat))
         if failed_only:
+            if self._name_width is None:
+                self._name_width = self.library_view.columnWidth(0)
             self.library_view.resizeColumnToContents(0)  # the rest of the width for the reason
+        elif self._name_width is not None:
+            # Back to the width it had: fitted to "cut.bvh", names of the whole library were cut.
+            self.library_view.setColumnWidth(0, self._name_width)
+            self._name_width = None
 
     def _library_row(self, proxy_index=None) -> int | None:
         if proxy_index is None:
@@ -683,6 +691,8 @@ class QtMainWindow(QMainWindow):
         self.group_spin.setValue(default_group_threshold(method))
         if not self._rescores_on_worker():
             s.set_controls(method=method)  # O(N), a few milliseconds: here and now
+            if s.query is not None:
+                self._say_ranked()
             return
         self._stop_worker("rescore")
         s.set_controls(method=method, rescore=False)  # t and L follow now; the ranking waits
