@@ -52,6 +52,7 @@ def main(argv=None) -> int:
     from PySide6.QtWidgets import QApplication
 
     from mocapsearch.app.qt_main_window import QtMainWindow, demo_library_path
+    from mocapsearch.core.grouping import default_group_threshold
     from mocapsearch.core.methods import default_controls
 
     app = QApplication.instance() or QApplication(sys.argv[:1])
@@ -177,9 +178,8 @@ def main(argv=None) -> int:
     w.tuning_dialog.close()
     w.method_combo.setCurrentIndex(w.method_combo.findData("enhanced"))
 
-    # Near-duplicate groups: a walk query at the enhanced method's defaults, grouping at
-    # Sim ≥ 0.95 (its takes of one action lie closer than the paper's: 0.97 across styles on
-    # bandai-namco-2, against the paper's 0.74 within one), the first group expanded.
+    # Near-duplicate groups: a walk query at the enhanced method's defaults, grouping at its
+    # default threshold (core.grouping.GROUP_THRESHOLDS), the first group expanded.
     takes = lib_dir
     if args.takes:
         takes = link_library(args.takes, os.path.join(tmp, "takes"))
@@ -192,7 +192,7 @@ def main(argv=None) -> int:
     w.open_query(os.path.join(takes, walk))
     wait(lambda: ranked and w.session.query is not None
          and w.session.library.paths[w.session.query.library_row] == walk)
-    w.group_spin.setValue(0.95)
+    w.group_spin.setValue(default_group_threshold("enhanced"))
     w.group_check.setChecked(True)
     wait(lambda: w.results_model.rowCount() < len(w.results_model.rows))
     m = w.results_model
