@@ -307,7 +307,8 @@ def _cmd_query(args) -> int:
     head = f"{'rank':>4}  {'clip':<{width}}  "
     if rwidth:  # a long take matched in part: which stretch of it
         head += f"{'range':<{rwidth}}  "
-    print(head + f"{'Sim':>6}  {'LSim':>6}  {'CSim':>6}")
+    # Local and Global: LSim and CSim for the paper's method, Sim at t = 1 and t = 0 for the enhanced.
+    print(head + f"{'Sim':>6}  {'Local':>6}  {'Global':>6}")
     for r, span in zip(rows, ranges):
         mark = "  (mirror image)" if r.mirrored else ""
         line = f"{r.rank:>4}  {r.path:<{width}}  "

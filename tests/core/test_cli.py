@@ -239,7 +239,7 @@ def test_query_table(capsys, lib):
     assert rc == 0, err
     lines = out.splitlines()
     header = next(i for i, ln in enumerate(lines) if ln.split()[:2] == ["rank", "clip"])
-    assert lines[header].split() == ["rank", "clip", "Sim", "LSim", "CSim"]
+    assert lines[header].split() == ["rank", "clip", "Sim", "Local", "Global"]
     rows = [ln.split() for ln in lines[header + 1:header + 4]]
     assert [r[0] for r in rows] == ["1", "2", "3"]
     for r in rows:

@@ -350,7 +350,7 @@ def test_the_cli_names_the_range_of_a_window_match(take_library, capsys):
     query = str(need(BN2) / "data" / "dataset-2_run_normal_011.bvh")
     assert main(["query", query, "-l", str(take_library), "-q"]) == 0
     lines = capsys.readouterr().out.splitlines()
-    assert lines[1].split() == ["rank", "clip", "range", "Sim", "LSim", "CSim"]
+    assert lines[1].split() == ["rank", "clip", "range", "Sim", "Local", "Global"]
     first = re.match(r"^\s+1\s+takes/take_a\.bvh\s+(\d+\.\d)–(\d+\.\d) s\s+\d\.\d{3}", lines[2])
     assert first, lines[2]
     start, end = float(first.group(1)), float(first.group(2))
