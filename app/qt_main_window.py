@@ -800,8 +800,11 @@ class QtMainWindow(QMainWindow):
         groups = self.session.groups
         grouped = self.session.group_threshold is not None
         model.set_rows(rows, groups)
-        view.setRootIsDecorated(grouped)
-        view.setColumnHidden(ResultsTreeModel.GROUP_COLUMN, not grouped)
+        # Only on a change: each call lays the whole list out again.
+        if view.rootIsDecorated() != grouped:
+            view.setRootIsDecorated(grouped)
+        if view.isColumnHidden(ResultsTreeModel.GROUP_COLUMN) == grouped:
+            view.setColumnHidden(ResultsTreeModel.GROUP_COLUMN, not grouped)
         for k, g in enumerate(groups):  # a group stays open while its leader leads it
             if g.members and g.leader.path in expanded:
                 view.expand(model.index(k, 0))
