@@ -191,4 +191,5 @@ def test_built_wheel_holds_only_the_mocapsearch_package(tmp_path):
     demo = {n.rsplit("/", 1)[1] for n in names if n.startswith("mocapsearch/resources/demo/")}
     assert {p.name for p in DEMO.glob("*.bvh")} | {"README.md"} <= demo
     assert "mocapsearch/resources/icon.svg" in names
+    assert "mocapsearch/resources/enhanced-params.npz" in names  # the default method needs it
     assert not any("/.mocapsearch/" in n or "__pycache__" in n for n in names)
