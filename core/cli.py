@@ -118,6 +118,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--level", "-L", type=_level_value,
                    help="spatial level 0..6 (default: the method's: enhanced 2, paper 4)")
     s.add_argument("--top", type=_positive_int, default=10, help="results to show (default 10)")
+    s.add_argument("--params", metavar="FILE",
+                   help="enhanced method: parameter file from tools/fit_enhanced.py (default: the shipped one)")
     s.add_argument("--mirror", action="store_true", help="also match the left-right mirror image of the query")
     s.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     library_opts(s)
@@ -283,11 +285,20 @@ def _cmd_query(args) -> int:
     clip = load_clip(args.clip)
     feats = compute_features(clip, role_override=_override(args), up=args.up)
     t, level = _controls(args)
+    if args.params and args.method != "enhanced":
+        raise MocapSearchError("--params goes with --method enhanced")
     lib, _ = _open_library(args, quiet=args.json)
     if not lib.valid.any():
         raise MocapSearchError(f"{args.library}: the library holds no clip that could be indexed "
                                f"({len(lib)} file(s) failed)" if len(lib) else
                                f"{args.library}: the library holds no .bvh or .amc file")
+    if args.params:
+        from .enhanced import load_params
+
+        lib.params = load_params(args.params)
+        if args.t is None or args.level is None:
+            t = lib.params.t if args.t is None else args.t
+            level = lib.params.level if args.level is None else args.level
     scores = lib.score(feats, mirror=args.mirror, duration=clip.duration, method=args.method)
     self_row = lib.row_of(lib.relpath_of(args.clip) or "")
     rows = top_results(lib, scores, t, level, args.mirror, args.top, exclude=self_row)

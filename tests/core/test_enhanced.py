@@ -239,3 +239,23 @@ def test_streamed_and_whole_file_descriptors_agree(tmp_path, monkeypatch):
     motion = got[0].motion
     rel = np.abs(motion - whole.motion) / (np.abs(whole.motion) + 0.05)
     assert np.median(rel) < 0.02 and rel.max() < 0.35, rel.max()
+
+
+def test_cli_query_with_a_fitted_parameter_file(tmp_path, capsys):
+    import json
+
+    from mocapsearch.core.cli import main
+
+    src = need(BN2) / "data"
+    names = [p.stem for a in ("walk", "wave-left-hand") for s in ("normal", "active")
+             for p in sorted(src.glob(f"dataset-2_{a}_{s}_*.bvh"))[:2]]
+    lib_dir = copy_bandai_subset(tmp_path / "lib", names)
+    lib, _ = Library.open(lib_dir)
+    p = fit_params(lib.table["motion"], lib.table["ap"], library_labels(lib), t=0.7, level=3)
+    p.save(str(tmp_path / "mine.npz"))
+    q = lib_dir / "data" / (names[0] + ".bvh")
+    assert main(["query", str(q), "-l", str(lib_dir), "--params", str(tmp_path / "mine.npz"), "--json", "-q"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert (out["t"], out["level"]) == (0.7, 3)  # the file's defaults
+    assert main(["query", str(q), "-l", str(lib_dir), "--params", str(tmp_path / "mine.npz"), "--method", "paper"]) == 2
+    assert "--params goes with --method enhanced" in capsys.readouterr().err
