@@ -53,7 +53,7 @@ from .similarity import Best, RankedScores, combine_windows, window_groups
 
 __all__ = [
     "EnhancedParams", "EnhancedScores", "Embedding", "fit_params", "choose_params", "load_params",
-    "default_params", "embed", "score_embedding", "PARAMS_RESOURCE", "ranking_metrics",
+    "default_params", "embed", "score_embedding", "PARAMS_RESOURCE",
 ]
 
 PARAMS_RESOURCE = "enhanced-params.npz"
@@ -240,8 +240,12 @@ def part_terms_many(queries: list, lib: Embedding) -> list:
 def distance(terms: np.ndarray, t, level: int) -> np.ndarray:
     """``d(t, L)`` from :func:`part_terms` (..., 8, 3)."""
     a = terms[..., 0, :] + terms[..., 1 + level, :]
-    d = a @ np.array([4 * t * t, 4 * (1 - t) ** 2, 8 * t * (1 - t)])
-    return np.maximum(d, 0.0)
+    return np.maximum(a @ _weights(t), 0.0)
+
+
+def _weights(t) -> np.ndarray:
+    """``d = a · w``: the weights of ‖Δ_local‖², ‖Δ_global‖², Δ_local·Δ_global at ``t``."""
+    return np.array([4 * t * t, 4 * (1 - t) ** 2, 8 * t * (1 - t)])
 
 
 def similarity(terms: np.ndarray, tau: np.ndarray, t, level: int) -> np.ndarray:
@@ -269,7 +273,7 @@ def _rows_at(terms, terms_mirror, tau, t, level, mirror):
     if not 0.0 <= t <= 1.0:
         raise ValueError(f"t must lie in [0, 1], not {t}")
     level = int(level)
-    w = np.array([4 * t * t, 4 * (1 - t) ** 2, 8 * t * (1 - t)])
+    w = _weights(t)
     a = terms[:, 0, :] + terms[:, 1 + level, :]
     d = a @ w
     won = np.zeros(len(d), dtype=bool)
@@ -301,10 +305,6 @@ class EnhancedScores(RankedScores):
     valid: np.ndarray
     windows: EnhancedWindowScores | None = None
     method: str = "enhanced"
-
-    @property
-    def cs(self) -> np.ndarray:  # the length check of SearchSession.set_query
-        return self.terms[:, 0, 0]
 
     def best(self, t: float = 0.5, level: int = 2, mirror: bool = False) -> Best:
         s, ls, cs, won = _rows_at(self.terms, self.terms_mirror, self.tau, t, level, mirror)
@@ -429,30 +429,6 @@ def with_alpha(base: EnhancedParams, motion, ap, alpha: float, t: float = 0.5, l
     return p
 
 
-def ranking_metrics(sim: np.ndarray, labels: np.ndarray, queries: np.ndarray, gallery=None):
-    """(mAP, P@10, R-precision, per-query AP) of rows ``sim`` (Q, N) for clips ``queries``
-    (each excluded from its own ranking), relevant = same label; ties by clip index."""
-    labels = np.asarray(labels, dtype=object)
-    n = sim.shape[1]
-    s = np.array(sim, dtype=np.float64)
-    s[np.arange(len(queries)), queries] = -np.inf
-    if gallery is not None:
-        mask = np.ones(n, bool)
-        mask[gallery] = False
-        s[:, mask] = -np.inf
-    order = np.lexsort((np.broadcast_to(np.arange(n), s.shape), -np.round(s, 12)), axis=1)
-    rel = labels[order] == labels[queries][:, None]
-    rel &= np.isfinite(np.take_along_axis(s, order, axis=1))
-    R = rel.sum(axis=1)
-    hits = np.cumsum(rel, axis=1)
-    ranks = np.arange(1, n + 1)
-    ok = R > 0
-    ap = np.where(rel, hits / ranks, 0.0).sum(axis=1)[ok] / R[ok]
-    p10 = hits[ok, min(10, n) - 1] / 10
-    rp = hits[ok, np.maximum(R[ok] - 1, 0)] / R[ok]
-    return float(ap.mean()), float(p10.mean()), float(rp.mean()), ap
-
-
 def _fold_scores(params, motion, ap, queries, gallery=None):
     """Per-part terms (Q, N, 8, 3) of clips ``queries`` against all clips."""
     e = embed(params, motion, ap, dtype=np.float64)
@@ -475,6 +451,10 @@ def choose_params(motion, ap, labels, groups, regs=(0.03, 0.1, 0.3), alphas=(0.5
     names = sorted(set(groups))
     if len(names) < 2:
         raise MocapSearchError("choosing the enhanced method's parameters needs clips of two styles or more")
+    from .tuning import _label_codes, average_precisions  # the §6 ranking, shared with the tuning view
+
+    codes = _label_codes(labels)
+    everyone = np.ones(len(labels), dtype=bool)
     table = {(reg, alpha): np.zeros((len(T_GRID), N_LEVELS)) for reg in regs for alpha in alphas}
     for g in names:
         tr = groups != g
@@ -488,7 +468,7 @@ def choose_params(motion, ap, labels, groups, regs=(0.03, 0.1, 0.3), alphas=(0.5
                 for a, t in enumerate(T_GRID):
                     for L in range(N_LEVELS):
                         s = similarity(terms, p.tau, t, L)
-                        grid[a, L] += ranking_metrics(s, labels, q)[0] / len(names)
+                        grid[a, L] += np.nanmean(average_precisions(s, q, codes, everyone)) / len(names)
             if progress:
                 progress()
     (reg, alpha), grid = max(table.items(), key=lambda kv: kv[1].max())

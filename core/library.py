@@ -32,8 +32,7 @@ class Library:
         self.table = table
         self.windows = table.windows
         self._params: EnhancedParams | None = None
-        self._embedding = None
-        self._window_embedding = None
+        self._projections: dict[str, tuple] = {}  # "clips"/"windows" -> (params, Embedding)
         self.index_path = index_path
         self.paths: list[str] = list(table["path"])
         self.valid = table.valid
@@ -124,19 +123,18 @@ class Library:
 
     def embedding(self, params: EnhancedParams | None = None) -> Embedding:
         """The enhanced method's projection of every clip (computed once per parameters)."""
-        params = params or self.params
-        if self._embedding is None or self._embedding[0] is not params:
-            t = self.table
-            self._embedding = (params, embed(params, t["motion"], t["ap"]))
-        return self._embedding[1]
+        return self._projection("clips", self.table, params)
 
     def window_embedding(self, params: EnhancedParams | None = None) -> Embedding:
         """The projection of every window row (see :meth:`embedding`)."""
+        return self._projection("windows", self.windows, params)
+
+    def _projection(self, key: str, rows, params) -> Embedding:
         params = params or self.params
-        if self._window_embedding is None or self._window_embedding[0] is not params:
-            w = self.windows
-            self._window_embedding = (params, embed(params, w["motion"], w["ap"]))
-        return self._window_embedding[1]
+        cached = self._projections.get(key)
+        if cached is None or cached[0] is not params:
+            cached = self._projections[key] = (params, embed(params, rows["motion"], rows["ap"]))
+        return cached[1]
 
     def _score_enhanced(self, motion, ap, mirror: bool, duration=None, q=None) -> EnhancedScores:
         p = self.params

@@ -165,7 +165,7 @@ class SearchSession:
         """Take a finished query; a stale one (a newer was started since) is discarded."""
         if query is None or not self.is_current(query.request_id):
             return False
-        if self.library is None or len(query.scores.cs) != len(self.library):
+        if self.library is None or len(query.scores.valid) != len(self.library):
             return False  # scored against another library
         if query.method != self.method:  # the method changed while it ran
             query = rescored(self.library, query, self.method)
