@@ -14,14 +14,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import MotionFileError
-from .motion import heading_angles, mirror_descriptor, motion_descriptor
+from .motion import heading_angles, mirror_descriptor, motion_descriptor, motion_descriptors
 from .roles import RoleMap, map_roles
 from .skeleton import Clip
 
 __all__ = [
     "EFFECTORS", "BASES", "N_LEVELS", "N_REGIONS", "LEVEL_START", "ClipFeatures",
     "compute_features", "region_indices", "MIRROR_EFFECTORS", "HEAD_MIRROR_REGIONS",
-    "FEATURE_VERSION",
+    "FEATURE_VERSION", "window_features",
 ]
 
 #: Bumped whenever a change alters any stored feature; an index of another version is rebuilt.
@@ -136,11 +136,13 @@ def _fill_invalid(values: np.ndarray, valid: np.ndarray) -> np.ndarray:
     return values[idx]
 
 
-def _body_frames(P: dict[str, np.ndarray], path: str):
-    """Per-frame (u, r_upper, r_lower) unit vectors, (F, 3) each, with degenerate frames filled."""
+def _body_frames(P: dict[str, np.ndarray], path: str, return_valid: bool = False):
+    """Per-frame (u, r_upper, r_lower) unit vectors, (F, 3) each, with degenerate frames filled
+    (and, with ``return_valid``, whether every frame had its own: none was filled)."""
     u_raw = P["neck"] - P["pelvis"]
     u, u_len = _normalise(u_raw)
     out = []
+    all_valid = True
     for left, right in (("left_upper_arm", "right_upper_arm"), ("left_upper_leg", "right_upper_leg")):
         r0 = P[right] - P[left]
         rp = r0 - np.sum(r0 * u, axis=-1, keepdims=True) * u
@@ -150,13 +152,14 @@ def _body_frames(P: dict[str, np.ndarray], path: str):
             raise MotionFileError(
                 path, f"no frame has a usable body frame: the {left.split('_', 1)[1].replace('_', ' ')}s "
                 "coincide or lie along the spine")
+        all_valid = all_valid and bool(valid.all())
         uu = _fill_invalid(u, valid)
         r = _fill_invalid(rp / np.where(rp_len > 0, rp_len, 1.0)[:, None], valid)
         # Re-orthogonalise r to the (possibly borrowed) u.
         r = r - np.sum(r * uu, axis=-1, keepdims=True) * uu
         r /= np.linalg.norm(r, axis=-1, keepdims=True)
         out.append((uu, r))
-    return out
+    return (out, all_valid) if return_valid else out
 
 
 def part_radius(clip: Clip, base: int, effector: int) -> float:
@@ -208,17 +211,22 @@ def cell_moments(local: np.ndarray):
 
     ``local`` (F, 5, 3) outward positions; C = 5 × 127. Two passes (mean, then squared
     deviations): no cancellation for tight clusters. Chunks of a streamed clip merge these.
+    ``local`` (B, F, 5, 3), B clips of one length (the windows of a take), gives (B, C),
+    (B, C, 3), (B, C, 3): each clip's cells are summed in the same order as on its own.
     """
-    F = local.shape[0]
-    regions = region_indices(local)  # (F, 5, 7)
-    n_cells = 5 * N_REGIONS
-    offset = (np.arange(5) * N_REGIONS)[None, :]
-    if F <= _LEVELWISE_FRAMES:
+    batched = local.ndim == 4
+    if not batched:
+        local = local[None]
+    B, F = local.shape[:2]
+    regions = region_indices(local)  # (B, F, 5, 7)
+    n_cells = B * 5 * N_REGIONS
+    offset = (np.arange(B)[:, None, None] * (5 * N_REGIONS) + np.arange(5)[None, None, :] * N_REGIONS)
+    if B * F <= _LEVELWISE_FRAMES:
         # Each point counts once per level: all levels at once (fewest numpy calls).
-        passes = [((regions + offset[..., None]).reshape(-1), np.repeat(local, N_LEVELS, axis=1).reshape(-1, 3))]
+        passes = [((regions + offset[..., None]).reshape(-1), np.repeat(local, N_LEVELS, axis=2).reshape(-1, 3))]
     else:
         flat_local = local.reshape(-1, 3)
-        passes = [((regions[:, :, k] + offset).reshape(-1), flat_local) for k in range(N_LEVELS)]
+        passes = [((regions[..., k] + offset).reshape(-1), flat_local) for k in range(N_LEVELS)]
     count = np.zeros(n_cells)
     total = np.zeros((n_cells, 3))
     for idx, coords in passes:
@@ -231,6 +239,9 @@ def cell_moments(local: np.ndarray):
         for i in range(3):
             dev = coords[:, i] - mean[idx, i]
             m2[:, i] += np.bincount(idx, weights=dev * dev, minlength=n_cells)
+    if batched:
+        C = 5 * N_REGIONS
+        return count.reshape(B, C), mean.reshape(B, C, 3), m2.reshape(B, C, 3)
     return count, mean, m2
 
 
@@ -368,3 +379,76 @@ def compute_features(clip: Clip, roles: RoleMap | None = None, up: str | None = 
     yaw = heading_angles(np.cross(u_up, r_up), e, h)
     motion = motion_descriptor(local, g, yaw, clip.frame_time, gsd)
     return ClipFeatures(ap, sd, gsd, radii, scale, up_axis, local, roles, motion, g, yaw, clip.frame_time)
+
+
+#: Frames (windows × window length) the window features handle per batch: bounds the memory
+#: of the gathered windows (about 2 kB a frame) whatever the take's length.
+_WINDOW_BATCH_FRAMES = 60_000
+
+
+def window_features(take: Clip, feats: ClipFeatures, ranges: np.ndarray) -> dict | None:
+    """The features of the windows ``ranges`` (W, 2) ``[start, stop)`` of a take, all at once.
+
+    Each window gets the features :func:`compute_features` gives a clip of just its frames
+    with the take's roles and up axis (``feats``); here the per-frame work (forward
+    kinematics, body frames, outward positions) is done once for the take and each batch of
+    windows of one length is reduced together. Returns columns ``ap`` (W, 5, 127), ``sd``
+    (W, 5, 127, 3), ``gsd`` (W, 3), ``radii`` (W, 5), ``scale`` (W,), ``motion`` (W, D), or
+    None when a window would not be computed from the take's frames as they are (a frame
+    without a usable body frame, whose fill depends on the window, or a part radius from the
+    motion): the caller then computes each window on its own.
+    """
+    path = take.path or "<memory>"
+    roles = feats.roles
+    names = list(roles.joints)
+    pos = take.positions([roles.joints[r] for r in names])
+    P = {r: pos[:, k] for k, r in enumerate(names)}
+    frames, all_valid = _body_frames(P, path, return_valid=True)
+    radii = static_radii(take, roles, path)
+    if not all_valid or np.isnan(radii).any() or len(feats.local_positions) != take.n_frames:
+        return None
+    local = feats.local_positions
+    U = axis_vector(feats.up)
+    (u_up, r_up), _ = frames
+    fwd = np.cross(u_up, r_up)
+    proj = fwd - (fwd @ U)[:, None] * U
+    ok = np.linalg.norm(proj, axis=-1) > 1e-9
+    F = take.n_frames
+    # First frame at or after each frame whose forward is not along the up axis (F if none).
+    next_ok = np.minimum.accumulate(np.where(ok, np.arange(F), F)[::-1])[::-1]
+    a_vec = np.array([0.0, 0.0, 1.0]) if abs(U[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
+    pelvis = P["pelvis"]
+    scale = feats.scale
+    W = len(ranges)
+    out = {"ap": np.empty((W, 5, N_REGIONS)), "sd": np.empty((W, 5, N_REGIONS, 3)), "gsd": np.empty((W, 3)),
+           "radii": np.broadcast_to(radii, (W, 5)).copy(), "scale": np.full(W, scale),
+           "motion": np.empty((W, feats.motion.shape[0])), "finite": np.empty(W, dtype=bool)}
+    lengths = ranges[:, 1] - ranges[:, 0]
+    for n in np.unique(lengths):
+        rows = np.flatnonzero(lengths == n)
+        per = max(1, _WINDOW_BATCH_FRAMES // int(n))
+        for k in range(0, len(rows), per):
+            sel = rows[k:k + per]
+            S = ranges[sel, 0]
+            idx = S[:, None] + np.arange(n)  # (B, n)
+            first = next_ok[S]
+            has = first < S + n
+            f0 = np.where(has[:, None], proj[np.minimum(first, F - 1)], a_vec - (a_vec @ U) * U)
+            h = f0 / np.linalg.norm(f0, axis=-1, keepdims=True)
+            e = np.cross(h, U)
+            pw = pelvis[idx]  # (B, n, 3)
+            g = np.stack([np.einsum("bnk,bk->bn", pw, e), pw @ U, np.einsum("bnk,bk->bn", pw, h)], axis=-1) / scale
+            with np.errstate(over="ignore", invalid="ignore"):
+                gsd = g.std(axis=1)
+            fw = fwd[idx]
+            yaw = np.unwrap(np.arctan2(np.einsum("bnk,bk->bn", fw, e), np.einsum("bnk,bk->bn", fw, h)), axis=1)
+            loc = local[idx]  # (B, n, 5, 3)
+            count, _, m2 = cell_moments(loc)
+            B = len(sel)
+            sd = np.sqrt(m2 / np.where(count > 0, count, 1.0)[..., None])
+            out["ap"][sel] = (count / n).reshape(B, 5, N_REGIONS)
+            out["sd"][sel] = sd.reshape(B, 5, N_REGIONS, 3)
+            out["gsd"][sel] = gsd
+            out["finite"][sel] = np.isfinite(gsd).all(axis=1) & np.isfinite(loc).all(axis=(1, 2, 3))
+            out["motion"][sel] = motion_descriptors(loc, g, yaw, take.frame_time, gsd)
+    return out

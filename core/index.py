@@ -57,9 +57,9 @@ from typing import Callable
 import numpy as np
 
 from .errors import IndexFileError, IndexVersionError, MocapSearchError, MotionFileError
-from .features import FEATURE_VERSION, N_REGIONS, compute_features
+from .features import FEATURE_VERSION, N_REGIONS, compute_features, window_features
 from .motion import DESCRIPTOR_DIM
-from .subsequence import TakeFrames, is_long_take, window_rows, window_scheme
+from .subsequence import TakeFrames, is_long_take, window_ranges, window_rows, window_scheme
 from .labels import ContentLabels, label_from_name
 from .streaming import STREAM_BYTES, stream_bvh_features
 from .loading import find_asf_for, is_motion_file, load_clip_bytes
@@ -723,6 +723,36 @@ def _features(clip, options: dict, roles=None, up=None):
                             up=up or options.get("up"))
 
 
+def _take_windows(take, feats, options: dict) -> dict[str, np.ndarray] | None:
+    """The window columns of a long take (:func:`_stack_windows`' layout), or None if it has none.
+
+    All windows at once (:func:`~.features.window_features`); a take whose windows cannot be
+    computed from its frames as they are falls back to one :func:`_features` run per window,
+    which is what the fast path reproduces (tests/core/test_subsequence.py compares them).
+    """
+    ranges = window_ranges(take.n_frames, take.frame_time)
+    if not len(ranges):
+        return None
+    got = window_features(take, feats, ranges)
+    if got is None:
+        return _stack_windows(window_rows(
+            take, feats, _clip_motion_row, lambda c, roles, up: _features(c, options, roles, up)))
+    n = ranges[:, 1] - ranges[:, 0]
+    cols = {"start": ranges[:, 0], "stop": ranges[:, 1], "frames": n, "frame_time": np.full(len(n), take.frame_time),
+            "duration": n * take.frame_time, "joints": np.full(len(n), take.skeleton.n_joints),
+            **{c: got[c] for c in _FEATURE_COLUMNS}}
+    keep = got["finite"].copy()
+    out = {}
+    for c in ("start", "stop") + WINDOW_COLUMNS:
+        shape, dt = _column_spec(c)
+        out[c] = np.asarray(cols[c]).astype(dt, copy=False).reshape((len(n),) + shape)
+        if c in _FEATURE_COLUMNS:  # as _clip_motion_row: a window with a non-finite feature is left out
+            keep &= np.isfinite(out[c].reshape(len(n), -1)).all(axis=1)
+    if not keep.any():
+        return None
+    return out if keep.all() else {c: v[keep] for c, v in out.items()}
+
+
 def index_file(root: str, entry: ScanEntry, options: dict, old_hash: bytes | None = None):
     """Index one file. Returns ("same", relpath) if its content hash is ``old_hash``, else ("row", row).
 
@@ -764,8 +794,7 @@ def index_file(root: str, entry: ScanEntry, options: dict, old_hash: bytes | Non
                                      f"{entry.relpath}: its features are not finite (positions too large "
                                      "for the skeleton's size?)")
         if long_take:
-            row["windows"] = _stack_windows(window_rows(
-                clip, feats, _clip_motion_row, lambda c, roles, up: _features(c, options, roles, up)))
+            row["windows"] = _take_windows(clip, feats, options)
     except MotionFileError as exc:
         return "row", _empty_row(entry.relpath, entry.size, entry.mtime_ns, digest, _short(exc, root))
     except Exception as exc:  # noqa: BLE001 - one odd file must not end a library's indexing

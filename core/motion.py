@@ -44,7 +44,7 @@ import numpy as np
 
 __all__ = [
     "RATE", "BLOCKS", "BLOCK_TITLES", "DESCRIPTOR_DIM", "LOCAL_DIM", "MIRROR_INDEX", "MIRROR_SIGN",
-    "motion_descriptor", "mirror_descriptor", "resample", "heading_angles",
+    "motion_descriptor", "motion_descriptors", "mirror_descriptor", "resample", "heading_angles",
 ]
 
 #: Frames per second the signals are resampled to before any statistic.
@@ -132,22 +132,24 @@ def heading_angles(forward: np.ndarray, e: np.ndarray, h: np.ndarray) -> np.ndar
     return np.unwrap(np.arctan2(forward @ e, forward @ h))
 
 
-def _corr(a: np.ndarray, b: np.ndarray) -> float:
-    a = a - a.mean()
-    b = b - b.mean()
-    den = np.sqrt((a * a).sum() * (b * b).sum())
-    return float((a * b).sum() / den) if den > 1e-12 else 0.0
+def _corr(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Correlation of ``a`` and ``b`` (B, T) along T, (B,); 0 where either does not vary."""
+    a = a - a.mean(axis=1, keepdims=True)
+    b = b - b.mean(axis=1, keepdims=True)
+    den = np.sqrt((a * a).sum(axis=1) * (b * b).sum(axis=1))
+    ok = den > 1e-12
+    return np.where(ok, (a * b).sum(axis=1) / np.where(ok, den, 1.0), 0.0)
 
 
 def _sign_changes(v: np.ndarray) -> np.ndarray:
-    """Sign changes of each column of ``v`` (T, K), ignoring samples below ``_STILL``."""
+    """Sign changes of each column of ``v`` (B, T, K) along T, ignoring samples below ``_STILL``."""
     s = np.where(np.abs(v) > _STILL, np.sign(v), 0.0)
-    if len(s) == 0:
-        return np.zeros(v.shape[1])
-    t = np.arange(len(s))[:, None]
-    last = np.maximum.accumulate(np.where(s != 0, t, -1), axis=0)  # last non-still sample
-    held = np.where(last >= 0, np.take_along_axis(s, np.maximum(last, 0), axis=0), 0.0)
-    return ((held[1:] != held[:-1]) & (held[:-1] != 0) & (held[1:] != 0)).sum(axis=0).astype(float)
+    if s.shape[1] == 0:
+        return np.zeros((v.shape[0], v.shape[2]))
+    t = np.arange(s.shape[1])[None, :, None]
+    last = np.maximum.accumulate(np.where(s != 0, t, -1), axis=1)  # last non-still sample
+    held = np.where(last >= 0, np.take_along_axis(s, np.maximum(last, 0), axis=1), 0.0)
+    return ((held[:, 1:] != held[:, :-1]) & (held[:, :-1] != 0) & (held[:, 1:] != 0)).sum(axis=1).astype(float)
 
 
 def motion_descriptor(local: np.ndarray, pelvis: np.ndarray, heading: np.ndarray,
@@ -165,47 +167,58 @@ def motion_descriptor(local: np.ndarray, pelvis: np.ndarray, heading: np.ndarray
     rate : the rate the signals are resampled to; lower only for a huge clip read in chunks,
         whose frames are thinned to bound memory (core/streaming.py).
     """
-    loc = resample(np.asarray(local, dtype=np.float64), frame_time, rate)
-    g = resample(np.asarray(pelvis, dtype=np.float64), frame_time, rate)
-    yaw = resample(np.asarray(heading, dtype=np.float64), frame_time, rate)
+    return motion_descriptors(np.asarray(local)[None], np.asarray(pelvis)[None], np.asarray(heading)[None],
+                              frame_time, np.asarray(pelvis_sd)[None], rate)[0]
+
+
+def motion_descriptors(local: np.ndarray, pelvis: np.ndarray, heading: np.ndarray,
+                       frame_time: float, pelvis_sd: np.ndarray, rate: float = RATE) -> np.ndarray:
+    """The descriptors (B, DESCRIPTOR_DIM) of B clips of one length F (the windows of one
+    length of a take): ``local`` (B, F, 5, 3), ``pelvis`` (B, F, 3), ``heading`` (B, F),
+    ``pelvis_sd`` (B, 3); see :func:`motion_descriptor`, which is this with B = 1."""
+    loc = np.swapaxes(resample(np.swapaxes(np.asarray(local, dtype=np.float64), 0, 1), frame_time, rate), 0, 1)
+    g = np.swapaxes(resample(np.swapaxes(np.asarray(pelvis, dtype=np.float64), 0, 1), frame_time, rate), 0, 1)
+    yaw = resample(np.asarray(heading, dtype=np.float64).T, frame_time, rate).T
     dt = 1.0 / rate
-    n = len(loc)
-    X = loc.reshape(n, 15)
+    B, n = loc.shape[:2]
+    X = loc.reshape(B, n, 15)
     out = []
-    out.append(X.mean(axis=0))
-    out.append(X.std(axis=0))
-    lo, hi = np.percentile(X, [5.0, 95.0], axis=0)
+    out.append(X.mean(axis=1))
+    out.append(X.std(axis=1))
+    lo, hi = np.percentile(X, [5.0, 95.0], axis=1)
     out.append(hi - lo)
     if n >= 3:
-        v = np.diff(loc, axis=0) / dt
-        a = np.diff(v, axis=0) / dt
+        v = np.diff(loc, axis=1) / dt
+        a = np.diff(v, axis=1) / dt
     else:  # a single frame (or two) does not move
-        v = np.zeros((1, 5, 3))
-        a = np.zeros((1, 5, 3))
-    speed = np.linalg.norm(v, axis=-1)
-    out.append(speed.mean(axis=0))
-    out.append(v.reshape(len(v), 15).std(axis=0))
-    out.append(np.linalg.norm(a, axis=-1).mean(axis=0) / 10.0)
-    out.append(np.array([_corr(speed[:, 1], speed[:, 2]), _corr(speed[:, 3], speed[:, 4]),
-                         _corr(speed[:, 1], speed[:, 4]), _corr(speed[:, 2], speed[:, 3])]))
+        v = np.zeros((B, 1, 5, 3))
+        a = np.zeros((B, 1, 5, 3))
+    speed = np.sqrt((v * v).sum(axis=-1))
+    vv = v.reshape(B, v.shape[1], 15)
+    out.append(speed.mean(axis=1))
+    out.append(vv.std(axis=1))
+    out.append(np.sqrt((a * a).sum(axis=-1)).mean(axis=1) / 10.0)
+    out.append(np.stack([_corr(speed[:, :, 1], speed[:, :, 2]), _corr(speed[:, :, 3], speed[:, :, 4]),
+                         _corr(speed[:, :, 1], speed[:, :, 4]), _corr(speed[:, :, 2], speed[:, :, 3])], axis=1))
     duration = max(n * dt, dt)
-    vv = v.reshape(len(v), 15)
-    out.append(_sign_changes(vv - vv.mean(axis=0)) / duration)
+    out.append(_sign_changes(vv - vv.mean(axis=1, keepdims=True)) / duration)
 
     if n >= 2:
-        gv = np.diff(g, axis=0) / dt
-        yaw_rate = np.diff(yaw) / dt
-        yy = yaw[:-1]
+        gv = np.diff(g, axis=1) / dt
+        yaw_rate = np.diff(yaw, axis=1) / dt
+        yy = yaw[:, :-1]
     else:
-        gv, yaw_rate, yy = np.zeros((1, 3)), np.zeros(1), yaw[:1]
-    fwd = gv[:, 0] * np.sin(yy) + gv[:, 2] * np.cos(yy)
-    side = gv[:, 0] * np.cos(yy) - gv[:, 2] * np.sin(yy)
-    out.append(np.array([fwd.mean(), np.abs(fwd).mean(), side.mean(), np.abs(side).mean(),
-                         np.abs(gv[:, 1]).mean(), gv[:, 1].std()]))
-    turn = float(yaw[-1] - yaw[0])
-    out.append(np.array([yaw_rate.mean(), np.abs(yaw_rate).mean(), turn, abs(turn)]))
-    out.append(np.asarray(pelvis_sd, dtype=np.float64))
-    out.append(np.array([g[:, 1].std(), g[:, 1].max() - g[:, 1].min()]))
-    d = np.concatenate(out)
-    assert d.shape == (DESCRIPTOR_DIM,)
+        gv, yaw_rate, yy = np.zeros((B, 1, 3)), np.zeros((B, 1)), yaw[:, :1]
+    sin, cos = np.sin(yy), np.cos(yy)
+    fwd = gv[..., 0] * sin + gv[..., 2] * cos
+    side = gv[..., 0] * cos - gv[..., 2] * sin
+    out.append(np.stack([fwd.mean(axis=1), np.abs(fwd).mean(axis=1), side.mean(axis=1),
+                         np.abs(side).mean(axis=1), np.abs(gv[..., 1]).mean(axis=1), gv[..., 1].std(axis=1)], axis=1))
+    turn = yaw[:, -1] - yaw[:, 0]
+    out.append(np.stack([yaw_rate.mean(axis=1), np.abs(yaw_rate).mean(axis=1), turn, np.abs(turn)], axis=1))
+    out.append(np.asarray(pelvis_sd, dtype=np.float64).reshape(B, 3))
+    h = g[..., 1]
+    out.append(np.stack([h.std(axis=1), h.max(axis=1) - h.min(axis=1)], axis=1))
+    d = np.concatenate(out, axis=1)
+    assert d.shape == (B, DESCRIPTOR_DIM)
     return d

@@ -89,6 +89,60 @@ def test_a_window_has_the_features_of_its_frames_as_a_clip_of_their_own():
     assert len(shared._cache) == 1 and next(iter(shared._cache.values())).shape[0] == take.n_frames
 
 
+def _one_window_at_a_time(take, feats):
+    from mocapsearch.core import index as ix
+    return ix._stack_windows(ss.window_rows(
+        take, feats, ix._clip_motion_row, lambda c, roles, up: ix._features(c, {}, roles, up)))
+
+
+def _assert_windows_close(got, want):
+    assert got.keys() == want.keys()
+    for k in want:
+        assert got[k].dtype == want[k].dtype and got[k].shape == want[k].shape, k
+        if want[k].dtype.kind in "iu":
+            np.testing.assert_array_equal(got[k], want[k], err_msg=k)
+        else:  # float32 columns: one unit in the last place or so
+            np.testing.assert_allclose(got[k], want[k], rtol=1e-5, atol=1e-6, err_msg=k)
+
+
+def test_all_windows_at_once_equal_each_window_computed_as_a_clip():
+    """The indexer's batched windows (features.window_features) against compute_features run
+    on each window as a clip of its own, on a real 26 s take: every column of every window."""
+    from mocapsearch.core import index as ix
+
+    src = need(BN2) / "data"
+    take, _ = ss.join_clips([load_clip(src / f"{n}.bvh") for n in TAKE_A + TAKE_B])
+    shared = ss.TakeFrames(take)
+    feats = ix._features(shared, {})
+    want = _one_window_at_a_time(shared, feats)
+    got = ix._take_windows(shared, feats, {})
+    assert len(got["start"]) == len(ss.window_ranges(take.n_frames, take.frame_time)) > 100
+    _assert_windows_close(got, want)
+    # The descriptor differs from window to window (not one value broadcast).
+    assert len(np.unique(got["motion"][:, 45])) > len(got["motion"]) // 2
+
+
+def test_a_take_with_a_degenerate_frame_gets_its_windows_one_by_one():
+    """A frame with no body frame of its own borrows an earlier frame's, and which one depends
+    on where the window starts: such a take falls back to computing each window as a clip."""
+    from mocapsearch.core import features as fe
+    from mocapsearch.core import index as ix
+
+    src = need(BN2) / "data"
+    take, _ = ss.join_clips([load_clip(src / f"{n}.bvh") for n in TAKE_A])
+    roles = fe.map_roles(take)
+    names = list(roles.joints)
+    shared = ss.TakeFrames(take)
+    # Frame 300 degenerate: both upper arms at the neck (the positions the take's FK shares).
+    pos = shared.positions([roles.joints[r] for r in names]).copy()
+    for side in ("left_upper_arm", "right_upper_arm"):
+        pos[300, names.index(side)] = pos[300, names.index("neck")]
+    shared._cache[tuple(roles.joints[r] for r in names)] = pos
+    feats = ix._features(shared, {})
+    assert fe.window_features(shared, feats, ss.window_ranges(take.n_frames, take.frame_time)) is None
+    _assert_windows_close(ix._take_windows(shared, feats, {}), _one_window_at_a_time(shared, feats))
+
+
 def test_joined_clips_continue_along_the_floor():
     src = need(BN2) / "data"
     clips = [load_clip(src / f"{n}.bvh") for n in TAKE_A]
