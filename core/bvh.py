@@ -100,6 +100,37 @@ def parse_bvh(data: bytes, path: str = "<memory>") -> Clip:
     return Clip(skeleton, motion, frame_time, path=path, source_format="bvh")
 
 
+#: Parsed hierarchies by their bytes (see :func:`parse_header`): (Skeleton, byte offset and
+#: line number after the MOTION line). Their arrays are read-only: many clips share them.
+_HIERARCHIES: dict[bytes, tuple] = {}
+_MAX_HIERARCHIES = 64
+
+
+def _line_reader(head: bytes, pos: int, lineno: int):
+    """``next_line()``, the next non-blank line of ``head`` from byte ``pos`` (line ``lineno``),
+    stripped, or None; and ``where()``: (byte offset after it, its line number, its start)."""
+    lines = head[pos:].split(b"\n")
+    if lines and not lines[-1]:
+        lines.pop()  # the text after a final newline is not a line
+    state = [pos, lineno, pos]
+    k = 0
+
+    def next_line():
+        nonlocal k
+        while k < len(lines):
+            raw = lines[k]
+            k += 1
+            state[2] = state[0]
+            state[0] += len(raw) + 1
+            state[1] += 1
+            text = _text(raw).strip()
+            if text:
+                return text
+        return None
+
+    return next_line, lambda: tuple(state)
+
+
 def parse_header(data: bytes, path: str = "<memory>"):
     """The HIERARCHY and the MOTION header of (decoded) BVH bytes.
 
@@ -112,23 +143,40 @@ def parse_header(data: bytes, path: str = "<memory>"):
     # (the motion block after it is converted as a whole), else the whole file.
     m = _HEADER_END.search(data)
     head = data[: m.end()] if m else data
-    lines = head.split(b"\n")
-    if lines and not lines[-1]:
-        lines.pop()  # the text after a final newline is not a line
-    n_lines = len(lines)
-    pos = 0  # byte offset of the next unread line
-    lineno = 0
+    # A library holds a few skeletons in thousands of files: a HIERARCHY seen before (the same
+    # bytes up to the MOTION line) is not parsed again, and its clips share one Skeleton.
+    key = data[: m.start()] if m else None
+    hit = _HIERARCHIES.get(key) if key is not None else None
+    if hit is not None:
+        skeleton, pos, lineno = hit
+        next_line, where = _line_reader(head, pos, lineno)
+    else:
+        next_line, where = _line_reader(head, 0, 0)
+        skeleton, motion_start = _parse_hierarchy(next_line, where, path)
+        pos, lineno, _ = where()
+        if key is not None and motion_start == len(key):
+            if len(_HIERARCHIES) >= _MAX_HIERARCHIES:
+                _HIERARCHIES.clear()
+            for a in (skeleton.parents, skeleton.offsets):
+                a.flags.writeable = False
+            _HIERARCHIES[key] = (skeleton, pos, lineno)
+    n_frames, frame_time = _frame_lines(next_line, where, path)
+    if skeleton.n_channels == 0:
+        raise MotionFileError(path, "no joint has CHANNELS: the file holds no motion", where()[1])
+    pos, lineno, _ = where()
+    return skeleton, n_frames, frame_time, pos, lineno
+
+
+def _parse_hierarchy(read_line, where, path):
+    """The HIERARCHY, read up to and including the MOTION line: (Skeleton, byte offset of the
+    MOTION line). ``read_line`` and ``where`` come from :func:`_line_reader`."""
+    lineno = 0  # the line last read, for the messages
 
     def next_line():
-        nonlocal pos, lineno
-        while lineno < n_lines:
-            raw = lines[lineno]
-            pos += len(raw) + 1
-            lineno += 1
-            text = _text(raw).strip()
-            if text:
-                return text
-        return None
+        nonlocal lineno
+        text = read_line()
+        lineno = where()[1]
+        return text
 
     first = next_line()
     if first is None or first.split()[0].upper() != "HIERARCHY":
@@ -240,6 +288,7 @@ def parse_header(data: bytes, path: str = "<memory>"):
                 raise MotionFileError(
                     path, f"unbalanced braces: MOTION comes before every joint block was closed "
                           f"({len(stack)} '}}' missing)", lineno)
+            motion_start = where()[2]
             break
         elif names and not stack:
             raise MotionFileError(path, f"expected MOTION after the HIERARCHY, found {line[:60]!r}", lineno)
@@ -248,8 +297,13 @@ def parse_header(data: bytes, path: str = "<memory>"):
 
     if not names:
         raise MotionFileError(path, "the HIERARCHY holds no joints", lineno)
+    return Skeleton(names, np.array(parents), np.array(offsets), channels, end_sites), motion_start
 
+
+def _frame_lines(next_line, where, path):
+    """The ``Frames:`` and ``Frame Time:`` lines after MOTION: (n_frames, frame_time)."""
     line = next_line()
+    lineno = where()[1]
     m = re.match(r"(?i)^frames\s*:?\s*(\S+)\s*$", line or "")
     if not m:
         raise MotionFileError(path, "expected 'Frames: <count>' after MOTION", lineno)
@@ -260,6 +314,7 @@ def parse_header(data: bytes, path: str = "<memory>"):
     if n_frames <= 0:
         raise MotionFileError(path, f"the clip has {n_frames} frames: nothing to search", lineno)
     line = next_line()
+    lineno = where()[1]
     m = re.match(r"(?i)^frame\s*time\s*:?\s*(\S+)\s*$", line or "")
     if not m:
         raise MotionFileError(path, "expected 'Frame Time: <seconds>' after the frame count", lineno)
@@ -269,10 +324,7 @@ def parse_header(data: bytes, path: str = "<memory>"):
     if not np.isfinite(frame_time) or frame_time <= 0:
         raise MotionFileError(path, f"frame time {m.group(1)} must be a positive number of seconds", lineno)
 
-    skeleton = Skeleton(names, np.array(parents), np.array(offsets), channels, end_sites)
-    if skeleton.n_channels == 0:
-        raise MotionFileError(path, "no joint has CHANNELS: the file holds no motion", lineno)
-    return skeleton, n_frames, frame_time, pos, lineno
+    return n_frames, frame_time
 
 
 def _floats(tokens, count, what, path, lineno):

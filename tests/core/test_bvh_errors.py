@@ -826,3 +826,37 @@ def test_round_trip_of_spec_clips(tmp_path, name):
     out = tmp_path / f"{name}.bvh"
     write_bvh(out, clip, precision=9)
     assert_same_clip(read_bvh(out), clip, atol=1e-8)
+
+
+# --------------------------------------------------------------------------- the hierarchy cache
+
+
+@pytest.mark.parametrize("cold", [True, False])
+def test_a_hierarchy_seen_before_gives_the_same_errors_and_lines(tmp_path, layout, cold):
+    """A file whose HIERARCHY was parsed before skips it (parse_header's cache); its MOTION
+    header and motion lines are still checked, with the same line numbers."""
+    lines = lines_of(layout)
+    m = layout["motion"]
+    bad = list(lines)
+    bad[m + 1] = b"Frames: -3"
+    short = list(lines)
+    short[layout["data"][5]] = b"1 2 3"
+    if cold:
+        bvh_module._HIERARCHIES.clear()
+    else:
+        read_bvh(REAL)  # the hierarchy is cached now
+        assert bvh_module._HIERARCHIES
+    expect_error(write(tmp_path, join(bad), "a.bvh"), "frames", line=m + 2)
+    expect_error(write(tmp_path, join(short), "b.bvh"), "frame 6 has 3 values", line=layout["data"][5] + 1)
+
+
+def test_clips_of_one_hierarchy_share_a_read_only_skeleton(real_bytes):
+    bvh_module._HIERARCHIES.clear()
+    a = parse_bvh(real_bytes, "a.bvh")
+    b = parse_bvh(real_bytes.replace(b"Frames:", b"frames:", 1), "b.bvh")  # another header text below MOTION
+    assert a.skeleton is b.skeleton and b.n_frames == a.n_frames
+    with pytest.raises(ValueError):
+        a.skeleton.offsets[0, 0] = 1.0  # a change would reach every clip that shares it
+    # Another hierarchy is parsed on its own.
+    c = parse_bvh(real_bytes.replace(b"Hips", b"Pelvis"), "c.bvh")
+    assert c.skeleton is not a.skeleton and c.skeleton.names[1] == "Pelvis"
