@@ -263,14 +263,23 @@ def outward_positions(P: dict, frames, radii: np.ndarray) -> np.ndarray:
     ``frames``: ((u, r) upper, (u, r) lower) per frame, from :func:`_body_frames`.
     """
     (u_up, r_up), (u_lo, r_lo) = frames
+    w_up, w_lo = cross(u_up, r_up), cross(u_lo, r_lo)
     local = np.empty((len(P["pelvis"]), 5, 3))
     for k, (eff, base) in enumerate(zip(EFFECTORS, BASES)):
-        u, r = (u_up, r_up) if _UPPER[k] else (u_lo, r_lo)
+        u, r, w = (u_up, r_up, w_up) if _UPPER[k] else (u_lo, r_lo, w_lo)
         d = P[eff] - P[base]
         local[:, k, 0] = np.sum(r * d, axis=-1) * _OUTWARD_SIGN[k] / radii[k]
         local[:, k, 1] = np.sum(u * d, axis=-1) / radii[k]
-        local[:, k, 2] = np.sum(np.cross(u, r) * d, axis=-1) / radii[k]
+        local[:, k, 2] = np.sum(w * d, axis=-1) / radii[k]
     return local
+
+
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``numpy.cross`` of (..., 3) arrays, the same products, without its axis handling (which
+    costs more than the products for a clip's few hundred frames)."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
 
 
 def static_radii(clip: Clip, roles: RoleMap, path: str) -> np.ndarray:
@@ -370,13 +379,14 @@ def compute_features(clip: Clip, roles: RoleMap | None = None, up: str | None = 
         raise ValueError(f"up axis must be one of {', '.join(_AXES)}, not {up!r}")
     U = axis_vector(up_axis)
     (u_up, r_up), _ = frames
-    h, e = global_frame(U, first_not_along(np.cross(u_up, r_up), U))
+    fwd = cross(u_up, r_up)
+    h, e = global_frame(U, first_not_along(fwd, U))
     scale = float((radii[3] + radii[4]) / 2)
     g = np.stack([P["pelvis"] @ e, P["pelvis"] @ U, P["pelvis"] @ h], axis=-1) / scale
     with np.errstate(over="ignore", invalid="ignore"):
         gsd = g.std(axis=0)
     check_finite(gsd, local, path)
-    yaw = heading_angles(np.cross(u_up, r_up), e, h)
+    yaw = heading_angles(fwd, e, h)
     motion = motion_descriptor(local, g, yaw, clip.frame_time, gsd)
     return ClipFeatures(ap, sd, gsd, radii, scale, up_axis, local, roles, motion, g, yaw, clip.frame_time)
 
@@ -410,7 +420,7 @@ def window_features(take: Clip, feats: ClipFeatures, ranges: np.ndarray) -> dict
     local = feats.local_positions
     U = axis_vector(feats.up)
     (u_up, r_up), _ = frames
-    fwd = np.cross(u_up, r_up)
+    fwd = cross(u_up, r_up)
     proj = fwd - (fwd @ U)[:, None] * U
     ok = np.linalg.norm(proj, axis=-1) > 1e-9
     F = take.n_frames
