@@ -230,12 +230,14 @@ class _FKPlan:
 
 def _plan(sk: Skeleton, wanted: list[int]) -> _FKPlan:
     cache = sk.__dict__.setdefault("_fk_plans", {})
-    key = tuple(wanted)
+    # The offsets are part of the key: a copied skeleton whose offsets were then changed
+    # (copy.deepcopy copies this cache too) must not reuse the plan of the old ones.
+    key = (tuple(wanted), sk.offsets.tobytes(), sk.parents.tobytes())
     plan = cache.get(key)
     if plan is None:
         if len(cache) > 8:
             cache.clear()
-        plan = cache[key] = _FKPlan(sk, key)
+        plan = cache[key] = _FKPlan(sk, tuple(wanted))
     return plan
 
 
