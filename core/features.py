@@ -175,17 +175,19 @@ def part_radius(clip: Clip, base: int, effector: int) -> float:
     return total
 
 
-def region_indices(local: np.ndarray) -> np.ndarray:
+def region_indices(local: np.ndarray, levels=None) -> np.ndarray:
     """Global region index (into the 127) of each point at each level.
 
     Parameters
     ----------
     local : (..., 3) ndarray
         Outward body-frame positions.
+    levels : sequence of int, optional
+        Only these levels (default: all 7).
 
     Returns
     -------
-    (..., 7) int ndarray
+    (..., 7) int ndarray (or (..., len(levels)))
     """
     rho = np.linalg.norm(local, axis=-1)
     small = rho < 1e-12
@@ -196,53 +198,82 @@ def region_indices(local: np.ndarray) -> np.ndarray:
     phi = np.where(small, 0.0, phi)
     t = ((theta + np.pi / 2) / np.pi)[..., None]
     f = ((phi + np.pi) / (2 * np.pi))[..., None]
-    b_lat = np.minimum(np.floor(t * _N_LAT).astype(np.int64), _N_LAT - 1)
-    b_lon = np.minimum(np.floor(f * _N_LON).astype(np.int64), _N_LON - 1)
-    return LEVEL_START[:-1] + b_lat * _N_LON + b_lon
+    ks = np.arange(N_LEVELS) if levels is None else np.asarray(levels)
+    n_lat, n_lon = _N_LAT[ks], _N_LON[ks]
+    b_lat = np.minimum(np.floor(t * n_lat).astype(np.int64), n_lat - 1)
+    b_lon = np.minimum(np.floor(f * n_lon).astype(np.int64), n_lon - 1)
+    return LEVEL_START[ks] + b_lat * n_lon + b_lon
 
 
-#: Above this many frames the region statistics go level by level (7 smaller passes) rather
-#: than over all levels at once, which needs 35 float64 copies of every point.
-_LEVELWISE_FRAMES = 50_000
+def _children() -> list[tuple[np.ndarray, np.ndarray]]:
+    """For each level k < 6: the two regions of level k + 1 that make up each region of level k
+    (each level doubles the latitude bands or the longitude sectors, and the bins nest)."""
+    out = []
+    for k in range(N_LEVELS - 1):
+        m = np.arange(_N_LAT[k] * _N_LON[k])
+        b_lat, b_lon = m // _N_LON[k], m % _N_LON[k]
+        n_lon1 = _N_LON[k + 1]
+        if _N_LON[k + 1] == 2 * _N_LON[k]:
+            c1, c2 = b_lat * n_lon1 + 2 * b_lon, b_lat * n_lon1 + 2 * b_lon + 1
+        else:
+            c1, c2 = 2 * b_lat * n_lon1 + b_lon, (2 * b_lat + 1) * n_lon1 + b_lon
+        out.append((LEVEL_START[k + 1] + c1, LEVEL_START[k + 1] + c2))
+    return out
+
+
+_CHILDREN = _children()
+_FINEST = N_LEVELS - 1
 
 
 def cell_moments(local: np.ndarray):
     """Per (effector, region) cell: count (C,), mean (C, 3) and M2 (C, 3) of the points.
 
-    ``local`` (F, 5, 3) outward positions; C = 5 × 127. Two passes (mean, then squared
-    deviations): no cancellation for tight clusters. Chunks of a streamed clip merge these.
+    ``local`` (F, 5, 3) outward positions; C = 5 × 127. The points are binned at the finest
+    level only, in two passes (mean, then squared deviations: no cancellation for tight
+    clusters); each coarser region is then the merge of its two finer ones (Chan et al.'s
+    pairwise update), since the levels' bins nest. Chunks of a streamed clip merge these.
     ``local`` (B, F, 5, 3), B clips of one length (the windows of a take), gives (B, C),
-    (B, C, 3), (B, C, 3): each clip's cells are summed in the same order as on its own.
+    (B, C, 3), (B, C, 3).
     """
     batched = local.ndim == 4
     if not batched:
         local = local[None]
-    B, F = local.shape[:2]
-    regions = region_indices(local)  # (B, F, 5, 7)
-    n_cells = B * 5 * N_REGIONS
-    offset = (np.arange(B)[:, None, None] * (5 * N_REGIONS) + np.arange(5)[None, None, :] * N_REGIONS)
-    if B * F <= _LEVELWISE_FRAMES:
-        # Each point counts once per level: all levels at once (fewest numpy calls).
-        passes = [((regions + offset[..., None]).reshape(-1), np.repeat(local, N_LEVELS, axis=2).reshape(-1, 3))]
-    else:
-        flat_local = local.reshape(-1, 3)
-        passes = [((regions[..., k] + offset).reshape(-1), flat_local) for k in range(N_LEVELS)]
-    count = np.zeros(n_cells)
-    total = np.zeros((n_cells, 3))
-    for idx, coords in passes:
-        count += np.bincount(idx, minlength=n_cells)
-        for i in range(3):
-            total[:, i] += np.bincount(idx, weights=coords[:, i], minlength=n_cells)
-    mean = total / np.where(count > 0, count, 1.0)[:, None]
-    m2 = np.zeros((n_cells, 3))
-    for idx, coords in passes:
-        for i in range(3):
-            dev = coords[:, i] - mean[idx, i]
-            m2[:, i] += np.bincount(idx, weights=dev * dev, minlength=n_cells)
+    B = local.shape[0]
+    n_fine = _N_LAT[_FINEST] * _N_LON[_FINEST]
+    fine = region_indices(local, levels=(_FINEST,))[..., 0] - LEVEL_START[_FINEST]  # (B, F, 5)
+    offset = (np.arange(B)[:, None, None] * 5 + np.arange(5)[None, None, :]) * n_fine
+    idx = (fine + offset).reshape(-1)
+    coords = local.reshape(-1, 3)
+    n_cells = B * 5 * n_fine
+    count_f = np.bincount(idx, minlength=n_cells).astype(np.float64)
+    safe = np.where(count_f > 0, count_f, 1.0)
+    mean_f = np.empty((n_cells, 3))
+    m2_f = np.empty((n_cells, 3))
+    for i in range(3):
+        mean_f[:, i] = np.bincount(idx, weights=coords[:, i], minlength=n_cells) / safe
+        dev = coords[:, i] - mean_f[idx, i]
+        m2_f[:, i] = np.bincount(idx, weights=dev * dev, minlength=n_cells)
+    count = np.zeros((B * 5, N_REGIONS))
+    mean = np.zeros((B * 5, N_REGIONS, 3))
+    m2 = np.zeros((B * 5, N_REGIONS, 3))
+    s = LEVEL_START[_FINEST]
+    count[:, s:] = count_f.reshape(B * 5, n_fine)
+    mean[:, s:] = mean_f.reshape(B * 5, n_fine, 3)
+    m2[:, s:] = m2_f.reshape(B * 5, n_fine, 3)
+    for k in range(_FINEST - 1, -1, -1):
+        c1, c2 = _CHILDREN[k]
+        na, nb = count[:, c1], count[:, c2]
+        n = na + nb
+        frac = (nb / np.where(n > 0, n, 1.0))[..., None]
+        delta = mean[:, c2] - mean[:, c1]
+        r = slice(LEVEL_START[k], LEVEL_START[k + 1])
+        count[:, r] = n
+        mean[:, r] = mean[:, c1] + delta * frac
+        m2[:, r] = m2[:, c1] + m2[:, c2] + delta * delta * (na[..., None] * frac)
+    C = 5 * N_REGIONS
     if batched:
-        C = 5 * N_REGIONS
         return count.reshape(B, C), mean.reshape(B, C, 3), m2.reshape(B, C, 3)
-    return count, mean, m2
+    return count.reshape(C), mean.reshape(C, 3), m2.reshape(C, 3)
 
 
 def region_features(count: np.ndarray, m2: np.ndarray, n_frames: int):

@@ -132,8 +132,24 @@ def heading_angles(forward: np.ndarray, e: np.ndarray, h: np.ndarray) -> np.ndar
     return np.unwrap(np.arctan2(forward @ e, forward @ h))
 
 
+def _percentiles(x: np.ndarray, qs) -> list[np.ndarray]:
+    """``numpy.percentile(x, 100 * q, axis=1)`` for each q (its default linear method, the same
+    arithmetic), from one sort: the numpy function's own overhead is most of its time here."""
+    s = np.sort(x, axis=1)
+    n = s.shape[1]
+    out = []
+    for q in qs:
+        v = (n - 1) * q
+        lo = int(np.floor(v))
+        t = v - lo
+        a, b = s[:, lo], s[:, min(lo + 1, n - 1)]
+        d = b - a
+        out.append(b - d * (1 - t) if t >= 0.5 else a + d * t)
+    return out
+
+
 def _corr(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Correlation of ``a`` and ``b`` (B, T) along T, (B,); 0 where either does not vary."""
+    """Correlation of ``a`` and ``b`` (B, T, ...) along T, (B, ...); 0 where either does not vary."""
     a = a - a.mean(axis=1, keepdims=True)
     b = b - b.mean(axis=1, keepdims=True)
     den = np.sqrt((a * a).sum(axis=1) * (b * b).sum(axis=1))
@@ -176,16 +192,20 @@ def motion_descriptors(local: np.ndarray, pelvis: np.ndarray, heading: np.ndarra
     """The descriptors (B, DESCRIPTOR_DIM) of B clips of one length F (the windows of one
     length of a take): ``local`` (B, F, 5, 3), ``pelvis`` (B, F, 3), ``heading`` (B, F),
     ``pelvis_sd`` (B, 3); see :func:`motion_descriptor`, which is this with B = 1."""
-    loc = np.swapaxes(resample(np.swapaxes(np.asarray(local, dtype=np.float64), 0, 1), frame_time, rate), 0, 1)
-    g = np.swapaxes(resample(np.swapaxes(np.asarray(pelvis, dtype=np.float64), 0, 1), frame_time, rate), 0, 1)
-    yaw = resample(np.asarray(heading, dtype=np.float64).T, frame_time, rate).T
+    B, F = np.shape(heading)
+    # One resampling of all 19 signals (frames first).
+    sig = np.concatenate([np.reshape(local, (B, F, 15)), pelvis, np.reshape(heading, (B, F, 1))], axis=2)
+    sig = np.swapaxes(resample(np.swapaxes(sig.astype(np.float64, copy=False), 0, 1), frame_time, rate), 0, 1)
+    n = sig.shape[1]
+    X = sig[:, :, :15]
+    loc = X.reshape(B, n, 5, 3)
+    g = sig[:, :, 15:18]
+    yaw = sig[:, :, 18]
     dt = 1.0 / rate
-    B, n = loc.shape[:2]
-    X = loc.reshape(B, n, 15)
     out = []
     out.append(X.mean(axis=1))
     out.append(X.std(axis=1))
-    lo, hi = np.percentile(X, [5.0, 95.0], axis=1)
+    lo, hi = _percentiles(X, (0.05, 0.95))
     out.append(hi - lo)
     if n >= 3:
         v = np.diff(loc, axis=1) / dt
@@ -198,8 +218,8 @@ def motion_descriptors(local: np.ndarray, pelvis: np.ndarray, heading: np.ndarra
     out.append(speed.mean(axis=1))
     out.append(vv.std(axis=1))
     out.append(np.sqrt((a * a).sum(axis=-1)).mean(axis=1) / 10.0)
-    out.append(np.stack([_corr(speed[:, :, 1], speed[:, :, 2]), _corr(speed[:, :, 3], speed[:, :, 4]),
-                         _corr(speed[:, :, 1], speed[:, :, 4]), _corr(speed[:, :, 2], speed[:, :, 3])], axis=1))
+    # Both hands, both feet, each hand with the opposite foot.
+    out.append(_corr(speed[:, :, [1, 3, 1, 2]], speed[:, :, [2, 4, 4, 3]]))
     duration = max(n * dt, dt)
     out.append(_sign_changes(vv - vv.mean(axis=1, keepdims=True)) / duration)
 

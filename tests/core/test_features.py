@@ -158,12 +158,46 @@ def test_top_n_ranking_equals_the_head_of_the_full_ranking():
             assert q.rank(t, L, top=top, exclude=7).tolist() == full[:top].tolist()
 
 
-def test_long_clips_take_the_level_by_level_statistics_with_the_same_result(monkeypatch):
-    import mocapsearch.core.features as features
+def _direct_cell_moments(local):
+    """Reference: every level binned on its own, two passes per cell."""
+    from mocapsearch.core.features import N_REGIONS, region_indices
 
-    clip = read_bvh(need(SPEC / "clips" / "walk_zup_mixamo.bvh"))
-    at_once = compute_features(clip)
-    monkeypatch.setattr(features, "_LEVELWISE_FRAMES", 10)  # this 60-frame clip now counts as long
-    levelwise = compute_features(clip)
-    np.testing.assert_array_equal(levelwise.ap, at_once.ap)
-    np.testing.assert_allclose(levelwise.sd, at_once.sd, atol=1e-12)
+    regions = region_indices(local)  # (F, 5, 7)
+    count = np.zeros((5, N_REGIONS))
+    mean = np.zeros((5, N_REGIONS, 3))
+    m2 = np.zeros((5, N_REGIONS, 3))
+    for e in range(5):
+        for k in range(7):
+            for c in np.unique(regions[:, e, k]):
+                pts = local[regions[:, e, k] == c, e]
+                count[e, c] = len(pts)
+                mean[e, c] = pts.mean(axis=0)
+                m2[e, c] = ((pts - pts.mean(axis=0)) ** 2).sum(axis=0)
+    return count.reshape(-1), mean.reshape(-1, 3), m2.reshape(-1, 3)
+
+
+@pytest.mark.parametrize("source", ["walk_zup_mixamo", "wave_right_cmu", "edges"])
+def test_coarse_regions_merged_from_the_finest_equal_each_level_binned_on_its_own(source):
+    """cell_moments bins the points at level 6 only and merges pairs of regions up the levels:
+    the counts (AP) must be exactly those of binning each level, the spreads equal to 1e-12,
+    also for points on the bins' edges (poles, the ±180° meridian, region boundaries)."""
+    from mocapsearch.core.features import cell_moments
+
+    if source == "edges":
+        rng = np.random.default_rng(5)
+        lat = rng.choice(np.linspace(-np.pi / 2, np.pi / 2, 17), (400, 5))  # on band edges
+        lon = rng.choice(np.linspace(-np.pi, np.pi, 17), (400, 5))  # on sector edges
+        rho = rng.choice([0.0, 0.5, 1.0], (400, 5))
+        local = np.stack([rho * np.sin(lat), rho * np.cos(lat) * np.sin(lon), rho * np.cos(lat) * np.cos(lon)], -1)
+    else:
+        local = compute_features(read_bvh(need(SPEC / "clips" / f"{source}.bvh"))).local_positions
+    count, mean, m2 = cell_moments(local)
+    want = _direct_cell_moments(local)
+    np.testing.assert_array_equal(count, want[0])
+    np.testing.assert_allclose(mean, want[1], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(m2, want[2], rtol=1e-9, atol=1e-12)
+    # Batched (the windows of a take): each batch row as on its own.
+    two = np.stack([local, local[::-1] * 0.5])
+    bc, bm, b2 = cell_moments(two)
+    np.testing.assert_array_equal(bc[0], count)
+    np.testing.assert_allclose(b2[1], cell_moments(local[::-1] * 0.5)[2], rtol=0, atol=1e-15)
