@@ -859,7 +859,10 @@ def _index_in_pool(root, todo, todo_hash, options, jobs, handle, should_cancel, 
     """Index ``todo`` on a process pool. False if the pool broke before any result came back."""
     total = len(todo)
     received = 0
-    batch = max(1, min(16, total // (jobs * 8) or 1))
+    # Guided batches: up to 16 files while there is plenty left, smaller towards the end so
+    # that no worker is left with a long batch while the others wait.
+    def batch_size(left: int) -> int:
+        return max(1, min(16, left // (jobs * 4)))
     try:
         with cf.ProcessPoolExecutor(max_workers=jobs, mp_context=_pool_context()) as pool:
             futures = set()
@@ -868,6 +871,7 @@ def _index_in_pool(root, todo, todo_hash, options, jobs, handle, should_cancel, 
             def submit_more():
                 nonlocal pos
                 while pos < total and len(futures) < jobs * 4:
+                    batch = batch_size(total - pos)
                     futures.add(pool.submit(_index_batch, root, todo[pos:pos + batch], options,
                                             todo_hash[pos:pos + batch]))
                     pos += batch
