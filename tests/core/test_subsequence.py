@@ -105,13 +105,21 @@ def _assert_windows_close(got, want):
             np.testing.assert_allclose(got[k], want[k], rtol=1e-5, atol=1e-6, err_msg=k)
 
 
-def test_all_windows_at_once_equal_each_window_computed_as_a_clip():
+@pytest.mark.parametrize("fps", [30, 50])
+def test_all_windows_at_once_equal_each_window_computed_as_a_clip(fps):
     """The indexer's batched windows (features.window_features) against compute_features run
-    on each window as a clip of its own, on a real 26 s take: every column of every window."""
+    on each window as a clip of its own, on a real 26 s take: every column of every window.
+    At 50 fps (the take's channels interpolated) the descriptor's resampling to 30 fps is not
+    the identity, and windows of one length start at different phases of it."""
     from mocapsearch.core import index as ix
 
     src = need(BN2) / "data"
     take, _ = ss.join_clips([load_clip(src / f"{n}.bvh") for n in TAKE_A + TAKE_B])
+    if fps != 30:
+        at = np.arange(0, (take.n_frames - 1) * take.frame_time, 1 / fps) / take.frame_time
+        i0 = np.minimum(at.astype(int), take.n_frames - 2)
+        w = (at - i0)[:, None]
+        take = Clip(take.skeleton, take.motion[i0] * (1 - w) + take.motion[i0 + 1] * w, 1 / fps)
     shared = ss.TakeFrames(take)
     feats = ix._features(shared, {})
     want = _one_window_at_a_time(shared, feats)
