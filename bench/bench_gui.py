@@ -59,7 +59,34 @@ def synthetic_library(n: int, seed: int = 0):
     return Library(demo_library_path(), IndexTable(big.columns), rep.index_path)
 
 
-def bench_slider(app, n: int, moves: int = 30, player_visible: bool = True):
+class _Paints:
+    """Counts the paint events a widget gets (an event filter)."""
+
+    def __init__(self, widget):
+        from PySide6.QtCore import QEvent, QObject
+
+        class F(QObject):
+            def eventFilter(f, obj, ev):  # noqa: N805
+                if ev.type() == QEvent.Paint:
+                    self.count += 1
+                return False
+
+        self.count = 0
+        self._filter = F()
+        widget.installEventFilter(self._filter)
+
+
+def _drain(app, n=5):
+    for _ in range(n):
+        app.processEvents()
+
+
+def bench_slider(app, n: int, moves: int = 30, player_visible: bool = True, selected: bool = False):
+    """Median and worst time from a t slider move to the re-ranked list painted (and the
+    window flushed), with the same window's floor: a label's text changed and painted.
+
+    Nothing is forced: the time runs until the list's viewport has been painted after the
+    ranking was shown, as the event loop does it for a user's drag."""
     from PySide6.QtCore import QSettings
 
     from mocapsearch.app.qt_main_window import QtMainWindow
@@ -83,24 +110,90 @@ def bench_slider(app, n: int, moves: int = 30, player_visible: bool = True):
     rid = w.session.next_request_id()
     w.session.set_query(Query(path, clip, feats, scores, 0, rid))
     w.player.setVisible(player_visible)
-    app.processEvents()
+    _drain(app, 20)
+    if selected:  # a selected result: the explain panel follows every re-rank
+        w.select_results([2])
+        _pump(app, lambda: not w._workers)
+        _drain(app, 20)
     times = []
     shown = []
-    w.ranking_shown.connect(lambda: shown.append(1))
+    list_paints = _Paints(w.results_view.viewport())
+    at_shown = [None]
+
+    def on_shown():
+        shown.append(1)
+        at_shown[0] = list_paints.count
+
+    w.ranking_shown.connect(on_shown)
     for k in range(moves):
         shown.clear()
         t0 = time.perf_counter()
         w.t_slider.setValue(10 + (k * 37) % 80)
-        _pump(app, lambda: shown)  # coalesced, re-ranked, model reset
-        w.results_view.viewport().repaint()  # the list painted and the window flushed, synchronously
+        _pump(app, lambda: shown and list_paints.count > at_shown[0])
         times.append(time.perf_counter() - t0)
+        _drain(app)
+    # The floor: one small widget of this window changed and painted (one composition of
+    # the window, through OpenGL when a QOpenGLWidget is in it).
+    label_paints = _Paints(w.results_count)
+    floor = []
+    for k in range(moves):
+        before = label_paints.count
+        t0 = time.perf_counter()
+        w.results_count.setText(f"floor {k}")
+        _pump(app, lambda: label_paints.count > before)
+        floor.append(time.perf_counter() - t0)
+        _drain(app)
     core = []
     for k in range(moves):
         t0 = time.perf_counter()
         scores.rank((10 + (k * 37) % 80) / 100, 4, top=w.session.top, exclude=0)
         core.append(time.perf_counter() - t0)
     w.close()
-    return statistics.median(times), max(times), statistics.median(core)
+    _drain(app)
+    return statistics.median(times), max(times), statistics.median(floor), statistics.median(core)
+
+
+def bench_gl_floor(app):
+    """One small widget changed and painted in a 1560x940 window: raster only, and with a
+    QOpenGLWidget (a vispy canvas) in the window, shown and hidden."""
+    from PySide6.QtWidgets import QLabel, QMainWindow, QVBoxLayout, QWidget
+    from vispy import scene
+
+    out = {}
+    for label, gl, hidden in (("raster window", False, False), ("GL widget shown", True, False),
+                              ("GL widget hidden", True, True)):
+        w = QMainWindow()
+        c = QWidget()
+        lay = QVBoxLayout(c)
+        lab = QLabel("x")
+        lay.addWidget(lab)
+        canvas = None
+        if gl:
+            canvas = scene.SceneCanvas(show=False, parent=c)
+            lay.addWidget(canvas.native, 1)
+        w.setCentralWidget(c)
+        w.resize(1560, 940)
+        w.show()
+        end = time.perf_counter() + 0.5
+        _pump(app, lambda: time.perf_counter() > end)
+        if hidden:
+            canvas.native.hide()
+        _drain(app, 10)
+        paints = _Paints(lab)
+        ts = []
+        for k in range(30):
+            before = paints.count
+            t0 = time.perf_counter()
+            lab.setText(str(k))
+            _pump(app, lambda: paints.count > before)
+            ts.append(time.perf_counter() - t0)
+            _drain(app)
+        out[label] = statistics.median(ts)
+        if canvas is not None:
+            canvas.close()
+        w.close()
+        _drain(app)
+    return out
 
 
 def bench_player(app, seconds: float = 3.0):
@@ -150,6 +243,42 @@ def bench_player(app, seconds: float = 3.0):
     return results
 
 
+def bench_player_in_window(app, seconds: float = 3.0):
+    """Four skeletons with trails playing in the main window's player: each frame also
+    composes the whole window. Returns (median frame interval, draws/s, canvas size)."""
+    from PySide6.QtCore import QSettings
+
+    from mocapsearch.app.qt_main_window import QtMainWindow, demo_library_path
+    from mocapsearch.core.features import compute_features
+    from mocapsearch.core.loading import load_clip
+    from mocapsearch.core.playback import display_clip
+
+    demo = demo_library_path()
+    names = ["walk_fast-large.bvh", "run_slow-small.bvh", "wave-both-hands_fast-large.bvh", "kick_slow-large.bvh"]
+    clips = []
+    for nm in names:
+        c = load_clip(os.path.join(demo, nm))
+        clips.append(display_clip(c, compute_features(c), nm))
+    settings = QSettings(os.path.join(tempfile.mkdtemp(), "s.ini"), QSettings.IniFormat)
+    w = QtMainWindow(settings)
+    w.show()
+    end = time.perf_counter() + 0.5
+    _pump(app, lambda: time.perf_counter() > end)
+    p = w.player
+    p.set_clips(clips)
+    p.trails_box.setChecked(True)
+    draws = []
+    p.canvas.events.draw.connect(lambda ev: draws.append(time.perf_counter()), position="last")
+    p.playback.play()
+    end = time.perf_counter() + seconds
+    _pump(app, lambda: time.perf_counter() > end)
+    p.playback.pause()
+    size = tuple(p.canvas.scene_canvas.size)
+    w.close()
+    _drain(app)
+    return float(np.median(np.diff(draws))), len(draws) / seconds, size
+
+
 def bench_startup(app):
     from PySide6.QtCore import QSettings
     from PySide6.QtWidgets import QMainWindow
@@ -186,15 +315,19 @@ def main():
     from PySide6 import __version__ as pyside_version
 
     print(f"machine: {os.cpu_count()} cores, PySide6 {pyside_version}, numpy {np.__version__}")
-    print("\nSlider move -> re-ranked, repainted results list (top 100 shown)")
-    print(f"{'clips':>8}{'player':>9}{'median ms':>11}{'max ms':>9}{'core re-rank ms':>17}{'ratio':>8}")
-    for n in (3000, 30000):
-        for visible in (True, False):
-            med, worst, core = bench_slider(app, n, player_visible=visible)
-            print(f"{n:>8}{'shown' if visible else 'hidden':>9}{med * 1e3:11.2f}{worst * 1e3:9.2f}"
-                  f"{core * 1e3:17.2f}{med / core:8.1f}")
-    print("(with the OpenGL player in the window, Qt composes the whole window through GL on every\n"
-          " repaint; under Mesa's software renderer that composition is most of the time)")
+    print("\nSlider move -> re-ranked list painted and flushed (top 100 shown; nothing forced)")
+    print(f"{'clips':>8}{'player':>9}{'selected':>10}{'median ms':>11}{'max ms':>9}{'floor ms':>10}"
+          f"{'core re-rank ms':>17}")
+    for n, visible, selected in ((3000, True, False), (3000, False, False), (3000, True, True),
+                                 (30000, True, False), (30000, False, False)):
+        med, worst, floor, core = bench_slider(app, n, player_visible=visible, selected=selected)
+        print(f"{n:>8}{'shown' if visible else 'hidden':>9}{'a row' if selected else '-':>10}{med * 1e3:11.2f}"
+              f"{worst * 1e3:9.2f}{floor * 1e3:10.2f}{core * 1e3:17.2f}")
+    print("(floor: a label of the same window changed and painted: one composition of the whole\n"
+          " window, through OpenGL because the player's QOpenGLWidget is in it)")
+    print("\nOne small widget repainted in a 1560x940 window (Qt's composition floor)")
+    for label, v in bench_gl_floor(app).items():
+        print(f"  {label:<20}{v * 1e3:8.2f} ms")
     print("\nPlayer (900x600 canvas, Mesa llvmpipe software GL here)")
     print(f"{'what':<22}{'frame interval ms':>19}{'draws/s':>9}{'one render ms':>15}")
     res = bench_player(app)
@@ -202,6 +335,9 @@ def main():
         print(f"{label:<22}{gap * 1e3:19.2f}{rate:9.1f}{render * 1e3:15.2f}")
     e, s = res["empty canvas"], res["4 skeletons, trails"]
     print(f"4 skeletons cost {s[2] / e[2]:.2f}x an empty canvas's render")
+    gap, rate, size = bench_player_in_window(app)
+    print(f"4 skeletons, trails, in the main window ({size[0]}x{size[1]} canvas): frame interval "
+          f"{gap * 1e3:.2f} ms, {rate:.1f} draws/s (each frame composes the whole window)")
     floor, first = bench_startup(app)
     print("\nStart-up")
     print(f"bare QMainWindow shown: {floor * 1e3:.0f} ms; MocapSearch window to first drawn player frame on the "
