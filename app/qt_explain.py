@@ -108,6 +108,7 @@ class QtExplainPanel(QWidget):
         lay.addWidget(self.title)
         lay.addWidget(self.stack, 1)
         self.explanation = None
+        self._cleared = False  # True while every bar and label is empty (after clear())
         self.set_method("paper")
 
     # ------------------------------------------------------------------ pages
@@ -166,6 +167,9 @@ class QtExplainPanel(QWidget):
         self.setToolTip(_ENHANCED_TIP if method == "enhanced" else _PAPER_TIP)
 
     def clear(self, text: str = HINT) -> None:
+        if self.explanation is None and self.title.text() == text and self._cleared:
+            return  # already empty: every re-rank without a selection clears, and a repaint costs
+        self._cleared = True
         self.explanation = None
         self.title.setText(text)
         self._eff._bars.setOpts(width=np.zeros(5))
@@ -181,6 +185,7 @@ class QtExplainPanel(QWidget):
         """Show a :class:`mocapsearch.core.explain.Explanation` (the paper's method)."""
         self.set_method("paper")
         self.explanation = e
+        self._cleared = False
         mirrored = " (mirror image)" if e.mirrored else ""
         self.title.setText(f"<b>{name}</b>{mirrored}: Sim {e.sim:.3f} = {e.t:.2f} × LSim {e.lsim:.3f} "
                            f"+ {1 - e.t:.2f} × CSim {e.csim:.3f}, level {e.level}")
@@ -194,6 +199,7 @@ class QtExplainPanel(QWidget):
         """Show a :class:`mocapsearch.core.explain.EnhancedExplanation`."""
         self.set_method("enhanced")
         self.explanation = e
+        self._cleared = False
         mirrored = " (matched by the query's mirror image)" if e.mirrored else ""
         order = np.argsort(-e.block_difference, kind="stable")[:2]
         most = " and ".join(BLOCK_TITLES[e.blocks[k][0]] for k in order if e.block_difference[k] > 0)

@@ -11,12 +11,12 @@ from __future__ import annotations
 import os
 from collections import OrderedDict
 
-from PySide6.QtCore import QItemSelectionModel, QSettings, Qt, QTimer, Signal
+from PySide6.QtCore import QCoreApplication, QEvent, QItemSelectionModel, QSettings, Qt, QTimer, Signal
 from PySide6.QtGui import QAction, QKeySequence
 from PySide6.QtWidgets import (
     QAbstractItemView, QCheckBox, QComboBox, QDockWidget, QDoubleSpinBox, QFileDialog, QFormLayout, QFrame,
     QHBoxLayout, QHeaderView, QLabel, QLineEdit, QMainWindow, QMessageBox, QProgressBar, QPushButton,
-    QSlider, QSpinBox, QTableView, QToolButton, QTreeView, QVBoxLayout, QWidget,
+    QSlider, QSpinBox, QTableView, QToolButton, QVBoxLayout, QWidget,
 )
 
 from mocapsearch import __version__
@@ -34,7 +34,7 @@ from mocapsearch.core.subsequence import format_range
 
 from .qt_explain import QtExplainPanel
 from .qt_models import (
-    ROW_ROLE, LibraryFilterModel, LibraryTableModel, ResultsTreeModel, SimBarDelegate,
+    ROW_ROLE, LibraryFilterModel, LibraryTableModel, ResultsTreeModel, ResultsTreeView, SimBarDelegate,
 )
 from .qt_player import QtPlayer, skeleton_color
 from .qt_workers import Worker
@@ -48,6 +48,8 @@ MAX_PLAYED_RESULTS = 4
 #: smaller library is done at once, without the list emptying meanwhile).
 RESCORE_ON_WORKER_ABOVE = 20_000
 _RECENT_MAX = 8
+#: Posted to the window when a control moves: the controls are applied once per burst.
+_APPLY_CONTROLS = QEvent.Type(QEvent.registerEventType())
 
 
 class QtMessageBar(QFrame):
@@ -203,8 +205,7 @@ class QtMainWindow(QMainWindow):
         self.t_slider = QSlider(Qt.Horizontal)
         self.t_slider.setRange(0, 100)
         self.t_slider.setToolTip("t: weight of the local (pose) similarity against the global (travel) one")
-        self.t_label = QLabel()
-        self.t_label.setMinimumWidth(70)
+        self.t_label = self._value_label("t = 0.00")
         trow = QHBoxLayout()
         trow.addWidget(QLabel("global"))
         trow.addWidget(self.t_slider, 1)
@@ -217,8 +218,7 @@ class QtMainWindow(QMainWindow):
         self.level_slider.setTickPosition(QSlider.TicksBelow)
         self.level_slider.setTickInterval(1)
         self.level_slider.setToolTip("Level L: how finely the sphere around each limb is divided (0 coarse, 6 fine)")
-        self.level_label = QLabel()
-        self.level_label.setMinimumWidth(70)
+        self.level_label = self._value_label("L = 6")
         lrow = QHBoxLayout()
         lrow.addWidget(self.level_slider, 1)
         lrow.addWidget(self.level_label)
@@ -253,7 +253,7 @@ class QtMainWindow(QMainWindow):
         form.addRow("", grow)
         lay.addLayout(form)
         self.results_model = ResultsTreeModel(self)
-        self.results_view = QTreeView()
+        self.results_view = ResultsTreeView()
         self.results_view.setModel(self.results_model)
         self.results_view.setUniformRowHeights(True)  # a long list lays out without asking each row
         self.results_view.setTreePosition(1)  # the arrow and the folded results in the Clip column
@@ -265,9 +265,7 @@ class QtMainWindow(QMainWindow):
         self.results_view.setSelectionMode(QAbstractItemView.ExtendedSelection)
         self.results_view.setItemDelegateForColumn(2, SimBarDelegate(self.results_view))
         self.results_view.setTextElideMode(Qt.ElideMiddle)  # variants differ at the end of names
-        hh = self.results_view.header()
-        hh.setStretchLastSection(False)
-        hh.setSectionResizeMode(1, QHeaderView.Stretch)
+        hh = self.results_view.header()  # the Clip column takes the rest (ResultsTreeView)
         hh.moveSection(ResultsTreeModel.GROUP_COLUMN, 2)  # "+ n similar" beside the name
         for c, wdt in ((0, 46), (2, 76), (3, 50), (4, 50), (5, 90), (ResultsTreeModel.GROUP_COLUMN, 84)):
             self.results_view.setColumnWidth(c, wdt)
@@ -280,17 +278,26 @@ class QtMainWindow(QMainWindow):
         dock.setWidget(w)
         self.addDockWidget(Qt.RightDockWidgetArea, dock)
         self.results_dock = dock
-        # Slider bursts are coalesced: the newest values are applied once per event-loop pass.
-        self._controls_timer = QTimer(self)
-        self._controls_timer.setSingleShot(True)
-        self._controls_timer.setInterval(0)
-        self._controls_timer.timeout.connect(self._apply_controls)
+        # Slider bursts are coalesced: the newest values are applied once per event-loop pass,
+        # by an event posted at normal priority. Qt posts its repaint requests at low priority,
+        # so the re-ranked list is painted in the same pass as the moved slider: one
+        # composition of the window per move, not two (a QTimer(0) fires after the repaint).
+        self._controls_pending = False
         self.t_slider.valueChanged.connect(self._controls_changed)
         self.level_slider.valueChanged.connect(self._controls_changed)
         self.mirror_check.toggled.connect(self._controls_changed)
         self.top_spin.valueChanged.connect(self._controls_changed)
         self.group_check.toggled.connect(self._controls_changed)
         self.group_spin.valueChanged.connect(self._controls_changed)
+
+    @staticmethod
+    def _value_label(widest: str) -> QLabel:
+        """A label of a slider's value, of a fixed size: its text changes on every move, and a
+        label whose size may change asks the whole dock to lay itself out again (which
+        repaints the results list once more)."""
+        label = QLabel(widest)
+        label.setFixedSize(max(70, label.sizeHint().width()), label.sizeHint().height())
+        return label
 
     @staticmethod
     def _method_tip(method: str) -> str:
@@ -734,7 +741,16 @@ class QtMainWindow(QMainWindow):
     def _controls_changed(self, *_):
         self.t_label.setText(f"t = {self.t_slider.value() / 100:.2f}")
         self.level_label.setText(f"L = {self.level_slider.value()}")
-        self._controls_timer.start()
+        if not self._controls_pending:
+            self._controls_pending = True
+            QCoreApplication.postEvent(self, QEvent(_APPLY_CONTROLS))
+
+    def event(self, e):
+        if e.type() == _APPLY_CONTROLS:
+            self._controls_pending = False  # a move from here on posts again: the last value always lands
+            self._apply_controls()
+            return True
+        return super().event(e)
 
     def _apply_controls(self):
         self.t_label.setText(f"t = {self.t_slider.value() / 100:.2f}")
@@ -799,7 +815,13 @@ class QtMainWindow(QMainWindow):
                     if g.members and view.isExpanded(model.index(k, 0))}
         groups = self.session.groups
         grouped = self.session.group_threshold is not None
+        sm = view.selectionModel()
+        # A re-rank of the same shape moves the rows in place (a layout change: the selection,
+        # the current row and the open groups follow their clips); the selection is the same
+        # clips', so nothing is told it changed (the player does not reload).
+        sm.blockSignals(True)
         model.set_rows(rows, groups)
+        sm.blockSignals(False)
         # Only on a change: each call lays the whole list out again.
         if view.rootIsDecorated() != grouped:
             view.setRootIsDecorated(grouped)
@@ -809,8 +831,7 @@ class QtMainWindow(QMainWindow):
             if g.members and g.leader.path in expanded:
                 view.expand(model.index(k, 0))
         # Keep the user's selection across a re-rank: same clips, new places (a folded clip's
-        # group opens, so that nothing selected is hidden).
-        sm = view.selectionModel()
+        # group opens, so that nothing selected is hidden); after a reset, select them again.
         sm.blockSignals(True)
         for path in selected | ({current} if current else set()):
             idx = model.index_of(path)
@@ -823,6 +844,8 @@ class QtMainWindow(QMainWindow):
             if path == current:
                 sm.setCurrentIndex(idx, QItemSelectionModel.NoUpdate)
         sm.blockSignals(False)
+        # Lay the list out now: left to its paint, the layout asks for a second paint.
+        view.layout_now()
         lib = self.session.library
         n = int(lib.valid.sum()) - (1 if self.session.query and self.session.query.library_row is not None else 0) \
             if lib is not None else 0

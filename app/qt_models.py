@@ -5,14 +5,15 @@ from __future__ import annotations
 import os
 
 import numpy as np
-from PySide6.QtCore import QAbstractItemModel, QAbstractTableModel, QIdentityProxyModel, QModelIndex, QRectF, Qt
+from PySide6.QtCore import QAbstractItemModel, QAbstractTableModel, QEvent, QIdentityProxyModel, QModelIndex, QRectF, Qt
 from PySide6.QtGui import QBrush, QColor, QPalette
-from PySide6.QtWidgets import QStyle, QStyledItemDelegate
+from PySide6.QtWidgets import QHeaderView, QStyle, QStyledItemDelegate, QTreeView
 
 from mocapsearch.core.grouping import ResultGroup
 from mocapsearch.core.subsequence import format_range
 
-__all__ = ["LibraryTableModel", "LibraryFilterModel", "ResultsTreeModel", "SimBarDelegate", "SORT_ROLE"]
+__all__ = ["LibraryTableModel", "LibraryFilterModel", "ResultsTreeModel", "ResultsTreeView", "SimBarDelegate",
+           "SORT_ROLE"]
 
 SORT_ROLE = Qt.UserRole + 1
 PATH_ROLE = Qt.UserRole + 2
@@ -148,7 +149,9 @@ class LibraryTableModel(QAbstractTableModel):
         self._sort = (int(column), order)
         if self._lib is None:
             return
-        self.layoutAboutToBeChanged.emit()
+        # Rows only (VerticalSortHint): the header keeps its sections (it would hide the
+        # hidden Similar column again, which repaints the list once more).
+        self.layoutAboutToBeChanged[_LAYOUT_ARGS].emit([], _ROWS_ONLY)
         old = self.persistentIndexList()
         old_rows = [int(self._shown[i.row()]) for i in old]
         self._order = self._sorted_rows(*self._sort)
@@ -156,7 +159,7 @@ class LibraryTableModel(QAbstractTableModel):
         where = np.empty(len(self._lib), dtype=np.int64)
         where[self._shown] = np.arange(len(self._shown))
         self.changePersistentIndexList(old, [self.index(int(where[r]), i.column()) for r, i in zip(old_rows, old)])
-        self.layoutChanged.emit()
+        self.layoutChanged[_LAYOUT_ARGS].emit([], _ROWS_ONLY)
 
     def set_filter(self, text: str | None = None, failed_only: bool | None = None) -> None:
         if text is not None:
@@ -294,6 +297,11 @@ class ResultsTreeModel(QAbstractItemModel):
         self.groups = []
         self.played: dict[str, str] = {}  # path -> colour of its skeleton in the player
         self.method = "enhanced"
+        self._where: dict[str, QModelIndex] | None = None  # path -> index (column 0), made on demand
+        # Each shown cell asks for about ten roles on every paint: their text is made once per
+        # ranking, the first time a row is painted (only the rows in view ever are).
+        self._text: dict[tuple[int, int], tuple] = {}
+        self._names: dict[tuple, str] = {}  # (path, mirrored, start, end) -> the Clip column's text
 
     def set_method(self, method: str) -> None:
         """Which method's numbers the columns show (their tooltips say what they measure)."""
@@ -305,18 +313,65 @@ class ResultsTreeModel(QAbstractItemModel):
         """Mark the rows shown in the player with their skeleton's colour (in the # column)."""
         self.played = dict(colours)
         if self.groups:
-            self.dataChanged.emit(self.index(0, 0), self.index(len(self.groups) - 1, 0))
+            self.dataChanged.emit(self.index(0, 0), self.index(len(self.groups) - 1, 0), [Qt.DecorationRole])
         for k, g in enumerate(self.groups):
             if g.members:
                 parent = self.index(k, 0)
-                self.dataChanged.emit(self.index(0, 0, parent), self.index(len(g.members) - 1, 0, parent))
+                self.dataChanged.emit(self.index(0, 0, parent), self.index(len(g.members) - 1, 0, parent),
+                                      [Qt.DecorationRole])
 
-    def set_rows(self, rows, groups=None) -> None:
-        """Show ranked ``rows``, folded as ``groups`` (default: each result alone)."""
-        self.beginResetModel()
-        self.rows = list(rows)
-        self.groups = list(groups) if groups is not None else [ResultGroup(r) for r in self.rows]
-        self.endResetModel()
+    @staticmethod
+    def _shape(groups) -> list[int]:
+        return [len(g.members) for g in groups]
+
+    def set_rows(self, rows, groups=None) -> bool:
+        """Show ranked ``rows``, folded as ``groups`` (default: each result alone).
+
+        A ranking of the same shape as the one shown (as many groups, each as many members:
+        a re-rank of the flat top N) is a layout change: every persistent index (the view's
+        selection, current row and open groups) follows its clip to its new place, or becomes
+        invalid if the clip left the list. Any other ranking resets the model. Returns True
+        for a layout change."""
+        rows = list(rows)
+        groups = list(groups) if groups is not None else [ResultGroup(r) for r in rows]
+        if not self.groups or self._shape(groups) != self._shape(self.groups):
+            self.beginResetModel()
+            self._take(rows, groups)
+            self.endResetModel()
+            return False
+        # Rows only (VerticalSortHint): the header keeps its sections (it would hide the
+        # hidden Similar column again, which repaints the list once more).
+        self.layoutAboutToBeChanged[_LAYOUT_ARGS].emit([], _ROWS_ONLY)
+        old = self.persistentIndexList()
+        paths = [self.row_at(i).path if i.isValid() else None for i in old]
+        self._take(rows, groups)
+        where = self._index_map()
+        new = []
+        for i, path in zip(old, paths):
+            at = where.get(path)
+            new.append(QModelIndex() if at is None else
+                       at if i.column() == 0 else self.index(at.row(), i.column(), at.parent()))
+        self.changePersistentIndexList(old, new)
+        self.layoutChanged[_LAYOUT_ARGS].emit([], _ROWS_ONLY)
+        return True
+
+    def _take(self, rows, groups) -> None:
+        self.rows, self.groups = rows, groups
+        self._where = None
+        self._text = {}
+        if len(self._names) > 20_000:
+            self._names = {}
+
+    def _index_map(self) -> dict[str, QModelIndex]:
+        if self._where is None:
+            where = {}
+            for k, g in enumerate(self.groups):
+                top = self.createIndex(k, 0, 0)
+                where[g.leader.path] = top
+                for m, r in enumerate(g.members):
+                    where[r.path] = self.createIndex(m, 0, k + 1)
+            self._where = where
+        return self._where
 
     # -- where things are ----------------------------------------------------------------
     def row_at(self, index):
@@ -336,20 +391,20 @@ class ResultsTreeModel(QAbstractItemModel):
 
     def index_of(self, path: str):
         """The index (column 0) where the result ``path`` is, or an invalid one."""
-        for k, g in enumerate(self.groups):
-            if g.leader.path == path:
-                return self.index(k, 0)
-            for m, r in enumerate(g.members):
-                if r.path == path:
-                    return self.index(m, 0, self.index(k, 0))
-        return QModelIndex()
+        return self._index_map().get(path, QModelIndex())
 
     # -- the Qt model ------------------------------------------------------------------
     def index(self, row, column, parent=QModelIndex()):
-        if not self.hasIndex(row, column, parent):
-            return QModelIndex()
         # internalId: 0 for a group's row, 1 + the group's position for a folded result.
-        return self.createIndex(row, column, parent.row() + 1 if parent.isValid() else 0)
+        if parent.isValid():
+            if parent.internalId() != 0 or parent.column() != 0 or not 0 <= parent.row() < len(self.groups):
+                return QModelIndex()
+            if 0 <= row < len(self.groups[parent.row()].members) and 0 <= column < len(self.COLUMNS):
+                return self.createIndex(row, column, parent.row() + 1)
+            return QModelIndex()
+        if 0 <= row < len(self.groups) and 0 <= column < len(self.COLUMNS):
+            return self.createIndex(row, column, 0)
+        return QModelIndex()
 
     def parent(self, index=QModelIndex()):
         if not index.isValid() or index.internalId() == 0:
@@ -375,49 +430,129 @@ class ResultsTreeModel(QAbstractItemModel):
             return self.TIPS[section]
         return None
 
-    def data(self, index, role=Qt.DisplayRole):
-        if not index.isValid():
-            return None
-        r = self.row_at(index)
-        c = index.column()
-        group = self.group_at(index)
-        if role == Qt.DisplayRole:
-            if c == self.GROUP_COLUMN:
-                if group is not None:
-                    return f"+ {len(group.members)} similar" if group.members else ""
-                g = self.groups[index.internalId() - 1]
-                return f"{g.member_sims[index.row()]:.3f} to #{g.leader.rank}"
+    def _name(self, r) -> str:
+        key = (r.path, r.mirrored, r.start, r.end)
+        name = self._names.get(key)
+        if name is None:
             # The mirror mark first and the matched range last: the name is elided in the middle.
             span = format_range(r.start, r.end)
             name = ("⇋ " if r.mirrored else "") + _display(os.path.basename(r.path)) + (f"  {span}" if span else "")
-            return (str(r.rank), name, f"{r.sim:.3f}", f"{r.lsim:.3f}", f"{r.csim:.3f}", r.label)[c]
-        if role == SORT_ROLE and c == 2:
-            return r.sim
+            self._names[key] = name
+        return name
+
+    def _texts(self, index) -> tuple:
+        key = (index.internalId(), index.row())
+        texts = self._text.get(key)
+        if texts is None:
+            r = self.row_at(index)
+            gid = key[0]
+            if gid == 0:
+                g = self.groups[index.row()]
+                similar = f"+ {len(g.members)} similar" if g.members else ""
+            else:
+                g = self.groups[gid - 1]
+                similar = f"{g.member_sims[index.row()]:.3f} to #{g.leader.rank}"
+            texts = (str(r.rank), self._name(r), f"{r.sim:.3f}", f"{r.lsim:.3f}", f"{r.csim:.3f}", r.label, similar)
+            self._text[key] = texts
+        return texts
+
+    def data(self, index, role=Qt.DisplayRole):
+        # Every painted cell asks for about ten roles: the two it shows come first, and the
+        # roles this model never answers return before any lookup.
+        if role == _DISPLAY:
+            if not index.isValid():
+                return None
+            return self._texts(index)[index.column()]
+        if role == _ALIGN:
+            return _RIGHT if index.column() in (0, 2, 3, 4) else None
+        if role not in _ANSWERED or not index.isValid():
+            return None
+        c = index.column()
+        if role == _DECORATION:
+            if c != 0 or not self.played:
+                return None
+            path = self.row_at(index).path
+            # a decoration stays visible on a selected row
+            return _swatch(self.played[path]) if path in self.played else None
+        if role == _FOREGROUND:
+            return _GREY if c == self.GROUP_COLUMN and index.internalId() != 0 else None
+        r = self.row_at(index)
+        if role == SORT_ROLE:
+            return r.sim if c == 2 else None
         if role == PATH_ROLE:
             return r.path
         if role == ROW_ROLE:
             return r.row
-        if role == Qt.ToolTipRole:
-            tip = _display(r.path)
-            if r.start is not None:
-                tip += f"\nthe stretch {format_range(r.start, r.end)} of this take matched; playing it starts there"
-            if r.mirrored:
-                tip += "\n(matched by the query's mirror image)"
-            if group is not None and group.members:
-                tip += (f"\n+ {len(group.members)} near-duplicate(s) folded under it; selected while "
-                        "collapsed, the whole group is exported and copied")
-            elif group is None:
-                g = self.groups[index.internalId() - 1]
-                leader = _display(os.path.basename(g.leader.path))
-                tip += f"\nSim {g.member_sims[index.row()]:.3f} to #{g.leader.rank} {leader}"
-            return tip
-        if role == Qt.TextAlignmentRole and c in (0, 2, 3, 4):
-            return int(Qt.AlignRight | Qt.AlignVCenter)
-        if role == Qt.ForegroundRole and c == self.GROUP_COLUMN and group is None:
-            return QBrush(QColor("#7f8c8d"))
-        if c == 0 and role == Qt.DecorationRole and r.path in self.played:
-            return _swatch(self.played[r.path])  # a decoration stays visible on a selected row
-        return None
+        # Qt.ToolTipRole
+        group = self.group_at(index)
+        tip = _display(r.path)
+        if r.start is not None:
+            tip += f"\nthe stretch {format_range(r.start, r.end)} of this take matched; playing it starts there"
+        if r.mirrored:
+            tip += "\n(matched by the query's mirror image)"
+        if group is not None and group.members:
+            tip += (f"\n+ {len(group.members)} near-duplicate(s) folded under it; selected while "
+                    "collapsed, the whole group is exported and copied")
+        elif group is None:
+            g = self.groups[index.internalId() - 1]
+            leader = _display(os.path.basename(g.leader.path))
+            tip += f"\nSim {g.member_sims[index.row()]:.3f} to #{g.leader.rank} {leader}"
+        return tip
+
+
+_RIGHT = int(Qt.AlignRight | Qt.AlignVCenter)
+_LAYOUT_ARGS = "QList<QPersistentModelIndex>,QAbstractItemModel::LayoutChangeHint"
+_ROWS_ONLY = QAbstractItemModel.LayoutChangeHint.VerticalSortHint
+_GREY = QBrush(QColor("#7f8c8d"))
+_DISPLAY, _ALIGN, _DECORATION, _FOREGROUND = (int(r) for r in (Qt.DisplayRole, Qt.TextAlignmentRole, Qt.DecorationRole,
+                                                             Qt.ForegroundRole))
+_ANSWERED = frozenset(int(r) for r in (Qt.DecorationRole, Qt.ForegroundRole, Qt.ToolTipRole, SORT_ROLE, PATH_ROLE, ROW_ROLE))
+
+
+class ResultsTreeView(QTreeView):
+    """The results list's view: the Clip column takes the width the others leave.
+
+    That column is sized here rather than by the header's Stretch mode: a stretched header
+    repaints itself after every layout of the list, a second composition of the window per
+    re-rank (and with an OpenGL widget in the window each one is a whole-window draw).
+    Like a stretched section, the user cannot drag it."""
+
+    STRETCH_COLUMN = 1
+
+    def __init__(self, parent=None):
+        super().__init__(parent)
+        hh = self.header()
+        hh.setStretchLastSection(False)
+        hh.sectionResized.connect(self._other_column_resized)
+
+    def setModel(self, model) -> None:
+        super().setModel(model)
+        self.header().setSectionResizeMode(self.STRETCH_COLUMN, QHeaderView.Fixed)
+        self.fit_stretch_column()
+
+    def _other_column_resized(self, column: int, old: int, new: int) -> None:
+        if column != self.STRETCH_COLUMN:
+            self.fit_stretch_column()
+
+    def fit_stretch_column(self) -> None:
+        hh = self.header()
+        c = self.STRETCH_COLUMN
+        if hh.count() <= c:
+            return
+        others = sum(hh.sectionSize(k) for k in range(hh.count()) if k != c and not hh.isSectionHidden(k))
+        width = max(hh.minimumSectionSize(), self.viewport().width() - others)
+        if hh.sectionSize(c) != width:
+            hh.resizeSection(c, width)
+
+    def viewportEvent(self, event) -> bool:
+        if event.type() == QEvent.Resize:  # the view resized, or its scroll bar came or went
+            self.fit_stretch_column()
+        return super().viewportEvent(event)
+
+    def layout_now(self) -> None:
+        """Do the layout a model change left pending. Done by the next paint instead, the
+        layout asks for one more paint: two compositions of the window per re-rank."""
+        self.executeDelayedItemsLayout()
 
 
 class SimBarDelegate(QStyledItemDelegate):
