@@ -443,7 +443,11 @@ class QtPlayer(QWidget):
 
         self.frame_label = QLabel(self)
         self.frame_label.setAlignment(Qt.AlignRight | Qt.AlignVCenter)
-        self.frame_label.setMinimumWidth(self.frame_label.fontMetrics().horizontalAdvance("frame 00000 / 00000  (000.00 s)"))
+        # A fixed size: its text changes on every frame, and a label that may change size asks
+        # every layout up to the window's to run again, which repaints most of the window.
+        self.frame_label.setFixedSize(
+            self.frame_label.fontMetrics().horizontalAdvance("frame 00000 / 00000  (000.00 s)") + 4,
+            self.frame_label.sizeHint().height())
 
         self.loop_box = QCheckBox("Loop", self)
         self.loop_box.toggled.connect(self.playback.set_loop)
