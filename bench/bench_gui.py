@@ -2,9 +2,15 @@
 
 Each figure is printed beside a floor measured in the same run:
 
-* slider move -> re-ranked and repainted results list, at 3k and 30k clips, against the
-  core's re-rank alone (``QueryScores.rank``) on the same rows;
-* the player's frame time with four skeletons playing, against an empty canvas's;
+* slider move -> re-ranked list painted (the event loop left to do it, nothing forced), at
+  3k and 30k clips, with the player shown, hidden, and with a result selected (the explain
+  panel follows), against the core's re-rank alone (``QueryScores.rank``) and against the
+  same window's floor: one label changed and painted, i.e. one composition of the window;
+* that composition alone in a bare 1560x940 window: raster, and with a QOpenGLWidget (a
+  vispy canvas) shown or hidden in it (Qt then composes the whole window through OpenGL;
+  under Mesa's software renderer that is most of a slider move's time);
+* the player's frame time with four skeletons playing, against an empty canvas's, and the
+  same four playing inside the main window (each frame also composes the window);
 * start-up of the window to the first drawn player frame on the demo library, against a
   bare QMainWindow shown.
 
