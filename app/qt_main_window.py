@@ -745,12 +745,12 @@ class QtMainWindow(QMainWindow):
             self._controls_pending = True
             QCoreApplication.postEvent(self, QEvent(_APPLY_CONTROLS))
 
-    def event(self, e):
+    def customEvent(self, e):  # only events of the types registered here reach Python
         if e.type() == _APPLY_CONTROLS:
             self._controls_pending = False  # a move from here on posts again: the last value always lands
             self._apply_controls()
-            return True
-        return super().event(e)
+            return
+        super().customEvent(e)
 
     def _apply_controls(self):
         self.t_label.setText(f"t = {self.t_slider.value() / 100:.2f}")
