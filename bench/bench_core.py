@@ -10,7 +10,7 @@ something on a shared, noisy machine:
 * the same for the enhanced method (core/enhanced.py), whose query reads the library's
   projection instead of the paper's features.
 
-Run:  .venv/bin/python bench/bench_core.py [--data ../shared/data] [--rows 100000]
+Run:  .venv/bin/python bench/bench_core.py [--data ../shared/data] [--rows 100000] [--only open]
 """
 
 from __future__ import annotations
@@ -104,7 +104,7 @@ def bench_peers(files, ours_fps, n_files=24):
     print(f"{'mocapsearch (index)':<22}{ours_fps:11.0f}  (read + FK + features + hash + HDF5)")
 
 
-def bench_open(index_path, n_rows, tmp):
+def bench_open(index_path, n_rows, tmp, repeat=5):
     """Opening an index of ``n_rows`` (real rows repeated) against reading its bytes with numpy."""
     from mocapsearch.core.index import write_index
 
@@ -122,11 +122,13 @@ def bench_open(index_path, n_rows, tmp):
     def floor():
         return np.fromfile(path, dtype=np.uint8).size
 
-    t_floor, _ = best_of(floor)
-    t_open, _ = best_of(lambda: read_index(path))
+    t_floor, t_open = float("inf"), float("inf")
+    for _ in range(repeat):  # alternated, so both see the same load of a shared machine
+        t_floor = min(t_floor, best_of(floor, repeat=1)[0])
+        t_open = min(t_open, best_of(lambda: read_index(path), repeat=1)[0])
     print(f"\nOpening an index of {n_rows} rows ({size / 1e6:.0f} MB, page cache warm)")
     print(f"numpy.fromfile of its bytes {t_floor * 1e3:.0f} ms; read_index {t_open * 1e3:.0f} ms "
-          f"({t_open / t_floor:.1f}x)")
+          f"({t_open / t_floor:.2f}x)")
     os.unlink(path)
 
 
@@ -232,13 +234,18 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--data", default=DEFAULT_DATA, help="folder holding bandai-namco-1/ and bandai-namco-2/")
     p.add_argument("--rows", type=int, default=100_000, help="rows of the large synthetic library")
-    p.add_argument("--only", choices=("query", "enhanced"),
+    p.add_argument("--only", choices=("query", "enhanced", "open"),
                    help="index the data, then run only this part (default: everything)")
     args = p.parse_args(argv)
     if not os.path.isdir(args.data):
         sys.exit(f"no data at {args.data}")
     print(f"machine: {os.cpu_count()} cores, numpy {np.__version__}, python {sys.version.split()[0]}")
     with tempfile.TemporaryDirectory() as tmp:
+        if args.only == "open":  # opening an index only: the data indexed once, not timed
+            index_path = os.path.join(tmp, "index.h5")
+            index_library(os.path.abspath(args.data), index_path=index_path, checkpoint_seconds=None)
+            bench_open(index_path, args.rows, tmp)
+            return
         index_path = bench_index(os.path.abspath(args.data), tmp)
         if args.only is None:
             bench_open(index_path, args.rows, tmp)

@@ -3,7 +3,7 @@
 Layout (columns: a few large datasets, one row per clip, rows sorted by path)::
 
     /                 attrs: format, format_version, feature_version, options, updated
-    /clips/path       (N,) utf-8 str   library-relative path, '/'-separated
+    /clips/path       utf-8 str        library-relative path, '/'-separated (a group, below)
     /clips/size       (N,) int64       bytes
     /clips/mtime_ns   (N,) int64
     /clips/hash       (N,) S32         first 128 bits of the SHA-256 of the file's bytes, hex
@@ -12,9 +12,9 @@ Layout (columns: a few large datasets, one row per clip, rows sorted by path)::
     /clips/duration   (N,) float64     seconds (frames × frame time)
     /clips/joints     (N,) int32
     /clips/up         (N,) S2          up axis used ('+y', ...)
-    /clips/roles      (N,) utf-8 str   JSON {role: [joint, how]}
-    /clips/label      (N,) utf-8 str   sidecar label, '' when none
-    /clips/error      (N,) utf-8 str   why the clip could not be indexed, '' when fine
+    /clips/roles      utf-8 str        JSON {role: [joint, how]}
+    /clips/label      utf-8 str        sidecar label, '' when none
+    /clips/error      utf-8 str        why the clip could not be indexed, '' when fine
     /features/ap      (N, 5, 127) float32
     /features/sd      (N, 5, 127, 3) float32
     /features/gsd     (N, 3) float64
@@ -27,6 +27,15 @@ Layout (columns: a few large datasets, one row per clip, rows sorted by path)::
     /windows/<column> (W, ...)         every motion column of a clip row (frames, frame_time,
                                        duration, joints, ap, sd, gsd, radii, scale, and any
                                        column added to clip rows): the window's own values
+
+A string column ``/clips/<c>`` is a group of its U distinct values: ``bytes`` (B,) uint8, their
+UTF-8 bytes each followed by a NUL byte, ``offsets`` (U + 1,) int64, where each starts (value u
+is ``bytes[offsets[u]:offsets[u + 1] - 1]``), and ``codes`` (N,) int32, each row's value: read
+in three calls, decoded in one (roles, labels and errors repeat: a value is decoded once).
+The attribute ``checksums`` holds a checksum of each column as stored (a string column's: of
+its offsets, then its bytes), checked at every read: the CRC-32 of the 64-bit sums of its
+4 KiB pages (see :func:`_page_sums`), which is much cheaper to compute than a CRC-32 of the
+bytes and still finds a changed, lost or misplaced page.
 
 Window rows are the features of frame ranges of long takes (see :mod:`.subsequence`), made by
 the same code as a clip row; they are kept with their clip row (an unchanged file keeps its
@@ -72,8 +81,9 @@ __all__ = [
 ]
 
 INDEX_FORMAT = "mocapsearch-index"
-#: 3: window rows of long takes (/windows).
-INDEX_FORMAT_VERSION = 3
+#: 3: window rows of long takes (/windows). 4: string columns as distinct values in one blob of
+#: bytes + codes; checksums of page sums.
+INDEX_FORMAT_VERSION = 4
 INDEX_DIRNAME = ".mocapsearch"
 
 _STR_COLUMNS = ("path", "roles", "label", "error")
@@ -271,10 +281,40 @@ _CHUNK_ROWS = 4096
 _TMP_SUFFIX = ".tmp"
 
 
-def _encode_strings(values) -> np.ndarray:
-    """UTF-8 bytes of a string column; a file name that is not UTF-8 (a Latin-1 name on
-    Linux arrives as lone surrogates) keeps its bytes (surrogateescape), as the OS has them."""
-    return np.array([str(v).encode("utf-8", "surrogateescape") for v in values], dtype=object)
+#: The parts of a stored string column, in the order its checksum covers them.
+_STR_PARTS = ("offsets", "bytes", "codes")
+
+
+def _encode_strings(values) -> tuple[np.ndarray, bytes, np.ndarray]:
+    """A string column as stored: its distinct values, as (U + 1,) int64 offsets into one blob of
+    their UTF-8 bytes, each followed by a NUL byte (distinct value u is
+    ``blob[offsets[u]:offsets[u + 1] - 1]``), and (N,) int32 codes, row k's distinct value.
+    A file name that is not UTF-8 (a Latin-1 name on Linux arrives as lone surrogates) keeps
+    its bytes (surrogateescape), as the OS has them."""
+    first: dict[bytes, int] = {}
+    codes = np.array([first.setdefault(str(v).encode("utf-8", "surrogateescape"), len(first)) for v in values],
+                     dtype=np.int32)
+    offsets = np.zeros(len(first) + 1, dtype=np.int64)
+    np.cumsum([len(u) + 1 for u in first], out=offsets[1:])
+    return offsets, b"".join(u + b"\x00" for u in first), codes
+
+
+def _decode_strings(offsets: np.ndarray, blob: bytes | bytearray, codes: np.ndarray) -> np.ndarray | None:
+    """The values of a stored string column (object array of str, a distinct value one object);
+    None if its parts disagree."""
+    u = len(offsets) - 1
+    if (u < 0 or offsets[0] != 0 or offsets[-1] != len(blob) or not np.all(np.diff(offsets) >= 1)
+            or (u and np.frombuffer(blob, dtype=np.uint8)[offsets[1:] - 1].any())
+            or (len(codes) and (codes.min() < 0 or codes.max() >= u))):
+        return None
+    # One decode and one split for the whole column, unless a value holds a NUL itself.
+    distinct = blob.decode("utf-8", "surrogateescape").split("\x00")[:-1]
+    if len(distinct) != u:
+        bounds = offsets.tolist()
+        distinct = [blob[a:b - 1].decode("utf-8", "surrogateescape") for a, b in zip(bounds, bounds[1:])]
+    out = np.empty(u, dtype=object)
+    out[:] = distinct
+    return out[codes]
 
 
 def _stored(name: str, values) -> np.ndarray:
@@ -283,13 +323,41 @@ def _stored(name: str, values) -> np.ndarray:
     return np.ascontiguousarray(values, dtype=dt)
 
 
+#: The checksum of a column is the CRC-32 of the 64-bit sums of each page of its stored bytes:
+#: the sums cost a fraction of a CRC-32 of the bytes, the CRC keeps where each page is.
+_PAGE = 4096
+
+
+def _page_sums(data) -> np.ndarray:
+    """(P,) little-endian uint64: the wrapping sum of the 64-bit little-endian words of each
+    ``_PAGE`` bytes of ``data`` (the last page padded with zeros)."""
+    b = np.frombuffer(data, dtype=np.uint8) if not isinstance(data, np.ndarray) else data.reshape(-1).view(np.uint8)
+    full = len(b) - len(b) % _PAGE
+    sums = b[:full].view("<u8").reshape(-1, _PAGE // 8).sum(axis=1, dtype="<u8")
+    if full < len(b):
+        last = np.zeros(_PAGE, dtype=np.uint8)
+        last[:len(b) - full] = b[full:]
+        sums = np.append(sums, last.view("<u8").sum(dtype="<u8"))
+    return sums.astype("<u8", copy=False)
+
+
+def _crc_of_pages(data, crc: int = 0) -> int:
+    """The checksum of ``data`` (continuing ``crc`` over a column stored in blocks of whole pages)."""
+    return zlib.crc32(_page_sums(data), crc)
+
+
+def _strings_crc(parts, crc: int = 0) -> int:
+    for part in parts:
+        crc = _crc_of_pages(part, crc)
+    return crc
+
+
 def _checksum(name: str, values, crc: int = 0) -> int:
-    """CRC-32 of a column as stored (continuing ``crc``), to detect a damaged file on reading."""
+    """Checksum of a column as stored (continuing ``crc``), to detect a damaged file on reading.
+    A string column's covers its offsets, then its blob."""
     if name in _STR_COLUMNS:
-        data = b"\x00".join(str(v).encode("utf-8", "surrogateescape") for v in values)
-    else:
-        data = _stored(name, values).reshape(-1).view(np.uint8)  # (a view; an empty column too)
-    return zlib.crc32(data, crc)
+        return _strings_crc(_encode_strings(values), crc)
+    return _crc_of_pages(_stored(name, values), crc)
 
 
 def _remove_stale_temporaries(folder: str, base: str) -> None:
@@ -357,7 +425,6 @@ def write_index(path: str, table: IndexTable, options: dict | None = None) -> No
         raise IndexFileError(path, f"cannot write the index here: {exc.strerror or exc}") from None
     os.close(fd)
     try:
-        str_dt = h5py.string_dtype("utf-8")
         n = len(table)
         valid = table.valid
         with h5py.File(tmp, "w") as f:
@@ -370,8 +437,11 @@ def write_index(path: str, table: IndexTable, options: dict | None = None) -> No
             sums = {}
             g = f.create_group("clips")
             for c in _STR_COLUMNS:
-                g.create_dataset(c, data=_encode_strings(table[c]), dtype=str_dt)
-                sums[c] = _checksum(c, table[c])
+                parts = _encode_strings(table[c])
+                sg = g.create_group(c)
+                for part, data in zip(_STR_PARTS, parts):
+                    sg.create_dataset(part, data=np.frombuffer(data, dtype=np.uint8) if part == "bytes" else data)
+                sums[c] = _strings_crc(parts)
             for c in list(_NUM_COLUMNS) + list(_BYTES_COLUMNS):
                 g.create_dataset(c, data=_stored(c, table[c]))
                 sums[c] = _checksum(c, table[c])
@@ -415,21 +485,32 @@ def write_index(path: str, table: IndexTable, options: dict | None = None) -> No
         raise
 
 
-def _read_features(ds, shape, dt) -> np.ndarray:
+def _read_column(ds, shape, dt, pool) -> tuple[np.ndarray, list]:
+    """Read a numeric column a block of ``_CHUNK_ROWS`` rows (a chunk) a call, straight into place
+    (the GIL is free in between); the page sums of each block (whole pages) start on ``pool`` as
+    soon as it is read. Returns the column and the futures of those sums, in order."""
     n = ds.shape[0]
+    parts = []
+    empty = False
     try:
-        if ds.chunks is not None and ds.id.get_num_chunks() == 0:
-            return np.zeros((n,) + shape, dtype=dt)  # only failed files: nothing was written
+        empty = ds.chunks is not None and ds.id.get_num_chunks() == 0  # only failed files: none written
     except (AttributeError, RuntimeError):  # HDF5 without chunk queries
         pass
-    out = np.empty(ds.shape, dtype=ds.dtype)
-    if n == 0:
-        return out
-    step = ds.chunks[0] if ds.chunks else n
-    for start in range(0, n, step):  # one chunk a call, straight into place: the GIL is free in between
-        sel = np.s_[start:min(start + step, n)]
-        ds.read_direct(out, sel, sel)
-    return out
+    out = np.zeros((n,) + shape, dtype=dt) if empty else np.empty(ds.shape, dtype=dt)
+    for start in range(0, n, _CHUNK_ROWS):
+        sel = np.s_[start:min(start + _CHUNK_ROWS, n)]
+        if not empty:
+            ds.read_direct(out, sel, sel)
+        parts.append(pool.submit(_page_sums, out[sel]))
+    return out, parts
+
+
+def _combined_crc(parts: list) -> int:
+    """The checksum of a column from the page sums of its blocks."""
+    crc = 0
+    for fut in parts:
+        crc = zlib.crc32(fut.result(), crc)
+    return crc
 
 
 def read_index(path: str) -> tuple[IndexTable, dict]:
@@ -446,15 +527,16 @@ def read_index(path: str) -> tuple[IndexTable, dict]:
     path = os.fspath(path)
     if not os.path.exists(path):
         raise IndexFileError(path, "no index file here")
-    # Checksums of the numeric columns run on other threads while the next columns are read
-    # (zlib.crc32 releases the GIL): on two cores the check costs little of the opening time.
+    # Page sums run on other threads, a chunk at a time, while the next chunks are read
+    # (numpy releases the GIL): the check costs little of the opening time.
     pool = cf.ThreadPoolExecutor(max_workers=2, thread_name_prefix="index-crc")
-    pending: dict[str, cf.Future] = {}
+    pending: dict[str, list] = {}
     try:
         return _read_index(path, h5py, pool, pending)
     finally:
-        for fut in pending.values():
-            fut.cancel()
+        for parts in pending.values():
+            for fut in parts:
+                fut.cancel()
         pool.shutdown(wait=True)
 
 
@@ -467,48 +549,62 @@ def _read_index(path, h5py, pool, pending):
             if int(attrs.get("format_version", -1)) != INDEX_FORMAT_VERSION:
                 raise IndexVersionError(path, attrs.get("format_version"), INDEX_FORMAT_VERSION)
             cols = {}
-            str_sums = {}
+            strings = {}
             for c in _STR_COLUMNS:
-                # The stored bytes are what the checksum covers: check them as read, then decode.
-                raw = f["clips"][c][...]
-                str_sums[c] = zlib.crc32(b"\x00".join(raw.tolist()))
-                cols[c] = np.array([b.decode("utf-8", "surrogateescape") for b in raw.tolist()] if len(raw)
-                                   else [], dtype=object)
+                # The stored bytes are what the checksum covers: checked as read, decoded once checked.
+                g = f["clips"][c]
+                offsets = g["offsets"][...].astype(np.int64, copy=False)
+                codes = g["codes"][...].astype(np.int32, copy=False)
+                ds = g["bytes"]
+                if ds.ndim != 1 or offsets.ndim != 1 or codes.ndim != 1 or ds.dtype != np.uint8:
+                    raise IndexFileError(path, f"the index file is inconsistent (clips/{c} is not a string column)")
+                blob = bytearray(ds.shape[0])
+                if len(blob):
+                    ds.read_direct(np.frombuffer(blob, dtype=np.uint8))
+                strings[c] = offsets, blob, codes
+                pending[c] = [pool.submit(_page_sums, part) for part in strings[c]]
             for c in list(_NUM_COLUMNS) + list(_BYTES_COLUMNS):
                 cols[c] = f["clips"][c][...]
-                pending[c] = pool.submit(_checksum, c, cols[c])
+                pending[c] = [pool.submit(_page_sums, _stored(c, cols[c]))]
             for c, (shape, dt) in _FEATURE_COLUMNS.items():
-                cols[c] = _read_features(f["features"][c], shape, dt)
-                pending[c] = pool.submit(_checksum, c, cols[c])
+                cols[c], pending[c] = _read_column(f["features"][c], shape, dt, pool)
             wcols = {}
             for c in _WINDOW_KEYS + WINDOW_COLUMNS:
-                wcols[c] = _read_features(f["windows"][c], *_column_spec(c))
-                pending[f"windows/{c}"] = pool.submit(_checksum, c, wcols[c])
-        sums = json.loads(attrs["checksums"]) if "checksums" in attrs else None
+                wcols[c], pending[f"windows/{c}"] = _read_column(f["windows"][c], *_column_spec(c), pool)
+            if "checksums" not in attrs:
+                raise IndexFileError(path, "the index file is damaged (it has no checksums)")
+        sums = json.loads(attrs["checksums"])
     except IndexFileError:
         raise
     except MemoryError:
         raise IndexFileError(path, "the index file is damaged (it declares more data than fits in memory)") from None
     except Exception as exc:  # noqa: BLE001 - whatever a garbled file makes h5py raise
         raise IndexFileError(path, f"the index file is damaged or truncated ({type(exc).__name__}: {exc})") from None
+    if not isinstance(sums, dict):
+        raise IndexFileError(path, "the index file is damaged (its checksums cannot be read)")
+
+    def check(key):
+        if sums.get(key) != _combined_crc(pending.pop(key)):
+            raise IndexFileError(path, f"the index file is damaged: column {key} does not match its checksum")
+
+    # The string columns' checks were started first: decode them while the features' run.
+    for c in _STR_COLUMNS:
+        check(c)
+        cols[c] = _decode_strings(*strings.pop(c))
+        if cols[c] is None:
+            raise IndexFileError(path, f"the index file is inconsistent (clips/{c}: its offsets, bytes and codes disagree)")
     n = len(cols["path"])
-    bad = [c for c, v in cols.items() if len(v) != n]
+    bad = [c for c in ALL_COLUMNS if len(cols[c]) != n]
     if bad or int(attrs.get("rows", n)) != n:
         raise IndexFileError(path, f"the index file is inconsistent (columns {', '.join(bad) or 'rows'} disagree)")
     for c, (shape, _) in _FEATURE_COLUMNS.items():
         if cols[c].shape[1:] != shape:
             raise IndexFileError(path, f"features/{c} has shape {cols[c].shape}, expected (N, {shape})")
-    if sums is not None:
-        if not isinstance(sums, dict):
-            raise IndexFileError(path, "the index file is damaged (its checksums cannot be read)")
-        for c in ALL_COLUMNS:
-            got = pending.pop(c).result() if c in pending else str_sums[c]
-            if sums.get(c) != got:
-                raise IndexFileError(path, f"the index file is damaged: column {c} does not match its checksum")
-        for c in _WINDOW_KEYS + WINDOW_COLUMNS:
-            got = pending.pop(f"windows/{c}").result()
-            if sums.get(f"windows/{c}") != got:
-                raise IndexFileError(path, f"the index file is damaged: column windows/{c} does not match its checksum")
+    for c in ALL_COLUMNS:
+        if c not in _STR_COLUMNS:
+            check(c)
+    for c in _WINDOW_KEYS + WINDOW_COLUMNS:
+        check(f"windows/{c}")
     windows = WindowTable(wcols)
     _check_windows(path, windows, cols, int(attrs.get("window_rows", -1)))
     return IndexTable(cols, windows), attrs

@@ -31,8 +31,14 @@ def test_index_layout_is_columnar(small_library):
         assert f["features/ap"].shape == (n, 5, 127)
         assert f["features/sd"].shape == (n, 5, 127, 3)
         assert f["features/gsd"].shape == (n, 3)
-        for col in ("path", "size", "mtime_ns", "hash", "frames", "frame_time", "joints", "roles", "error", "label"):
+        for col in ("size", "mtime_ns", "hash", "frames", "frame_time", "joints"):
             assert f[f"clips/{col}"].shape == (n,)
+        # A string column: its distinct values' bytes and offsets, and each row's value.
+        for col in ("path", "roles", "error", "label"):
+            g = f[f"clips/{col}"]
+            assert g["codes"].shape == (n,) and g["bytes"].dtype == np.uint8
+            assert g["offsets"][-1] == g["bytes"].shape[0]
+        assert f["clips/path/offsets"].shape == (n + 1,)  # paths are distinct
         # A few large datasets, not a group per clip.
         assert len(f["clips"]) + len(f["features"]) < 25
     table, _ = read_index(path)
@@ -312,3 +318,108 @@ def test_a_changed_asf_reindexes_its_amc(tmp_path):
     assert third.indexed == 1
     after = read_index(third.index_path)[0]["radii"][0]
     np.testing.assert_allclose(after, before * 2, rtol=1e-6)
+
+
+# --------------------------------------------------------------------------- format 4: strings, checksums
+
+
+def _flip_file_byte(path, offset: int) -> None:
+    with open(path, "r+b") as fh:
+        fh.seek(offset)
+        b = fh.read(1)
+        fh.seek(offset)
+        fh.write(bytes([b[0] ^ 0x5A]))
+
+
+def test_string_columns_keep_any_text(tmp_path):
+    """Distinct values stored once, read back as str: empty, non-ASCII, a NUL inside, a file
+    name that is not UTF-8 (surrogateescape), repeats."""
+    from mocapsearch.core.index import IndexTable, _empty_row
+
+    texts = ["", "walk", "naïve 名前", "latin1-\udce9.bvh", "a\x00b", "walk", "", "x" * 5000]
+    rows = [_empty_row(f"d/{k:02d}_{t}", k, k, b"", t) for k, t in enumerate(texts)]
+    for r, t in zip(rows, reversed(texts)):
+        r["label"], r["roles"] = t, "{}"
+    table = IndexTable.from_rows(rows)
+    write_index(tmp_path / "i.h5", table)
+    got, _ = read_index(tmp_path / "i.h5")
+    for c in ("path", "roles", "label", "error"):
+        assert list(got[c]) == list(table[c]) and all(type(v) is str for v in got[c]), c
+    with h5py.File(tmp_path / "i.h5", "r") as f:
+        assert f["clips/roles/offsets"].shape == (2,)  # one distinct value
+    assert list(got.valid) == [not t for t in texts]
+
+
+def test_the_checksum_of_a_column_written_in_blocks_is_that_of_the_whole(tmp_path):
+    from mocapsearch.core.index import _CHUNK_ROWS, _checksum
+
+    rng = np.random.default_rng(3)
+    for name, shape, dt in (("sd", (5, 127, 3), np.float32), ("joints", (), np.int32), ("scale", (), np.float64)):
+        col = rng.normal(size=(2 * _CHUNK_ROWS + 77,) + shape).astype(dt)
+        crc = 0
+        for start in range(0, len(col), _CHUNK_ROWS):
+            crc = _checksum(name, col[start:start + _CHUNK_ROWS], crc)
+        assert crc == _checksum(name, col), name
+
+
+@pytest.mark.parametrize("column, part", [("path", "bytes"), ("roles", "bytes"), ("label", "offsets"),
+                                          ("path", "codes")])
+def test_a_flipped_byte_in_a_string_column_is_detected_and_rebuilt(small_library, column, part):
+    rep = index_library(small_library, jobs=1)
+    path = rep.index_path
+    ref, _ = read_index(path)
+    with h5py.File(path, "r") as f:
+        ds = f[f"clips/{column}/{part}"]
+        offset = ds.id.get_offset() + ds.id.get_storage_size() // 2
+    _flip_file_byte(path, offset)
+    with pytest.raises(IndexFileError, match=f"column {column} does not match its checksum") as exc:
+        read_index(path)
+    assert path in str(exc.value)
+    again = index_library(small_library, jobs=1)
+    assert "unreadable" in again.rebuilt and again.clips == rep.clips
+    table, _ = read_index(path)
+    for c in ("path", "roles", "label", "error"):
+        assert list(table[c]) == list(ref[c])
+
+
+def test_two_swapped_pages_of_a_feature_column_are_detected(small_library):
+    from mocapsearch.core.index import _PAGE
+
+    rep = index_library(small_library, jobs=1)
+    path = rep.index_path
+    with h5py.File(path, "r") as f:
+        start = f["features/sd"].id.get_chunk_info(0).byte_offset
+    with open(path, "r+b") as fh:
+        fh.seek(start)
+        a, b = fh.read(_PAGE), fh.read(_PAGE)
+        assert a != b
+        fh.seek(start)
+        fh.write(b + a)
+    with pytest.raises(IndexFileError, match="column sd does not match its checksum"):
+        read_index(path)
+
+
+def test_an_index_without_checksums_is_damaged(small_library):
+    rep = index_library(small_library, jobs=1)
+    with h5py.File(rep.index_path, "r+") as f:
+        del f.attrs["checksums"]
+    with pytest.raises(IndexFileError, match="no checksums"):
+        read_index(rep.index_path)
+
+
+def test_an_index_of_format_3_is_refused_by_read_and_rebuilt_by_indexing(small_library):
+    """Format 3 stored strings as variable-length HDF5 strings: never read as format 4."""
+    from mocapsearch.core.errors import IndexVersionError
+    from mocapsearch.core.index import INDEX_FORMAT_VERSION
+
+    rep = index_library(small_library, jobs=1)
+    with h5py.File(rep.index_path, "r+") as f:
+        f.attrs["format_version"] = 3
+        paths = [p.decode() for p in f["clips/path/bytes"][...].tobytes().split(b"\0")[:-1]]
+        del f["clips/path"]
+        f["clips"].create_dataset("path", data=paths, dtype=h5py.string_dtype("utf-8"))
+    with pytest.raises(IndexVersionError, match=f"version 3 is not the supported {INDEX_FORMAT_VERSION}"):
+        read_index(rep.index_path)
+    again = index_library(small_library, jobs=1)
+    assert again.rebuilt == f"index format version 3 -> {INDEX_FORMAT_VERSION}" and again.indexed == rep.clips
+    assert list(read_index(rep.index_path)[0]["path"]) == paths

@@ -13,7 +13,7 @@ import pytest
 from mocapsearch.core import subsequence as ss
 from mocapsearch.core.errors import IndexFileError
 from mocapsearch.core.features import compute_features
-from mocapsearch.core.index import WINDOW_COLUMNS, index_library, read_index
+from mocapsearch.core.index import INDEX_FORMAT_VERSION, WINDOW_COLUMNS, index_library, read_index
 from mocapsearch.core.loading import load_clip
 from mocapsearch.core.skeleton import Clip
 
@@ -211,7 +211,8 @@ def test_a_damaged_windows_dataset_is_an_index_file_error_and_rebuilt(take_libra
 def test_windows_outside_their_take_are_an_index_file_error(take_library):
     """Even with a matching checksum (written so), a window past its take's end is refused."""
     import json
-    import zlib
+
+    from mocapsearch.core.index import _checksum
 
     rep = index_library(take_library, jobs=1)
     with h5py.File(rep.index_path, "r+") as f:
@@ -219,7 +220,7 @@ def test_windows_outside_their_take_are_an_index_file_error(take_library):
         stop[-1] += 10_000
         f["windows/stop"][...] = stop
         sums = json.loads(f.attrs["checksums"])
-        sums["windows/stop"] = zlib.crc32(stop.astype(np.int64).view(np.uint8))
+        sums["windows/stop"] = _checksum("stop", stop)
         f.attrs["checksums"] = json.dumps(sums, sort_keys=True)
     with pytest.raises(IndexFileError, match="does not lie in its clip"):
         read_index(rep.index_path)
@@ -232,7 +233,7 @@ def test_an_index_of_the_previous_format_is_rebuilt(take_library):
         f.attrs["format_version"] = 2
         del f["windows"]
     again = index_library(take_library, jobs=1)
-    assert again.rebuilt == "index format version 2 -> 3"
+    assert again.rebuilt == f"index format version 2 -> {INDEX_FORMAT_VERSION}"
     assert again.indexed == len(ref)
     _assert_same_windows(_windows_by_path(read_index(again.index_path)[0]), _windows_by_path(ref))
 
