@@ -275,7 +275,8 @@ def _now() -> float:
     return time.time()
 
 
-#: Rows of a feature dataset per HDF5 chunk (and per read or write call).
+#: Rows of a feature dataset per HDF5 chunk (and per read or write call). A multiple of
+#: ``_PAGE``: the checksum of a column written or read a chunk at a time is that of the whole.
 _CHUNK_ROWS = 4096
 #: Temporary files of a write are ``<index name>.<pid>.<random>.tmp``.
 _TMP_SUFFIX = ".tmp"
