@@ -11,7 +11,7 @@ import numpy as np
 from .errors import MocapSearchError
 from .features import ClipFeatures
 from .index import IndexTable, default_index_path, index_library, read_index
-from .similarity import QueryScores, score_library
+from .similarity import PaperStore, QueryScores, score_store
 from .enhanced import EnhancedParams, EnhancedScores, Embedding, default_params, embed, mirror_inputs, score_embedding
 from .methods import check_method
 from .subsequence import eligible_windows
@@ -33,6 +33,7 @@ class Library:
         self.windows = table.windows
         self._params: EnhancedParams | None = None
         self._projections: dict[str, tuple] = {}  # "clips"/"windows" -> (params, Embedding)
+        self._stores: dict[str, tuple] = {}  # "clips"/"windows" -> (PaperStore, ...)
         self.index_path = index_path
         self.paths: list[str] = list(table["path"])
         self.valid = table.valid
@@ -90,9 +91,8 @@ class Library:
             if feats.motion is None:
                 raise MocapSearchError("these features have no motion descriptor (computed by an older version)")
             return self._score_enhanced(feats.motion, feats.ap, mirror, duration)
-        t = self.table
-        return score_library(feats.ap, feats.sd, feats.gsd, t["ap"], t["sd"], t["gsd"],
-                             self.tiebreak, self.valid, mirror=mirror, windows=self._windows_for(duration))
+        return score_store(feats.ap, feats.sd, feats.gsd, self.paper_store(), self.tiebreak, self.valid,
+                           mirror=mirror, windows=self._paper_windows(duration))
 
     def score_row(self, i: int, mirror: bool = True, windows: bool = True, method: str = "paper"):
         """Score library clip ``i`` against every clip (itself included); ``windows=False``:
@@ -102,9 +102,8 @@ class Library:
         if check_method(method) == "enhanced":
             # Its projection from the library's own (so Δ = 0 exactly against itself).
             return self._score_enhanced(t["motion"][i], t["ap"][i], mirror, duration, self.embedding().take(i))
-        w = self._windows_for(duration)
-        return score_library(t["ap"][i], t["sd"][i], t["gsd"][i], t["ap"], t["sd"], t["gsd"],
-                             self.tiebreak, self.valid, mirror=mirror, windows=w)
+        return score_store(t["ap"][i], t["sd"][i], t["gsd"][i], self.paper_store(), self.tiebreak, self.valid,
+                           mirror=mirror, windows=self._paper_windows(duration))
 
     def _eligible(self, duration: float | None):
         w = self.windows
@@ -113,13 +112,39 @@ class Library:
         index = np.flatnonzero(eligible_windows(w["duration"], duration))
         return index if index.size else None
 
-    def _windows_for(self, duration: float | None):
-        """(ap, sd, gsd, parent, index) of the windows a query of ``duration`` s is compared with."""
-        index = self._eligible(duration)
-        if index is None:
-            return None
+    def paper_store(self) -> PaperStore:
+        """The clips' features laid out for the paper's method's queries (built once, in memory)."""
+        if "clips" not in self._stores:
+            t = self.table
+            self._stores["clips"] = (PaperStore.from_arrays(t["ap"], t["sd"], t["gsd"]),)
+        return self._stores["clips"][0]
+
+    def _paper_windows(self, duration: float | None):
+        """The windows a query of ``duration`` s is compared with, as :func:`score_store` takes them.
+
+        The windows' store holds them by ascending duration, so those of about one length (an
+        interval of durations, :func:`.subsequence.eligible_windows`) are one range of it."""
         w = self.windows
-        return w["ap"][index], w["sd"][index], w["gsd"][index], w["parent"][index], index
+        if duration is None or not len(w):
+            return None
+        if "windows" not in self._stores:
+            order = np.argsort(w["duration"], kind="stable")
+            self._stores["windows"] = (PaperStore.from_blocks(
+                len(order), lambda a, b: (w["ap"][order[a:b]], w["sd"][order[a:b]]), w["gsd"][order],
+                np.result_type(w["ap"].dtype, w["sd"].dtype)), order, w["duration"][order])
+        store, order, seconds = self._stores["windows"]
+        hit = np.flatnonzero(eligible_windows(seconds, duration))
+        if not hit.size:
+            return None
+        lo, hi = int(hit[0]), int(hit[-1]) + 1
+        rows = order[lo:hi]
+        if hi - lo != hit.size:  # not an interval (cannot happen with a monotone test): take the hits
+            rows = order[hit]
+        perm = np.argsort(rows, kind="stable")
+        index = rows[perm]
+        if hi - lo != hit.size:
+            perm = (hit - lo)[perm]
+        return store, lo, hi, perm, w["parent"][index], index
 
     def embedding(self, params: EnhancedParams | None = None) -> Embedding:
         """The enhanced method's projection of every clip (computed once per parameters)."""

@@ -13,11 +13,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .features import HEAD_MIRROR_REGIONS, MIRROR_EFFECTORS, N_LEVELS, REGION_LEVEL
+from .features import HEAD_MIRROR_REGIONS, MIRROR_EFFECTORS, N_LEVELS, N_REGIONS, REGION_LEVEL
 
 __all__ = [
     "ratio", "level_sums", "csim", "lsim", "sim", "QueryScores", "WindowScores", "Best", "score_library",
     "mirror_arrays", "DEFAULT_T", "DEFAULT_LEVEL", "RankedScores", "combine_windows",
+    "PaperStore", "score_store",
 ]
 
 DEFAULT_T = 0.5
@@ -277,26 +278,335 @@ class QueryScores(RankedScores):
                                ws, wls, w.cs, wwon)
 
 
-def _level_and_global(q_ap, q_sd, q_gsd, ap, sd, gsd, mirror):
-    ls = level_sums(q_ap, q_sd, ap, sd)
-    ls_m = None
-    if mirror:
-        m_ap, m_sd = mirror_arrays(np.asarray(q_ap), np.asarray(q_sd))
-        ls_m = level_sums(m_ap, m_sd, ap, sd)
-    return ls, csim(q_gsd, gsd), ls_m
-
-
 def score_library(q_ap, q_sd, q_gsd, ap, sd, gsd, tiebreak, valid, mirror: bool = True,
                   windows=None) -> QueryScores:
-    """Score a query's features against a library's feature arrays (see :func:`level_sums`).
+    """Score a query's features against a library's dense feature arrays (see :func:`level_sums`).
 
     ``windows``: (ap, sd, gsd, parent, index) of the window rows to compare the query with
-    (parent ascending), or None.
+    (parent ascending), or None. The arrays are laid out as a :class:`PaperStore` for this one
+    query; a library that is queried repeatedly keeps its stores (:func:`score_store`).
     """
-    ls, cs, ls_m = _level_and_global(q_ap, q_sd, q_gsd, ap, sd, gsd, mirror)
-    ws = None
+    store = PaperStore.from_arrays(np.asarray(ap), np.asarray(sd), gsd)
+    w = None
     if windows is not None:
         w_ap, w_sd, w_gsd, parent, index = windows
-        w_ls, w_cs, w_lsm = _level_and_global(q_ap, q_sd, q_gsd, w_ap, w_sd, w_gsd, mirror)
+        w_store = PaperStore.from_arrays(np.asarray(w_ap), np.asarray(w_sd), w_gsd)
+        w = (w_store, 0, len(w_store), None, parent, index)
+    return score_store(q_ap, q_sd, q_gsd, store, tiebreak, valid, mirror=mirror, windows=w)
+
+
+def score_store(q_ap, q_sd, q_gsd, store: "PaperStore", tiebreak, valid, mirror: bool = True,
+                windows=None) -> QueryScores:
+    """Score a query's features against a library laid out as a :class:`PaperStore`.
+
+    ``windows``: (store, start, stop, perm, parent, index): the window rows ``[start, stop)``
+    of their store, taken in the order ``perm`` (None: as they are), are the windows ``index``
+    (ascending) of clips ``parent``; or None.
+    """
+    ls, ls_m = store.level_sums(q_ap, q_sd, mirror)
+    cs = store.csim(q_gsd)
+    ws = None
+    if windows is not None:
+        w_store, start, stop, perm, parent, index = windows
+        w_ls, w_lsm = w_store.level_sums(q_ap, q_sd, mirror, start, stop)
+        w_cs = w_store.csim(q_gsd, start, stop)
+        if perm is not None:
+            w_ls, w_cs = w_ls[perm], w_cs[perm]
+            w_lsm = None if w_lsm is None else w_lsm[perm]
         ws = WindowScores(w_ls, w_cs, w_lsm, np.asarray(parent, dtype=np.int64), np.asarray(index, dtype=np.int64))
     return QueryScores(ls, cs, ls_m, np.asarray(tiebreak), np.asarray(valid, dtype=bool), ws)
+
+
+# ---------------------------------------------------------------------------------------
+# The library's features laid out for queries: cell-major, only occupied cells.
+# ---------------------------------------------------------------------------------------
+
+#: A cell (effector, region) that at least this share of the rows occupy is stored dense (one
+#: value per row, 0 where the row leaves it empty); every other cell as the list of the rows
+#: that occupy it. A dense value costs a query about 5 ns, a listed one about 9 (its row's sum
+#: is a scatter); 0.85 was the fastest of 0.3..1 on the real data and also takes the least
+#: memory (bench/bench_core.py prints the store's bytes).
+DENSE_SHARE = 0.85
+#: Rows of a dense cell (entries of a listed one) scored at once: the temporaries stay in the
+#: core's cache.
+STORE_CHUNK = 16384
+
+
+class PaperStore:
+    """The paper's features of N rows (clips or windows) in the layout a query reads.
+
+    Most of a joint's 127 regions are empty in most clips (77 of 635 cells occupied on
+    average on the real data), and only the cells the query occupies can score (S = 0 where
+    AP_A = 0). So the store keeps, per cell ``c = 127·j + m``, only the rows that occupy it:
+
+    * a *dense* cell (occupied by at least :data:`DENSE_SHARE` of the rows): ``AP`` and the
+      three SDs of every row, 0 where a row is empty (an empty row then scores exactly 0);
+    * a *sparse* cell: the rows occupying it (ascending, int32) and their AP and SDs.
+
+    A query walks its own occupied cells only (and reads nothing else), a cell's dense row in
+    slices that stay in cache, with the arithmetic of :func:`level_sums` per cell in the
+    library's precision (float32 for an index) and float64 sums: the store's level sums equal
+    :func:`level_sums` of the dense arrays up to the float64 summation order (~1e-16). A
+    mirror query reads each cell's values once for both images.
+
+    Built once from the dense arrays (or from row blocks of them, so a large library never
+    needs a second dense copy); the on-disk index is unchanged.
+    """
+
+    def __init__(self, n, dtype, dense_cells, dense_ap, dense_sd, sparse_cells, sparse_ptr,
+                 sparse_rows, sparse_ap, sparse_sd, gsd):
+        self.n = int(n)
+        self.dtype = np.dtype(dtype)
+        self.dense_cells = dense_cells      # (D,) cell numbers
+        self.dense_ap = dense_ap            # (D, N)
+        self.dense_sd = dense_sd            # (3, D, N)
+        self.sparse_cells = sparse_cells    # (S,) cell numbers
+        self.sparse_ptr = sparse_ptr        # (S + 1,) int64 offsets into the entries
+        self.sparse_rows = sparse_rows      # (E,) int32 rows, ascending per cell
+        self.sparse_ap = sparse_ap          # (E,)
+        self.sparse_sd = sparse_sd          # (3, E)
+        self.gsd = np.ascontiguousarray(np.asarray(gsd, dtype=np.float64).T)  # (3, N)
+        # cell -> ("dense" row d: d >= 0; sparse cell s: -2 - s; no row occupies it: -1)
+        where = np.full(_J * N_REGIONS, -1, dtype=np.int64)
+        where[dense_cells] = np.arange(len(dense_cells))
+        where[sparse_cells] = -2 - np.arange(len(sparse_cells))
+        self._where = where
+
+    def __len__(self) -> int:
+        return self.n
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes of the arrays a query can read (features and σ)."""
+        return sum(a.nbytes for a in (self.dense_ap, self.dense_sd, self.sparse_ptr, self.sparse_rows,
+                                      self.sparse_ap, self.sparse_sd, self.gsd))
+
+    @classmethod
+    def from_arrays(cls, ap, sd, gsd, block: int = 65536) -> "PaperStore":
+        """From dense AP (N, 5, 127) and SD (N, 5, 127, 3) (arrays or anything sliceable by rows,
+        read in blocks of ``block`` rows) and σ (N, 3)."""
+        n = len(ap)
+        dt = np.result_type(ap.dtype, sd.dtype) if n else np.dtype(np.float32)
+        return cls.from_blocks(n, lambda a, b: (ap[a:b], sd[a:b]), gsd, dt, block)
+
+    @classmethod
+    def from_blocks(cls, n: int, rows, gsd, dtype, block: int = 65536) -> "PaperStore":
+        """From ``rows(start, stop) -> (ap (k, 5, 127), sd (k, 5, 127, 3))`` over N rows: two
+        passes (occupancy, then values), one block of dense rows in memory at a time."""
+        dt = np.dtype(dtype)
+        n_cells = _J * N_REGIONS
+        count = np.zeros(n_cells, dtype=np.int64)
+        for a in range(0, n, block):
+            ap, _ = rows(a, min(n, a + block))
+            count += (np.asarray(ap).reshape(-1, n_cells) > 0).sum(axis=0)
+        dense = count >= max(1, DENSE_SHARE * n)
+        dense_cells = np.flatnonzero(dense)
+        sparse_cells = np.flatnonzero(~dense & (count > 0))
+        ptr = np.zeros(len(sparse_cells) + 1, dtype=np.int64)
+        np.cumsum(count[sparse_cells], out=ptr[1:])
+        d_ap = np.zeros((len(dense_cells), n), dtype=dt)
+        d_sd = np.zeros((3, len(dense_cells), n), dtype=dt)
+        s_rows = np.empty(ptr[-1], dtype=np.int32 if n < 2 ** 31 else np.int64)
+        s_ap = np.empty(ptr[-1], dtype=dt)
+        s_sd = np.empty((3, ptr[-1]), dtype=dt)
+        fill = ptr[:-1].copy()
+        for a in range(0, n, block):
+            b = min(n, a + block)
+            ap, sd = rows(a, b)
+            ap = np.asarray(ap).reshape(b - a, n_cells)
+            sd = np.asarray(sd).reshape(b - a, n_cells, 3)
+            if len(dense_cells):
+                x = ap[:, dense_cells]
+                occ = x > 0
+                d_ap[:, a:b] = np.where(occ, x, 0).T
+                d_sd[:, :, a:b] = np.where(occ[..., None], sd[:, dense_cells], 0).transpose(2, 1, 0)
+            if len(sparse_cells):
+                occ = ap[:, sparse_cells] > 0                       # (k, S)
+                cell_of, row_of = np.nonzero(occ.T)                 # cell-major, rows ascending
+                k = np.bincount(cell_of, minlength=len(sparse_cells))
+                # Position of each entry: the cell's fill pointer plus its rank within the cell.
+                starts = np.cumsum(k) - k
+                pos = fill[cell_of] + (np.arange(len(cell_of)) - starts[cell_of])
+                c = sparse_cells[cell_of]
+                s_rows[pos] = row_of + a
+                s_ap[pos] = ap[row_of, c]
+                s_sd[:, pos] = sd[row_of, c].T
+                fill += k
+        return cls(n, dt, dense_cells, d_ap, d_sd, sparse_cells, ptr, s_rows, s_ap, s_sd, gsd)
+
+    # -- a query ------------------------------------------------------------------------
+
+    def _plan(self, q_ap, q_sd):
+        """The query's occupied cells the library has: (dense, sparse) lists of
+        (row in the store's dense/sparse cells, level, qa, qs (3,), fast)."""
+        dt = self.dtype
+        q_ap = np.asarray(q_ap).reshape(-1)
+        q_sd = np.asarray(q_sd).reshape(-1, 3)
+        cells = np.flatnonzero(q_ap > 0)
+        where = self._where[cells]
+        keep = where != -1
+        cells, where = cells[keep], where[keep]
+        qa = q_ap[cells].astype(dt)
+        qs = q_sd[cells].astype(dt)
+        small = dt.type(1e-6)
+        # Fast cells: every operation's outcome is that of level_sums without its guards
+        # (max(SD_A, SD_B) >= SD_A >= 1e-6, and an empty dense row scores 0 exactly).
+        fast = np.isfinite(qa) & np.isfinite(qs).all(axis=1) & (qs >= small).all(axis=1)
+        level = REGION_LEVEL[cells % N_REGIONS]
+        dense, sparse = [], []
+        for w, k, a, s, f in zip(where.tolist(), level.tolist(), qa, qs, fast.tolist()):
+            (dense if w >= 0 else sparse).append((w if w >= 0 else -2 - w, k, a, s, f))
+        return dense, sparse
+
+    def cells_read(self, q_ap):
+        """(dense rows, sparse cells) a query with occupancy ``q_ap`` reads."""
+        q = np.asarray(q_ap).reshape(-1)
+        where = self._where[np.flatnonzero(q > 0)]
+        return where[where >= 0], -2 - where[where < -1]
+
+    def level_sums(self, q_ap, q_sd, mirror: bool = False, start: int = 0, stop: int | None = None):
+        """Per-level sums of the query (and of its mirror image with ``mirror``) against rows
+        ``[start, stop)``: ``(ls, ls_mirror or None)``, (stop - start, 7) float64 each."""
+        stop = self.n if stop is None else int(stop)
+        start = int(start)
+        images = [(q_ap, q_sd)]
+        if mirror:
+            images.append(mirror_arrays(np.asarray(q_ap), np.asarray(q_sd)))
+        m = max(0, stop - start)
+        acc = np.zeros((len(images), N_LEVELS, m))
+        if m:
+            plans = [self._plan(a, s) for a, s in images]
+            self._dense_pass(acc, [p[0] for p in plans], start, stop)
+            self._sparse_pass(acc, [p[1] for p in plans], start, stop)
+        # The cells' 2·S summed: LS = 0.5 · Σ 2·S / J.
+        acc *= 0.5
+        acc *= 1.0 / _J
+        # Rounding can put a clip with itself a hair above 1 (1 + 1e-8 against float32 rows).
+        np.clip(acc, 0.0, 1.0, out=acc)
+        out = [acc[i].T for i in range(len(images))]   # (m, 7) views of (7, m): a re-rank reads columns
+        return out[0], (out[1] if mirror else None)
+
+    def _dense_pass(self, acc, plans, start, stop):
+        # One entry per dense row any image reads: its row slice is read once for all of them.
+        uses: dict[int, list] = {}
+        for img, plan in enumerate(plans):
+            for row, k, qa, qs, fast in plan:
+                uses.setdefault(row, []).append((img, k, qa, qs[:, None], fast))
+        if not uses:
+            return
+        rows = sorted(uses)
+        step = min(STORE_CHUNK, stop - start)
+        bufs = _scratch(self.dtype, step)
+        for a in range(start, stop, step):
+            b = min(stop, a + step)
+            bb = [x[..., : b - a] for x in bufs]
+            for row in rows:
+                ap = self.dense_ap[row, a:b]
+                sd = self.dense_sd[:, row, a:b]
+                for img, k, qa, qs3, fast in uses[row]:
+                    acc_k = acc[img, k, a - start:b - start]
+                    np.add(acc_k, _cell_scores(ap, sd, qa, qs3, fast, True, bb), out=acc_k)
+
+    def _sparse_pass(self, acc, plans, start, stop):
+        uses: dict[int, list] = {}
+        for img, plan in enumerate(plans):
+            for cell, k, qa, qs, fast in plan:
+                uses.setdefault(cell, []).append((img, k, qa, qs[:, None], fast))
+        if not uses:
+            return
+        bufs = _scratch(self.dtype, STORE_CHUNK)
+        ids_buf = np.empty(STORE_CHUNK, dtype=np.intp)
+        w64_buf = np.empty(STORE_CHUNK)
+        for cell in sorted(uses):
+            lo, hi = int(self.sparse_ptr[cell]), int(self.sparse_ptr[cell + 1])
+            if start > 0 or stop < self.n:
+                rows = self.sparse_rows[lo:hi]
+                lo, hi = lo + int(np.searchsorted(rows, start)), lo + int(np.searchsorted(rows, stop))
+            for a in range(lo, hi, STORE_CHUNK):
+                b = min(hi, a + STORE_CHUNK)
+                bb = [x[..., : b - a] for x in bufs]
+                ids = ids_buf[: b - a]
+                np.subtract(self.sparse_rows[a:b], start, out=ids, casting="unsafe")
+                ap = self.sparse_ap[a:b]
+                sd = self.sparse_sd[:, a:b]
+                for img, k, qa, qs3, fast in uses[cell]:
+                    w64 = w64_buf[: b - a]
+                    np.copyto(w64, _cell_scores(ap, sd, qa, qs3, fast, False, bb))
+                    np.add.at(acc[img, k], ids, w64)  # numpy's fast path: float64 into float64, intp rows
+
+    def csim(self, q_gsd, start: int = 0, stop: int | None = None) -> np.ndarray:
+        """:func:`csim` of the query's σ against rows ``[start, stop)`` (the same operations)."""
+        g = self.gsd[:, start:stop]
+        q = np.asarray(q_gsd, dtype=np.float64)
+        r = np.zeros(g.shape[1])
+        for i in range(3):
+            r += _ratio_scalar(g[i], q[i])
+        r /= 3.0
+        return np.clip(r, 0.0, 1.0, out=r)
+
+    def floor_pass(self, q_ap) -> float:
+        """One plain numpy pass (a sum) over exactly the arrays a query with occupancy ``q_ap``
+        reads: its cells' dense rows, its sparse cells' entries, and σ. For benchmarks."""
+        d, s = self.cells_read(q_ap)
+        tot = float(self.gsd.sum())
+        for row in d.tolist():
+            tot += float(self.dense_ap[row].sum()) + float(self.dense_sd[:, row].sum())
+        for cell in s.tolist():
+            lo, hi = int(self.sparse_ptr[cell]), int(self.sparse_ptr[cell + 1])
+            tot += (float(self.sparse_rows[lo:hi].sum()) + float(self.sparse_ap[lo:hi].sum())
+                    + float(self.sparse_sd[:, lo:hi].sum()))
+        return tot
+
+    def bytes_read(self, q_ap) -> int:
+        """Bytes :meth:`floor_pass` (and a query) reads."""
+        d, s = self.cells_read(q_ap)
+        isz = self.dtype.itemsize
+        e = int((self.sparse_ptr[s + 1] - self.sparse_ptr[s]).sum())
+        return len(d) * self.n * 4 * isz + e * (4 * isz + self.sparse_rows.itemsize) + self.gsd.nbytes
+
+
+def _scratch(dt, k):
+    return [np.empty((3, k), dt), np.empty((3, k), dt), np.empty(k, dt), np.empty(k, dt)]
+
+
+def _ratio_scalar(x: np.ndarray, q):
+    """``ratio(x, q)`` of an array against one number, as :func:`ratio` computes it."""
+    hi = np.maximum(x, q)
+    lo = np.minimum(x, q)
+    small = hi < 1e-6
+    if small.any():
+        return np.where(small, 1.0, lo / np.where(small, 1.0, hi))
+    lo /= hi
+    return lo
+
+
+def _cell_scores(ap, sd, qa, qs3, fast: bool, dense: bool, bufs):
+    """``2·S`` of one cell of the query against library values ``ap`` (k,), ``sd`` (3, k):
+    ``(qa + ap) · (((r_x + r_y) + r_z) / 3)`` in the library's precision, the operations of
+    :func:`level_sums` but its ``· 0.5``, which the float64 sums take instead (scaling by a
+    power of two is exact: the result is the same number). ``qs3``: the query's SDs, (3, 1).
+    ``bufs``: scratch arrays (3, k), (3, k), (k,) and (k,)."""
+    X, Y, r, w = bufs
+    if fast:
+        # max(SD_A, SD_B) >= SD_A >= 1e-6: ratio = min / max with no guard; an empty dense
+        # row (AP = SD = 0) gets ratio 0 and so S = 0 exactly.
+        np.minimum(sd, qs3, out=X)
+        np.maximum(sd, qs3, out=Y)
+        np.divide(X, Y, out=X)
+    else:
+        dt = ap.dtype.type
+        one = dt(1.0)
+        np.maximum(sd, qs3, out=Y)
+        np.minimum(sd, qs3, out=X)
+        tiny = Y < dt(1e-6)
+        Y[tiny] = one
+        np.divide(X, Y, out=X)
+        X[tiny] = one
+    np.add(X[0], X[1], out=r)
+    np.add(r, X[2], out=r)
+    np.divide(r, ap.dtype.type(3.0), out=r)
+    np.add(ap, qa, out=w)
+    np.multiply(w, r, out=w)
+    if not fast and dense:
+        w[~(ap > 0)] = 0
+    return w
