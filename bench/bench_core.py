@@ -28,7 +28,6 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 from mocapsearch.core.index import index_library, read_index
-from mocapsearch.core.similarity import score_library
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 DEFAULT_DATA = os.path.join(HERE, "..", "..", "shared", "data")
@@ -130,32 +129,68 @@ def bench_open(index_path, n_rows, tmp):
     os.unlink(path)
 
 
-def bench_query(index_path, n_rows_synthetic):
+def paired(fns, repeat=5):
+    """Best time of each function, the functions run in turn in every round (a busy machine then
+    slows them alike)."""
+    best = [float("inf")] * len(fns)
+    outs = [None] * len(fns)
+    for _ in range(repeat):
+        for k, fn in enumerate(fns):
+            t0 = time.perf_counter()
+            outs[k] = fn()
+            best[k] = min(best[k], time.perf_counter() - t0)
+    return best, outs
+
+
+def bench_query(index_path, n_rows_synthetic, n_queries=5):
+    """The paper's method. A query reads the library's PaperStore (built once, when the library
+    is first scored): the rows of the query's own occupied cells (dense rows, or the lists of
+    rows that occupy a cell) and σ. Its floor is one plain numpy pass (a sum) over exactly those
+    arrays. "Before": the dense (N, 5, 127[, 3]) arrays scored by level_sums (the previous
+    query, kept as the reference), against a pass over the dense arrays."""
+    from mocapsearch.core.similarity import PaperStore, csim, level_sums, score_store
+
     table, _ = read_index(index_path)
     ok = table.valid
     ap_r, sd_r, gsd_r = table["ap"][ok], table["sd"][ok], table["gsd"][ok]
     rng = np.random.default_rng(0)
-    print(f"\nQuery and re-rank ({len(ap_r)} real clips; larger libraries repeat real rows with noise)")
-    print(f"{'clips':>8}{'floor pass ms':>15}{'query ms':>10}{'ratio':>7}{'re-rank ms':>12}{'re-rank/query':>15}{'feature MB':>12}")
-    for n in (2000, n_rows_synthetic):
+    print(f"\nPaper's method: query and re-rank ({len(ap_r)} real clips; larger libraries repeat real rows "
+          f"with noise; mean over {n_queries} queries, each the best of 5 rounds)")
+    print("floor = one numpy pass (sum) over exactly the arrays the query reads: the PaperStore's rows of "
+          "the query's occupied cells, and sigma")
+    print("(+mirror: the query and its mirror image, against a pass over the union of the cells the two read; "
+          "before: the same query through level_sums on the dense arrays, against a pass over them)")
+    print(f"{'clips':>8}{'store B/clip':>14}{'build s':>9}{'read MB':>9}{'floor ms':>10}{'query ms':>10}{'ratio':>7}"
+          f"{'read MB':>9}{'floor ms':>10}{'+mirror ms':>12}{'ratio':>7}{'re-rank ms':>12}{'/query':>8}"
+          f"{'mirror rr':>12}{'/query':>8}   | {'dense floor':>14}{'before ms':>10}{'ratio':>7}")
+    for n in (3000, n_rows_synthetic):
         idx = rng.integers(0, len(ap_r), n)
         ap = ap_r[idx].copy()
         sd = (sd_r[idx] * rng.uniform(0.9, 1.1, (n, 1, 1, 1))).astype(np.float32)
         gsd = gsd_r[idx] * rng.uniform(0.9, 1.1, (n, 1))
         tiebreak = np.arange(n)
         valid = np.ones(n, bool)
-        q = 0
-
-        def floor():
-            return float(ap.sum()) + float(sd.sum()) + float(gsd.sum())
-
-        t_floor, _ = best_of(floor)
-        t_query, scores = best_of(lambda: score_library(ap[q], sd[q], gsd[q], ap, sd, gsd, tiebreak, valid,
-                                                        mirror=False))
-        t_rerank, _ = best_of(lambda: scores.rank(0.37, 3, top=100), repeat=5)
-        mb = (ap.nbytes + sd.nbytes + gsd.nbytes) / 1e6
-        print(f"{n:>8}{t_floor * 1e3:15.2f}{t_query * 1e3:10.2f}{t_query / t_floor:7.2f}"
-              f"{t_rerank * 1e3:12.2f}{t_rerank / t_query:15.3f}{mb:12.1f}")
+        t_build, store = best_of(lambda: PaperStore.from_arrays(ap, sd, gsd), repeat=1)
+        fig = np.zeros(9)
+        for q in rng.choice(n, n_queries, replace=False):
+            (t_floor, t_query, t_floor_m, t_mirror), (_, scores, _, scores_m) = paired([
+                lambda: store.floor_pass(ap[q]),
+                lambda: score_store(ap[q], sd[q], gsd[q], store, tiebreak, valid, mirror=False),
+                lambda: store.floor_pass(ap[q], mirror=True),
+                lambda: score_store(ap[q], sd[q], gsd[q], store, tiebreak, valid, mirror=True)])
+            (t_rr, t_rrm), _ = paired([lambda: scores.rank(0.37, 3, top=100),
+                                       lambda: scores_m.rank(0.37, 3, mirror=True, top=100)])
+            fig += [store.bytes_read(ap[q]), t_floor, t_query, t_mirror, t_rr, t_rrm, t_floor_m,
+                    store.bytes_read(ap[q], mirror=True), 0]
+        fig /= n_queries
+        # Before: the dense arrays, one query (the figures of the first of the queries above).
+        (t_dfloor, t_old), _ = paired([lambda: float(ap.sum()) + float(sd.sum()) + float(gsd.sum()),
+                                       lambda: (level_sums(ap[0], sd[0], ap, sd), csim(gsd[0], gsd))], repeat=2)
+        read, t_floor, t_query, t_mirror, t_rr, t_rrm, t_floor_m, read_m = fig[:8]
+        print(f"{n:>8}{store.nbytes / n:14.0f}{t_build:9.2f}{read / 1e6:9.1f}{t_floor * 1e3:10.2f}{t_query * 1e3:10.2f}"
+              f"{t_query / t_floor:7.2f}{read_m / 1e6:9.1f}{t_floor_m * 1e3:10.2f}{t_mirror * 1e3:12.2f}"
+              f"{t_mirror / t_floor_m:7.2f}{t_rr * 1e3:12.2f}{t_rr / t_query:8.3f}{t_rrm * 1e3:12.2f}"
+              f"{t_rrm / t_mirror:8.3f}   | {t_dfloor * 1e3:14.2f}{t_old * 1e3:10.2f}{t_old / t_dfloor:7.2f}", flush=True)
 
 
 def bench_enhanced_query(index_path, n_rows_synthetic):

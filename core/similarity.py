@@ -18,7 +18,7 @@ from .features import HEAD_MIRROR_REGIONS, MIRROR_EFFECTORS, N_LEVELS, N_REGIONS
 __all__ = [
     "ratio", "level_sums", "csim", "lsim", "sim", "QueryScores", "WindowScores", "Best", "score_library",
     "mirror_arrays", "DEFAULT_T", "DEFAULT_LEVEL", "RankedScores", "combine_windows",
-    "PaperStore", "score_store",
+    "PaperStore", "score_store", "lsim_table",
 ]
 
 DEFAULT_T = 0.5
@@ -121,8 +121,18 @@ def sim(ls: np.ndarray, cs: np.ndarray, t: float, level: int) -> np.ndarray:
     return t * lsim(ls, level) + (1.0 - t) * cs
 
 
+class _LsimTables:
+    """Per scores object: the :func:`lsim_table` of its ls and ls_mirror, computed on first use."""
+
+    def _tables(self, i: int) -> np.ndarray:
+        cache = self.__dict__.setdefault("_lsim_tables", {})
+        if i not in cache:
+            cache[i] = lsim_table(self.ls if i == 0 else self.ls_mirror)
+        return cache[i]
+
+
 @dataclass
-class WindowScores:
+class WindowScores(_LsimTables):
     """What a query leaves per window row it is compared with (the windows of about its length).
 
     Attributes
@@ -162,18 +172,46 @@ class Best:
     mirrored: np.ndarray
 
 
-def _rows_at(ls, ls_mirror, cs, t, level, mirror):
-    """(sim, lsim, mirrored) of rows at (t, L), the better of the query and its image with ``mirror``."""
-    s = sim(ls, cs, t, level)
-    ls_used = lsim(ls, level)
-    won = np.zeros(len(s), dtype=bool)
+def lsim_table(ls: np.ndarray) -> np.ndarray:
+    """``LSim(L)`` for every L from per-level sums (N, 7): (7, N), row L = :func:`lsim` (ls, L)
+    (running sums over the levels divided by L + 1; equal to the mean up to ~1e-16). A
+    re-rank at any L then reads one row."""
+    ls = np.asarray(ls)
+    tab = np.empty((N_LEVELS,) + ls.shape[:-1])
+    run = np.array(ls[..., 0], dtype=np.float64)
+    tab[0] = run
+    for level in range(1, N_LEVELS):
+        run += ls[..., level]
+        np.divide(run, level + 1, out=tab[level])
+    return tab
+
+
+def _rows_at(ls, ls_mirror, cs, t, level, mirror, tables=None):
+    """(sim, lsim, mirrored) of rows at (t, L), the better of the query and its image with ``mirror``.
+
+    ``tables``: a callable giving the :func:`lsim_table` of ``ls`` (0) or ``ls_mirror`` (1)."""
+    if not 0.0 <= t <= 1.0:
+        raise ValueError(f"t must lie in [0, 1], not {t}")
+    if not 0 <= level < N_LEVELS:
+        raise ValueError(f"level must be 0..{N_LEVELS - 1}, not {level}")
+    if mirror and ls_mirror is None:
+        raise ValueError("these scores were computed without the mirror image")
+    if tables is None:
+        def tables(i):
+            return lsim_table(ls if i == 0 else ls_mirror)
+    glob = (1.0 - t) * cs
+    ls_used = tables(0)[level]
+    s = t * ls_used
+    s += glob
     if mirror:
-        if ls_mirror is None:
-            raise ValueError("these scores were computed without the mirror image")
-        sm = sim(ls_mirror, cs, t, level)
+        lm = tables(1)[level]
+        sm = t * lm
+        sm += glob
         won = sm > s
         s = np.where(won, sm, s)
-        ls_used = np.where(won, lsim(ls_mirror, level), ls_used)
+        ls_used = np.where(won, lm, ls_used)
+    else:
+        won = np.zeros(len(s), dtype=bool)
     return s, ls_used, won
 
 
@@ -244,7 +282,7 @@ class RankedScores:
 
 
 @dataclass
-class QueryScores(RankedScores):
+class QueryScores(RankedScores, _LsimTables):
     """What a query leaves per library clip (and window); ranking at any t and L reads only this.
 
     Attributes
@@ -269,11 +307,11 @@ class QueryScores(RankedScores):
 
     def best(self, t: float = DEFAULT_T, level: int = DEFAULT_LEVEL, mirror: bool = False) -> Best:
         """Per clip, the scores of its best row and which row that is."""
-        s, ls_used, won = _rows_at(self.ls, self.ls_mirror, self.cs, t, level, mirror)
+        s, ls_used, won = _rows_at(self.ls, self.ls_mirror, self.cs, t, level, mirror, self._tables)
         w = self.windows
         if w is None or not len(w.parent):
             return Best(s, ls_used, self.cs, np.full(len(s), -1, dtype=np.int64), won)
-        ws, wls, wwon = _rows_at(w.ls, w.ls_mirror, w.cs, t, level, mirror)
+        ws, wls, wwon = _rows_at(w.ls, w.ls_mirror, w.cs, t, level, mirror, w._tables)
         return combine_windows(s, ls_used, self.cs, won, w.parent, w.index, w._starts, w._counts,
                                ws, wls, w.cs, wwon)
 
@@ -314,7 +352,12 @@ def score_store(q_ap, q_sd, q_gsd, store: "PaperStore", tiebreak, valid, mirror:
             w_ls, w_cs = w_ls[perm], w_cs[perm]
             w_lsm = None if w_lsm is None else w_lsm[perm]
         ws = WindowScores(w_ls, w_cs, w_lsm, np.asarray(parent, dtype=np.int64), np.asarray(index, dtype=np.int64))
-    return QueryScores(ls, cs, ls_m, np.asarray(tiebreak), np.asarray(valid, dtype=bool), ws)
+    out = QueryScores(ls, cs, ls_m, np.asarray(tiebreak), np.asarray(valid, dtype=bool), ws)
+    # LSim at every L now, so the first re-rank costs what every other does.
+    for scores in (out, ws) if ws is not None else (out,):
+        for i in (0, 1) if mirror else (0,):
+            scores._tables(i)
+    return out
 
 
 # ---------------------------------------------------------------------------------------
@@ -323,9 +366,9 @@ def score_store(q_ap, q_sd, q_gsd, store: "PaperStore", tiebreak, valid, mirror:
 
 #: A cell (effector, region) that at least this share of the rows occupy is stored dense (one
 #: value per row, 0 where the row leaves it empty); every other cell as the list of the rows
-#: that occupy it. A dense value costs a query about 5 ns, a listed one about 9 (its row's sum
-#: is a scatter); 0.85 was the fastest of 0.3..1 on the real data and also takes the least
-#: memory (bench/bench_core.py prints the store's bytes).
+#: that occupy it. A dense value costs a query about 5 ns, a listed one about 8 (3 of them the
+#: scatter into its row's sums); 0.85 was the fastest of 0.3..1 at 100k rows of the real data
+#: and takes the least memory (bench/bench_core.py prints the store's bytes per clip).
 DENSE_SHARE = 0.85
 #: Rows of a dense cell (entries of a listed one) scored at once: the temporaries stay in the
 #: core's cache.
@@ -458,11 +501,16 @@ class PaperStore:
             (dense if w >= 0 else sparse).append((w if w >= 0 else -2 - w, k, a, s, f))
         return dense, sparse
 
-    def cells_read(self, q_ap):
-        """(dense rows, sparse cells) a query with occupancy ``q_ap`` reads."""
-        q = np.asarray(q_ap).reshape(-1)
-        where = self._where[np.flatnonzero(q > 0)]
-        return where[where >= 0], -2 - where[where < -1]
+    def cells_read(self, q_ap, mirror: bool = False):
+        """(dense rows, sparse cells) a query with occupancy ``q_ap`` (and its mirror image with
+        ``mirror``) reads, ascending."""
+        q = np.asarray(q_ap)
+        cells = np.flatnonzero(q.reshape(-1) > 0)
+        if mirror:
+            m_ap, _ = mirror_arrays(q.reshape(_J, N_REGIONS), np.zeros((_J, N_REGIONS, 3)))
+            cells = np.union1d(cells, np.flatnonzero(m_ap.reshape(-1) > 0))
+        where = self._where[cells]
+        return where[where >= 0], np.sort(-2 - where[where < -1])
 
     def level_sums(self, q_ap, q_sd, mirror: bool = False, start: int = 0, stop: int | None = None):
         """Per-level sums of the query (and of its mirror image with ``mirror``) against rows
@@ -487,34 +535,34 @@ class PaperStore:
         return out[0], (out[1] if mirror else None)
 
     def _dense_pass(self, acc, plans, start, stop):
-        # One entry per dense row any image reads: its row slice is read once for all of them.
+        # Row by row; a row's slice serves every image that reads it while it is in cache.
         uses: dict[int, list] = {}
         for img, plan in enumerate(plans):
             for row, k, qa, qs, fast in plan:
-                uses.setdefault(row, []).append((img, k, qa, qs[:, None], fast))
+                uses.setdefault(row, []).append((img, k, qa, qs, fast))
         if not uses:
             return
-        rows = sorted(uses)
         step = min(STORE_CHUNK, stop - start)
-        bufs = _scratch(self.dtype, step)
-        for a in range(start, stop, step):
-            b = min(stop, a + step)
-            bb = [x[..., : b - a] for x in bufs]
-            for row in rows:
+        work = _Work(self.dtype, step, len(plans))
+        for row in sorted(uses):
+            mine = [(img, k, work.set(img, qa, qs), fast) for img, k, qa, qs, fast in uses[row]]
+            for a in range(start, stop, step):
+                b = min(stop, a + step)
+                v = work.views(b - a)
                 ap = self.dense_ap[row, a:b]
                 sd = self.dense_sd[:, row, a:b]
-                for img, k, qa, qs3, fast in uses[row]:
+                for img, k, _, fast in mine:
                     acc_k = acc[img, k, a - start:b - start]
-                    np.add(acc_k, _cell_scores(ap, sd, qa, qs3, fast, True, bb), out=acc_k)
+                    np.add(acc_k, _cell_scores(ap, sd, v, img, fast, True), out=acc_k)
 
     def _sparse_pass(self, acc, plans, start, stop):
         uses: dict[int, list] = {}
         for img, plan in enumerate(plans):
             for cell, k, qa, qs, fast in plan:
-                uses.setdefault(cell, []).append((img, k, qa, qs[:, None], fast))
+                uses.setdefault(cell, []).append((img, k, qa, qs, fast))
         if not uses:
             return
-        bufs = _scratch(self.dtype, STORE_CHUNK)
+        work = _Work(self.dtype, STORE_CHUNK, len(plans))
         ids_buf = np.empty(STORE_CHUNK, dtype=np.intp)
         w64_buf = np.empty(STORE_CHUNK)
         for cell in sorted(uses):
@@ -522,16 +570,20 @@ class PaperStore:
             if start > 0 or stop < self.n:
                 rows = self.sparse_rows[lo:hi]
                 lo, hi = lo + int(np.searchsorted(rows, start)), lo + int(np.searchsorted(rows, stop))
+            if hi <= lo:
+                continue
+            mine = [(img, k, work.set(img, qa, qs, hi - lo), fast) for img, k, qa, qs, fast in uses[cell]]
             for a in range(lo, hi, STORE_CHUNK):
                 b = min(hi, a + STORE_CHUNK)
-                bb = [x[..., : b - a] for x in bufs]
-                ids = ids_buf[: b - a]
+                m = b - a
+                v = work.views(m)
+                ids = ids_buf[:m]
                 np.subtract(self.sparse_rows[a:b], start, out=ids, casting="unsafe")
                 ap = self.sparse_ap[a:b]
                 sd = self.sparse_sd[:, a:b]
-                for img, k, qa, qs3, fast in uses[cell]:
-                    w64 = w64_buf[: b - a]
-                    np.copyto(w64, _cell_scores(ap, sd, qa, qs3, fast, False, bb))
+                for img, k, _, fast in mine:
+                    w64 = w64_buf[:m]
+                    np.copyto(w64, _cell_scores(ap, sd, v, img, fast, False))
                     np.add.at(acc[img, k], ids, w64)  # numpy's fast path: float64 into float64, intp rows
 
     def csim(self, q_gsd, start: int = 0, stop: int | None = None) -> np.ndarray:
@@ -544,10 +596,11 @@ class PaperStore:
         r /= 3.0
         return np.clip(r, 0.0, 1.0, out=r)
 
-    def floor_pass(self, q_ap) -> float:
+    def floor_pass(self, q_ap, mirror: bool = False) -> float:
         """One plain numpy pass (a sum) over exactly the arrays a query with occupancy ``q_ap``
-        reads: its cells' dense rows, its sparse cells' entries, and σ. For benchmarks."""
-        d, s = self.cells_read(q_ap)
+        (and its mirror image with ``mirror``) reads: its cells' dense rows, its sparse cells'
+        entries, and σ. For benchmarks."""
+        d, s = self.cells_read(q_ap, mirror)
         tot = float(self.gsd.sum())
         for row in d.tolist():
             tot += float(self.dense_ap[row].sum()) + float(self.dense_sd[:, row].sum())
@@ -557,16 +610,12 @@ class PaperStore:
                     + float(self.sparse_sd[:, lo:hi].sum()))
         return tot
 
-    def bytes_read(self, q_ap) -> int:
+    def bytes_read(self, q_ap, mirror: bool = False) -> int:
         """Bytes :meth:`floor_pass` (and a query) reads."""
-        d, s = self.cells_read(q_ap)
+        d, s = self.cells_read(q_ap, mirror)
         isz = self.dtype.itemsize
         e = int((self.sparse_ptr[s + 1] - self.sparse_ptr[s]).sum())
         return len(d) * self.n * 4 * isz + e * (4 * isz + self.sparse_rows.itemsize) + self.gsd.nbytes
-
-
-def _scratch(dt, k):
-    return [np.empty((3, k), dt), np.empty((3, k), dt), np.empty(k, dt), np.empty(k, dt)]
 
 
 def _ratio_scalar(x: np.ndarray, q):
@@ -580,13 +629,44 @@ def _ratio_scalar(x: np.ndarray, q):
     return lo
 
 
-def _cell_scores(ap, sd, qa, qs3, fast: bool, dense: bool, bufs):
-    """``2·S`` of one cell of the query against library values ``ap`` (k,), ``sd`` (3, k):
+class _Work:
+    """Scratch arrays for chunks of up to ``k`` values, and per image the query's numbers of
+    the current cell as arrays (numpy's loops over two arrays are faster than those over an
+    array and a number); their views per chunk length are made once."""
+
+    def __init__(self, dt, k, n_images):
+        self.k = k
+        self.X, self.Y = np.empty((3, k), dt), np.empty((3, k), dt)
+        self.r, self.w = np.empty(k, dt), np.empty(k, dt)
+        self.three = np.full(k, 3.0, dt)
+        self.qs = [np.empty((3, k), dt) for _ in range(n_images)]
+        self.qa = [np.empty(k, dt) for _ in range(n_images)]
+        self._views: dict[int, tuple] = {}
+
+    def set(self, img, qa, qs, k=None):
+        """The cell's numbers of image ``img`` (for chunks of up to ``k`` values)."""
+        k = self.k if k is None else min(k, self.k)
+        self.qs[img][:, :k] = np.asarray(qs)[:, None]
+        self.qa[img][:k] = qa
+        return k
+
+    def views(self, m):
+        v = self._views.get(m)
+        if v is None:
+            X, Y = self.X[:, :m], self.Y[:, :m]
+            v = self._views[m] = (X, Y, X[0], X[1], X[2], self.r[:m], self.w[:m], self.three[:m],
+                                  [q[:, :m] for q in self.qs], [q[:m] for q in self.qa])
+        return v
+
+
+def _cell_scores(ap, sd, v, img: int, fast: bool, dense: bool):
+    """``2·S`` of one cell of the query against library values ``ap`` (m,), ``sd`` (3, m):
     ``(qa + ap) · (((r_x + r_y) + r_z) / 3)`` in the library's precision, the operations of
     :func:`level_sums` but its ``· 0.5``, which the float64 sums take instead (scaling by a
-    power of two is exact: the result is the same number). ``qs3``: the query's SDs, (3, 1).
-    ``bufs``: scratch arrays (3, k), (3, k), (k,) and (k,)."""
-    X, Y, r, w = bufs
+    power of two is exact: the result is the same number). ``v``: :meth:`_Work.views` of the
+    chunk's length; the query's numbers are those of image ``img``."""
+    X, Y, X0, X1, X2, r, w, three, qs_all, qa_all = v
+    qs3 = qs_all[img]
     if fast:
         # max(SD_A, SD_B) >= SD_A >= 1e-6: ratio = min / max with no guard; an empty dense
         # row (AP = SD = 0) gets ratio 0 and so S = 0 exactly.
@@ -602,10 +682,10 @@ def _cell_scores(ap, sd, qa, qs3, fast: bool, dense: bool, bufs):
         Y[tiny] = one
         np.divide(X, Y, out=X)
         X[tiny] = one
-    np.add(X[0], X[1], out=r)
-    np.add(r, X[2], out=r)
-    np.divide(r, ap.dtype.type(3.0), out=r)
-    np.add(ap, qa, out=w)
+    np.add(X0, X1, out=r)
+    np.add(r, X2, out=r)
+    np.divide(r, three, out=r)
+    np.add(qa_all[img], ap, out=w)
     np.multiply(w, r, out=w)
     if not fast and dense:
         w[~(ap > 0)] = 0
