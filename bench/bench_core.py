@@ -5,12 +5,16 @@ something on a shared, noisy machine:
 
 * indexing (read + FK + features + HDF5 write) against ``numpy.loadtxt`` converting the
   same motion numbers of the same files, page cache warm;
-* a query against one plain numpy pass over the feature arrays the ranking reads;
+* a query against one plain numpy pass over the feature arrays the ranking reads (for the
+  paper's method: the PaperStore's arrays of the query's occupied cells, and σ; the previous
+  dense query against a pass over the dense arrays, in the same run);
 * a t/L re-rank against the query;
 * the same for the enhanced method (core/enhanced.py), whose query reads the library's
   projection instead of the paper's features.
 
 Run:  .venv/bin/python bench/bench_core.py [--data ../shared/data] [--rows 100000]
+      [--only query|enhanced|float16]   (float16: what float16 AP/SD would do to the paper's
+      rankings and mAP on the real data; not run otherwise)
 """
 
 from __future__ import annotations
@@ -193,6 +197,39 @@ def bench_query(index_path, n_rows_synthetic, n_queries=5):
               f"{t_rrm / t_mirror:8.3f}   | {t_dfloor * 1e3:14.2f}{t_old * 1e3:10.2f}{t_old / t_dfloor:7.2f}", flush=True)
 
 
+def bench_float16(data, tmp):
+    """What storing AP and SD in float16 would do to the paper's method on the real data: every
+    clip queries all others (as ``mocapsearch evaluate``) with the features rounded to float16
+    (the arithmetic stays float32), against float32 as stored."""
+    from mocapsearch.core.evaluate import all_pairs, evaluate_scores
+    from mocapsearch.core.library import Library
+    from mocapsearch.core.similarity import sim
+
+    print("\nfloat16 AP/SD (rounded, float32 arithmetic) against float32: scores, rankings, mAP")
+    for name in ("bandai-namco-2", "bandai-namco-1"):
+        lib, _ = Library.open(os.path.join(data, name), index_path=os.path.join(tmp, f"{name}.h5"))
+        labels, valid, n = lib.labels(), lib.valid, len(lib)
+        ls32, cs32, _ = all_pairs(lib)
+        for col in ("ap", "sd"):
+            lib.table.columns[col] = lib.table[col].astype(np.float16).astype(np.float32)
+        lib._stores.clear()
+        ls16, cs16, _ = all_pairs(lib)
+        for t, level in ((0.5, 4), (1.0, 6), (0.75, 2)):
+            m32 = evaluate_scores(ls32, cs32, labels, valid, t, level)
+            m16 = evaluate_scores(ls16, cs16, labels, valid, t, level)
+            s32, s16 = sim(ls32, cs32, t, level), sim(ls16, cs16, t, level)
+            same = top10 = 0
+            for i in range(n):
+                others = np.flatnonzero(np.arange(n) != i)
+                o32 = others[np.lexsort((others, -np.round(s32[i, others], 12)))]
+                o16 = others[np.lexsort((others, -np.round(s16[i, others], 12)))]
+                same += np.array_equal(o32, o16)
+                top10 += np.array_equal(o32[:10], o16[:10])
+            print(f"{name} t={t} L={level}: mAP {m32.map:.5f} -> {m16.map:.5f}, P@10 {m32.p_at_10:.4f} -> "
+                  f"{m16.p_at_10:.4f}, max |dSim| {np.abs(s32 - s16).max():.1e} (spec tolerance 1e-4); "
+                  f"rankings identical for {same}/{n} queries, top 10 for {top10}/{n}")
+
+
 def bench_enhanced_query(index_path, n_rows_synthetic):
     """The enhanced method: a query is the query's projection plus one pass over the library's
     projection (N x 334 float32); its floor is one numpy pass over those arrays."""
@@ -267,13 +304,15 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--data", default=DEFAULT_DATA, help="folder holding bandai-namco-1/ and bandai-namco-2/")
     p.add_argument("--rows", type=int, default=100_000, help="rows of the large synthetic library")
-    p.add_argument("--only", choices=("query", "enhanced"),
+    p.add_argument("--only", choices=("query", "enhanced", "float16"),
                    help="index the data, then run only this part (default: everything)")
     args = p.parse_args(argv)
     if not os.path.isdir(args.data):
         sys.exit(f"no data at {args.data}")
     print(f"machine: {os.cpu_count()} cores, numpy {np.__version__}, python {sys.version.split()[0]}")
     with tempfile.TemporaryDirectory() as tmp:
+        if args.only == "float16":
+            return bench_float16(os.path.abspath(args.data), tmp)
         index_path = bench_index(os.path.abspath(args.data), tmp)
         if args.only is None:
             bench_open(index_path, args.rows, tmp)

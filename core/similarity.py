@@ -569,7 +569,8 @@ class PaperStore:
             lo, hi = int(self.sparse_ptr[cell]), int(self.sparse_ptr[cell + 1])
             if start > 0 or stop < self.n:
                 rows = self.sparse_rows[lo:hi]
-                lo, hi = lo + int(np.searchsorted(rows, start)), lo + int(np.searchsorted(rows, stop))
+                key = rows.dtype.type  # a key of another type would convert the whole run first
+                lo, hi = lo + int(rows.searchsorted(key(start))), lo + int(rows.searchsorted(key(stop)))
             if hi <= lo:
                 continue
             mine = [(img, k, work.set(img, qa, qs, hi - lo), fast) for img, k, qa, qs, fast in uses[cell]]
