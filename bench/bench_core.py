@@ -37,6 +37,12 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 DEFAULT_DATA = os.path.join(HERE, "..", "..", "shared", "data")
 
 
+#: The clock of the paper's query figures (``paired``): wall time, or with ``--clock cpu`` this
+#: thread's CPU time (on a machine shared with other jobs, the time they take the core from us
+#: is then not counted; that query runs on this thread only). Everything else: wall time.
+CLOCK = time.perf_counter
+
+
 def best_of(fn, repeat=3):
     best = float("inf")
     out = None
@@ -140,9 +146,9 @@ def paired(fns, repeat=5):
     outs = [None] * len(fns)
     for _ in range(repeat):
         for k, fn in enumerate(fns):
-            t0 = time.perf_counter()
+            t0 = CLOCK()
             outs[k] = fn()
-            best[k] = min(best[k], time.perf_counter() - t0)
+            best[k] = min(best[k], CLOCK() - t0)
     return best, outs
 
 
@@ -304,12 +310,17 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--data", default=DEFAULT_DATA, help="folder holding bandai-namco-1/ and bandai-namco-2/")
     p.add_argument("--rows", type=int, default=100_000, help="rows of the large synthetic library")
+    p.add_argument("--clock", choices=("wall", "cpu"), default="wall",
+                   help="wall time (default) or this thread's CPU time (for a busy shared machine)")
     p.add_argument("--only", choices=("query", "enhanced", "float16"),
                    help="index the data, then run only this part (default: everything)")
     args = p.parse_args(argv)
+    global CLOCK
+    CLOCK = time.thread_time if args.clock == "cpu" else time.perf_counter
     if not os.path.isdir(args.data):
         sys.exit(f"no data at {args.data}")
-    print(f"machine: {os.cpu_count()} cores, numpy {np.__version__}, python {sys.version.split()[0]}")
+    print(f"machine: {os.cpu_count()} cores, numpy {np.__version__}, python {sys.version.split()[0]}; "
+          f"paper query clock: {'CPU time of this thread' if args.clock == 'cpu' else 'wall'}")
     with tempfile.TemporaryDirectory() as tmp:
         if args.only == "float16":
             return bench_float16(os.path.abspath(args.data), tmp)

@@ -33,6 +33,12 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 DEFAULT_DATA = os.path.join(HERE, "..", "..", "shared", "data")
 
 
+#: The clock of the paper's query figures (``paired``): wall time, or with ``--clock cpu`` this
+#: thread's CPU time (on a machine shared with other jobs, the time they take the core from us
+#: is then not counted; that query runs on this thread only). Everything else: wall time.
+CLOCK = time.perf_counter
+
+
 def best_of(fn, repeat=3):
     best, out = float("inf"), None
     for _ in range(repeat):
@@ -47,9 +53,9 @@ def paired(fns, repeat=3):
     best, outs = [float("inf")] * len(fns), [None] * len(fns)
     for _ in range(repeat):
         for k, fn in enumerate(fns):
-            t = time.perf_counter()
+            t = CLOCK()
             outs[k] = fn()
-            best[k] = min(best[k], time.perf_counter() - t)
+            best[k] = min(best[k], CLOCK() - t)
     return best, outs
 
 
@@ -67,9 +73,14 @@ def main(argv=None):
     p.add_argument("--sizes", type=int, nargs="+", default=[1000, 10000, 100000, 1000000])
     p.add_argument("--only", choices=("paper", "enhanced"), help="run one method (default: both)")
     p.add_argument("--queries", type=int, default=3, help="paper: queries averaged per N")
+    p.add_argument("--clock", choices=("wall", "cpu"), default="wall",
+                   help="wall time (default) or this thread's CPU time (for a busy shared machine)")
     p.add_argument("--disk-max", type=int, default=100000, help="largest N whose index file is written")
     args = p.parse_args(argv)
-    print(f"machine: {os.cpu_count()} cores, numpy {np.__version__}, python {sys.version.split()[0]}")
+    global CLOCK
+    CLOCK = time.thread_time if args.clock == "cpu" else time.perf_counter
+    print(f"machine: {os.cpu_count()} cores, numpy {np.__version__}, python {sys.version.split()[0]}; "
+          f"paper query clock: {'CPU time of this thread' if args.clock == 'cpu' else 'wall'}")
     with tempfile.TemporaryDirectory() as tmp:
         rep = index_library(os.path.abspath(args.data), index_path=os.path.join(tmp, "real.h5"),
                             checkpoint_seconds=None)
