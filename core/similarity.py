@@ -5,6 +5,11 @@ A query against N clips yields, per clip, the seven per-level sums ``LS_0..LS_6`
 ``L`` then rank from those eight numbers per clip without touching the features again.
 The windows of long takes (:mod:`.subsequence`) a query is compared with keep the same
 eight numbers each; a take scores as its best row.
+
+A library's features are read through a :class:`PaperStore`: per (effector, region) cell only
+the rows that occupy it, so that a query reads just its own occupied cells (about 0.9 kB a
+clip of the store's 1.5 kB, against 10.3 kB of dense features). :func:`level_sums` is the
+same computation on the dense arrays, written straightforwardly: the reference.
 """
 
 from __future__ import annotations
@@ -52,7 +57,8 @@ _CELL_LEVEL = np.tile(REGION_LEVEL, _J)
 
 
 def level_sums(q_ap: np.ndarray, q_sd: np.ndarray, ap: np.ndarray, sd: np.ndarray) -> np.ndarray:
-    """Per-level sums ``LS_k`` of a query against many clips.
+    """Per-level sums ``LS_k`` of a query against many clips, on the dense arrays (the
+    reference :class:`PaperStore` meets; a library queried more than once uses a store).
 
     Parameters
     ----------
