@@ -5,12 +5,16 @@ something on a shared, noisy machine:
 
 * indexing (read + FK + features + HDF5 write) against ``numpy.loadtxt`` converting the
   same motion numbers of the same files, page cache warm;
-* a query against one plain numpy pass over the feature arrays the ranking reads;
+* a query against one plain numpy pass over the feature arrays the ranking reads (for the
+  paper's method: the PaperStore's arrays of the query's occupied cells, and σ; the previous
+  dense query against a pass over the dense arrays, in the same run);
 * a t/L re-rank against the query;
 * the same for the enhanced method (core/enhanced.py), whose query reads the library's
   projection instead of the paper's features.
 
-Run:  .venv/bin/python bench/bench_core.py [--data ../shared/data] [--rows 100000] [--only open]
+Run:  .venv/bin/python bench/bench_core.py [--data ../shared/data] [--rows 100000] [--clock wall|cpu]
+      [--only index|open|query|enhanced|float16]   (float16: what float16 AP/SD would do to the
+      paper's rankings and mAP on the real data; not run otherwise)
 """
 
 from __future__ import annotations
@@ -28,10 +32,15 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 from mocapsearch.core.index import index_library, read_index
-from mocapsearch.core.similarity import score_library
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 DEFAULT_DATA = os.path.join(HERE, "..", "..", "shared", "data")
+
+
+#: The clock of the paper's query figures (``paired``): wall time, or with ``--clock cpu`` this
+#: thread's CPU time (on a machine shared with other jobs, the time they take the core from us
+#: is then not counted; that query runs on this thread only). Everything else: wall time.
+CLOCK = time.perf_counter
 
 
 def best_of(fn, repeat=3):
@@ -132,32 +141,101 @@ def bench_open(index_path, n_rows, tmp, repeat=5):
     os.unlink(path)
 
 
-def bench_query(index_path, n_rows_synthetic):
+def paired(fns, repeat=5):
+    """Best time of each function, the functions run in turn in every round (a busy machine then
+    slows them alike)."""
+    best = [float("inf")] * len(fns)
+    outs = [None] * len(fns)
+    for _ in range(repeat):
+        for k, fn in enumerate(fns):
+            t0 = CLOCK()
+            outs[k] = fn()
+            best[k] = min(best[k], CLOCK() - t0)
+    return best, outs
+
+
+def bench_query(index_path, n_rows_synthetic, n_queries=5):
+    """The paper's method. A query reads the library's PaperStore (built once, when the library
+    is first scored): the rows of the query's own occupied cells (dense rows, or the lists of
+    rows that occupy a cell) and σ. Its floor is one plain numpy pass (a sum) over exactly those
+    arrays. "Before": the dense (N, 5, 127[, 3]) arrays scored by level_sums (the previous
+    query, kept as the reference), against a pass over the dense arrays."""
+    from mocapsearch.core.similarity import PaperStore, csim, level_sums, score_store
+
     table, _ = read_index(index_path)
     ok = table.valid
     ap_r, sd_r, gsd_r = table["ap"][ok], table["sd"][ok], table["gsd"][ok]
     rng = np.random.default_rng(0)
-    print(f"\nQuery and re-rank ({len(ap_r)} real clips; larger libraries repeat real rows with noise)")
-    print(f"{'clips':>8}{'floor pass ms':>15}{'query ms':>10}{'ratio':>7}{'re-rank ms':>12}{'re-rank/query':>15}{'feature MB':>12}")
-    for n in (2000, n_rows_synthetic):
+    print(f"\nPaper's method: query and re-rank ({len(ap_r)} real clips; larger libraries repeat real rows "
+          f"with noise; mean over {n_queries} queries, each the best of 5 rounds)")
+    print("floor = one numpy pass (sum) over exactly the arrays the query reads: the PaperStore's rows of "
+          "the query's occupied cells, and sigma")
+    print("(+mirror: the query and its mirror image, against a pass over the union of the cells the two read; "
+          "before: the same query through level_sums on the dense arrays, against a pass over them)")
+    print(f"{'clips':>8}{'store B/clip':>14}{'build s':>9}{'read MB':>9}{'floor ms':>10}{'query ms':>10}{'ratio':>7}"
+          f"{'read MB':>9}{'floor ms':>10}{'+mirror ms':>12}{'ratio':>7}{'re-rank ms':>12}{'/query':>8}"
+          f"{'mirror rr':>12}{'/query':>8}   | {'dense floor':>14}{'before ms':>10}{'ratio':>7}")
+    for n in (3000, n_rows_synthetic):
         idx = rng.integers(0, len(ap_r), n)
         ap = ap_r[idx].copy()
         sd = (sd_r[idx] * rng.uniform(0.9, 1.1, (n, 1, 1, 1))).astype(np.float32)
         gsd = gsd_r[idx] * rng.uniform(0.9, 1.1, (n, 1))
         tiebreak = np.arange(n)
         valid = np.ones(n, bool)
-        q = 0
+        t_build, store = best_of(lambda: PaperStore.from_arrays(ap, sd, gsd), repeat=1)
+        fig = np.zeros(9)
+        for q in rng.choice(n, n_queries, replace=False):
+            (t_floor, t_query, t_floor_m, t_mirror), (_, scores, _, scores_m) = paired([
+                lambda: store.floor_pass(ap[q]),
+                lambda: score_store(ap[q], sd[q], gsd[q], store, tiebreak, valid, mirror=False),
+                lambda: store.floor_pass(ap[q], mirror=True),
+                lambda: score_store(ap[q], sd[q], gsd[q], store, tiebreak, valid, mirror=True)])
+            (t_rr, t_rrm), _ = paired([lambda: scores.rank(0.37, 3, top=100),
+                                       lambda: scores_m.rank(0.37, 3, mirror=True, top=100)])
+            fig += [store.bytes_read(ap[q]), t_floor, t_query, t_mirror, t_rr, t_rrm, t_floor_m,
+                    store.bytes_read(ap[q], mirror=True), 0]
+        fig /= n_queries
+        # Before: the dense arrays, one query (the figures of the first of the queries above).
+        (t_dfloor, t_old), _ = paired([lambda: float(ap.sum()) + float(sd.sum()) + float(gsd.sum()),
+                                       lambda: (level_sums(ap[0], sd[0], ap, sd), csim(gsd[0], gsd))], repeat=2)
+        read, t_floor, t_query, t_mirror, t_rr, t_rrm, t_floor_m, read_m = fig[:8]
+        print(f"{n:>8}{store.nbytes / n:14.0f}{t_build:9.2f}{read / 1e6:9.1f}{t_floor * 1e3:10.2f}{t_query * 1e3:10.2f}"
+              f"{t_query / t_floor:7.2f}{read_m / 1e6:9.1f}{t_floor_m * 1e3:10.2f}{t_mirror * 1e3:12.2f}"
+              f"{t_mirror / t_floor_m:7.2f}{t_rr * 1e3:12.2f}{t_rr / t_query:8.3f}{t_rrm * 1e3:12.2f}"
+              f"{t_rrm / t_mirror:8.3f}   | {t_dfloor * 1e3:14.2f}{t_old * 1e3:10.2f}{t_old / t_dfloor:7.2f}", flush=True)
 
-        def floor():
-            return float(ap.sum()) + float(sd.sum()) + float(gsd.sum())
 
-        t_floor, _ = best_of(floor)
-        t_query, scores = best_of(lambda: score_library(ap[q], sd[q], gsd[q], ap, sd, gsd, tiebreak, valid,
-                                                        mirror=False))
-        t_rerank, _ = best_of(lambda: scores.rank(0.37, 3, top=100), repeat=5)
-        mb = (ap.nbytes + sd.nbytes + gsd.nbytes) / 1e6
-        print(f"{n:>8}{t_floor * 1e3:15.2f}{t_query * 1e3:10.2f}{t_query / t_floor:7.2f}"
-              f"{t_rerank * 1e3:12.2f}{t_rerank / t_query:15.3f}{mb:12.1f}")
+def bench_float16(data, tmp):
+    """What storing AP and SD in float16 would do to the paper's method on the real data: every
+    clip queries all others (as ``mocapsearch evaluate``) with the features rounded to float16
+    (the arithmetic stays float32), against float32 as stored."""
+    from mocapsearch.core.evaluate import all_pairs, evaluate_scores
+    from mocapsearch.core.library import Library
+    from mocapsearch.core.similarity import sim
+
+    print("\nfloat16 AP/SD (rounded, float32 arithmetic) against float32: scores, rankings, mAP")
+    for name in ("bandai-namco-2", "bandai-namco-1"):
+        lib, _ = Library.open(os.path.join(data, name), index_path=os.path.join(tmp, f"{name}.h5"))
+        labels, valid, n = lib.labels(), lib.valid, len(lib)
+        ls32, cs32, _ = all_pairs(lib)
+        for col in ("ap", "sd"):
+            lib.table.columns[col] = lib.table[col].astype(np.float16).astype(np.float32)
+        lib._stores.clear()
+        ls16, cs16, _ = all_pairs(lib)
+        for t, level in ((0.5, 4), (1.0, 6), (0.75, 2)):
+            m32 = evaluate_scores(ls32, cs32, labels, valid, t, level)
+            m16 = evaluate_scores(ls16, cs16, labels, valid, t, level)
+            s32, s16 = sim(ls32, cs32, t, level), sim(ls16, cs16, t, level)
+            same = top10 = 0
+            for i in range(n):
+                others = np.flatnonzero(np.arange(n) != i)
+                o32 = others[np.lexsort((others, -np.round(s32[i, others], 12)))]
+                o16 = others[np.lexsort((others, -np.round(s16[i, others], 12)))]
+                same += np.array_equal(o32, o16)
+                top10 += np.array_equal(o32[:10], o16[:10])
+            print(f"{name} t={t} L={level}: mAP {m32.map:.5f} -> {m16.map:.5f}, P@10 {m32.p_at_10:.4f} -> "
+                  f"{m16.p_at_10:.4f}, max |dSim| {np.abs(s32 - s16).max():.1e} (spec tolerance 1e-4); "
+                  f"rankings identical for {same}/{n} queries, top 10 for {top10}/{n}")
 
 
 def bench_enhanced_query(index_path, n_rows_synthetic):
@@ -234,19 +312,28 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--data", default=DEFAULT_DATA, help="folder holding bandai-namco-1/ and bandai-namco-2/")
     p.add_argument("--rows", type=int, default=100_000, help="rows of the large synthetic library")
-    p.add_argument("--only", choices=("query", "enhanced", "open"),
+    p.add_argument("--clock", choices=("wall", "cpu"), default="wall",
+                   help="wall time (default) or this thread's CPU time (for a busy shared machine)")
+    p.add_argument("--only", choices=("index", "open", "query", "enhanced", "float16"),
                    help="index the data, then run only this part (default: everything)")
     args = p.parse_args(argv)
+    global CLOCK
+    CLOCK = time.thread_time if args.clock == "cpu" else time.perf_counter
     if not os.path.isdir(args.data):
         sys.exit(f"no data at {args.data}")
-    print(f"machine: {os.cpu_count()} cores, numpy {np.__version__}, python {sys.version.split()[0]}")
+    print(f"machine: {os.cpu_count()} cores, numpy {np.__version__}, python {sys.version.split()[0]}; "
+          f"paper query clock: {'CPU time of this thread' if args.clock == 'cpu' else 'wall'}")
     with tempfile.TemporaryDirectory() as tmp:
         if args.only == "open":  # opening an index only: the data indexed once, not timed
             index_path = os.path.join(tmp, "index.h5")
             index_library(os.path.abspath(args.data), index_path=index_path, checkpoint_seconds=None)
             bench_open(index_path, args.rows, tmp)
             return
+        if args.only == "float16":
+            return bench_float16(os.path.abspath(args.data), tmp)
         index_path = bench_index(os.path.abspath(args.data), tmp)
+        if args.only == "index":
+            return
         if args.only is None:
             bench_open(index_path, args.rows, tmp)
         if args.only in (None, "query"):
