@@ -25,7 +25,7 @@ from mocapsearch.core.export import plan_export, run_export
 from mocapsearch.core.features import compute_features
 from mocapsearch.core.grouping import default_group_threshold
 from mocapsearch.core.index import index_library, read_index, with_scan_errors
-from mocapsearch.core.library import Library
+from mocapsearch.core.library import ON_DISK, Library
 from mocapsearch.core.loading import is_motion_file, load_clip
 from mocapsearch.core.methods import DEFAULT_METHOD, METHODS, default_controls, method_name, method_title
 from mocapsearch.core.playback import display_clip
@@ -491,8 +491,9 @@ class QtMainWindow(QMainWindow):
 
         def job(worker):
             report = index_library(root, progress=worker.report, cancel=worker.cancelled)
-            table, _ = read_index(report.index_path)
-            # What the scan could not use (a folder named x.bvh, a symlink loop) is listed too.
+            # The SDs stay in the file (core.library.ON_DISK), unless rows must be added for
+            # what the scan could not use (a folder named x.bvh, a symlink loop): listed too.
+            table, _ = read_index(report.index_path, on_disk=() if report.scan_errors else ON_DISK)
             lib = Library(root, with_scan_errors(table, report.scan_errors), report.index_path)
             # The library list's names, statuses and order are made here, off the UI thread.
             return lib, report, model.prepare(lib)

@@ -138,6 +138,21 @@ def bench_open(index_path, n_rows, tmp, repeat=5):
     print(f"\nOpening an index of {n_rows} rows ({size / 1e6:.0f} MB, page cache warm)")
     print(f"numpy.fromfile of its bytes {t_floor * 1e3:.0f} ms; read_index {t_open * 1e3:.0f} ms "
           f"({t_open / t_floor:.2f}x)")
+    # As a library opened for searching does (core.library.ON_DISK): the SDs stay in the file.
+    from mocapsearch.core.library import ON_DISK
+
+    t_lazy, (lazy, _) = best_of(lambda: read_index(path, on_disk=ON_DISK), repeat=3)
+
+    def held(t):
+        cols = [v for v in t.columns.values() if isinstance(v, np.ndarray)]
+        return sum(v.nbytes for v in cols) + sum(len(v) * 8 for v in cols if v.dtype == object)
+
+    full, _ = read_index(path)
+    print(f"read_index leaving {', '.join(ON_DISK)} in the file: {t_lazy * 1e3:.0f} ms "
+          f"({t_lazy / t_floor:.2f}x); held in memory {held(lazy) / 1e6:.0f} MB instead of "
+          f"{held(full) / 1e6:.0f} MB ({held(lazy) / n_rows:.0f} B a clip)")
+    del full
+    lazy["sd"].close()
     os.unlink(path)
 
 

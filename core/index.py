@@ -75,7 +75,7 @@ from .loading import find_asf_for, is_motion_file, load_clip_bytes
 from .bvh import read_bytes
 
 __all__ = [
-    "INDEX_FORMAT", "INDEX_FORMAT_VERSION", "IndexTable", "WindowTable", "WINDOW_COLUMNS",
+    "INDEX_FORMAT", "INDEX_FORMAT_VERSION", "IndexTable", "DiskColumn", "WindowTable", "WINDOW_COLUMNS",
     "IndexReport", "Progress",
     "index_library", "scan_library", "read_index", "write_index", "default_index_path", "with_scan_errors",
 ]
@@ -506,6 +506,44 @@ def _read_column(ds, shape, dt, pool) -> tuple[np.ndarray, list]:
     return out, parts
 
 
+class _Done:
+    """A finished result in the shape of a future (for :func:`_combined_crc`)."""
+
+    def __init__(self, value):
+        self._value = value
+
+    def result(self):
+        return self._value
+
+    def cancel(self):
+        return False
+
+
+def _check_on_disk(ds, shape, dt, pool=None) -> list:
+    """The page sums of a column that stays in the file, read a block at a time into a ring of
+    three buffers (so that checking it never holds more than three blocks): each block's sums
+    run on ``pool`` while the next block is read, and a buffer is reused once its sums are done."""
+    n = ds.shape[0]
+    if ds.shape[1:] != shape:
+        return [_Done(np.zeros(0, dtype="<u8"))]  # the shape check that follows names it
+    try:
+        if ds.chunks is not None and ds.id.get_num_chunks() == 0:
+            zeros = np.zeros((min(n, _CHUNK_ROWS),) + shape, dtype=dt)
+            return [_Done(_page_sums(zeros[:min(_CHUNK_ROWS, n - a)])) for a in range(0, n, _CHUNK_ROWS)]
+    except (AttributeError, RuntimeError):
+        pass
+    ring = [np.empty((min(n, _CHUNK_ROWS),) + shape, dtype=dt) for _ in range(3 if pool else 1)]
+    parts = []
+    for k, a in enumerate(range(0, n, _CHUNK_ROWS)):
+        b = min(n, a + _CHUNK_ROWS)
+        if k >= len(ring):
+            parts[k - len(ring)].result()  # that buffer's sums are done: it can be refilled
+        view = ring[k % len(ring)][:b - a]
+        ds.read_direct(view, np.s_[a:b], np.s_[0:b - a])
+        parts.append(pool.submit(_page_sums, view) if pool else _Done(_page_sums(view)))
+    return parts
+
+
 def _combined_crc(parts: list) -> int:
     """The checksum of a column from the page sums of its blocks."""
     crc = 0
@@ -514,8 +552,83 @@ def _combined_crc(parts: list) -> int:
     return crc
 
 
-def read_index(path: str) -> tuple[IndexTable, dict]:
+class DiskColumn:
+    """A feature column left in the index file: rows are read when asked for.
+
+    ``column[i]``, ``column[a:b]`` and ``column[rows]`` (any order, repeats) give numpy arrays;
+    ``numpy.asarray(column)`` reads it whole. The file stays open, so a newer index written
+    over it (a re-index replaces the file) does not change what this one reads. Used for
+    ``sd``, three quarters of an index's bytes, by a library opened for searching: its queries
+    read the PaperStore built from it once, and explaining or grouping a result reads a few rows.
+    """
+
+    def __init__(self, f, name: str, shape: tuple, dtype):
+        self._file = f
+        self._name = name
+        self.shape = tuple(int(x) for x in shape)
+        self.dtype = np.dtype(dtype)
+        self.ndim = len(self.shape)
+
+    def __len__(self) -> int:
+        return self.shape[0]
+
+    @property
+    def nbytes(self) -> int:
+        return int(np.prod(self.shape)) * self.dtype.itemsize
+
+    def _read(self, sel) -> np.ndarray:
+        from .errors import IndexFileError
+
+        try:
+            return np.asarray(self._file[self._name][sel], dtype=self.dtype)
+        except Exception as exc:  # noqa: BLE001 - the file went away under us (unmounted, truncated)
+            raise IndexFileError(self._file.filename, f"cannot read {self._name} ({type(exc).__name__}: {exc})") from None
+
+    def __getitem__(self, key):
+        n = self.shape[0]
+        if isinstance(key, (int, np.integer)):
+            k = int(key) + (n if key < 0 else 0)
+            if not 0 <= k < n:
+                raise IndexError(f"row {key} out of range for {n} rows")
+            return self._read(np.s_[k])
+        if isinstance(key, slice):
+            a, b, step = key.indices(n)
+            out = self._read(np.s_[a:max(a, b)]) if step == 1 else self[np.arange(a, b, step)]
+            return out
+        rows = np.asarray(key)
+        if rows.dtype == bool:
+            rows = np.flatnonzero(rows)
+        rows = rows.astype(np.int64).reshape(-1)
+        rows = np.where(rows < 0, rows + n, rows)
+        if rows.size and (rows.min() < 0 or rows.max() >= n):
+            raise IndexError(f"rows out of range for {n} rows")
+        if not rows.size:
+            return np.empty((0,) + self.shape[1:], dtype=self.dtype)
+        uniq, inverse = np.unique(rows, return_inverse=True)  # h5py reads increasing rows only
+        lo, hi = int(uniq[0]), int(uniq[-1]) + 1
+        if hi - lo <= 4 * uniq.size:  # close together: one range read, then pick
+            got = self._read(np.s_[lo:hi])[uniq - lo]
+        else:
+            got = self._read(uniq)
+        return got[inverse.reshape(-1)]
+
+    def __array__(self, dtype=None, copy=None):
+        out = self[0:self.shape[0]]
+        return out if dtype is None else out.astype(dtype)
+
+    def close(self) -> None:
+        try:
+            self._file.close()
+        except Exception:  # noqa: BLE001
+            pass
+
+
+def read_index(path: str, on_disk=()) -> tuple[IndexTable, dict]:
     """Read a whole index. Returns the table and the file's attributes.
+
+    ``on_disk``: feature columns (e.g. ``("sd",)``) left in the file as :class:`DiskColumn`
+    (clip rows; windows are read whole). They are checked against their checksums all the
+    same, a block at a time, so a damaged file is refused now, not at a later read.
 
     Raises
     ------
@@ -533,7 +646,7 @@ def read_index(path: str) -> tuple[IndexTable, dict]:
     pool = cf.ThreadPoolExecutor(max_workers=2, thread_name_prefix="index-crc")
     pending: dict[str, list] = {}
     try:
-        return _read_index(path, h5py, pool, pending)
+        return _read_index(path, h5py, pool, pending, tuple(on_disk))
     finally:
         for parts in pending.values():
             for fut in parts:
@@ -541,7 +654,11 @@ def read_index(path: str) -> tuple[IndexTable, dict]:
         pool.shutdown(wait=True)
 
 
-def _read_index(path, h5py, pool, pending):
+def _read_index(path, h5py, pool, pending, on_disk=()):
+    unknown = [c for c in on_disk if c not in _FEATURE_COLUMNS]
+    if unknown:
+        raise ValueError(f"only feature columns can stay on disk, not {unknown}")
+    kept = None  # the file, left open for the on-disk columns
     try:
         with h5py.File(path, "r") as f:
             attrs = {k: (v.decode() if isinstance(v, bytes) else v) for k, v in f.attrs.items()}
@@ -568,19 +685,38 @@ def _read_index(path, h5py, pool, pending):
                 cols[c] = f["clips"][c][...]
                 pending[c] = [pool.submit(_page_sums, _stored(c, cols[c]))]
             for c, (shape, dt) in _FEATURE_COLUMNS.items():
-                cols[c], pending[c] = _read_column(f["features"][c], shape, dt, pool)
+                if c in on_disk:
+                    pending[c] = _check_on_disk(f["features"][c], shape, dt, pool)
+                    if kept is None:
+                        kept = h5py.File(path, "r")
+                    cols[c] = DiskColumn(kept, f"features/{c}", f["features"][c].shape, dt)
+                else:
+                    cols[c], pending[c] = _read_column(f["features"][c], shape, dt, pool)
             wcols = {}
             for c in _WINDOW_KEYS + WINDOW_COLUMNS:
                 wcols[c], pending[f"windows/{c}"] = _read_column(f["windows"][c], *_column_spec(c), pool)
             if "checksums" not in attrs:
                 raise IndexFileError(path, "the index file is damaged (it has no checksums)")
         sums = json.loads(attrs["checksums"])
-    except IndexFileError:
+    except BaseException as exc:
+        if kept is not None:
+            kept.close()
+        if isinstance(exc, IndexFileError):
+            raise
+        if isinstance(exc, MemoryError):
+            raise IndexFileError(path, "the index file is damaged (it declares more data than fits in memory)") from None
+        if isinstance(exc, Exception):  # whatever a garbled file makes h5py raise
+            raise IndexFileError(path, f"the index file is damaged or truncated ({type(exc).__name__}: {exc})") from None
         raise
-    except MemoryError:
-        raise IndexFileError(path, "the index file is damaged (it declares more data than fits in memory)") from None
-    except Exception as exc:  # noqa: BLE001 - whatever a garbled file makes h5py raise
-        raise IndexFileError(path, f"the index file is damaged or truncated ({type(exc).__name__}: {exc})") from None
+    try:
+        return _check_read(path, attrs, sums, cols, strings, wcols, pending)
+    except BaseException:
+        if kept is not None:
+            kept.close()
+        raise
+
+
+def _check_read(path, attrs, sums, cols, strings, wcols, pending):
     if not isinstance(sums, dict):
         raise IndexFileError(path, "the index file is damaged (its checksums cannot be read)")
 

@@ -11,6 +11,9 @@ import numpy as np
 from .errors import MocapSearchError
 from .features import ClipFeatures
 from .index import IndexTable, default_index_path, index_library, read_index
+
+#: Feature columns a library opened for searching leaves in its index file (see DiskColumn).
+ON_DISK = ("sd",)
 from .similarity import PaperStore, QueryScores, score_store
 from .enhanced import EnhancedParams, EnhancedScores, Embedding, default_params, embed, mirror_inputs, score_embedding
 from .methods import check_method
@@ -60,7 +63,10 @@ class Library:
             index_path = report.index_path
         elif index_path is None:
             index_path = default_index_path(root)[0]
-        table, _ = read_index(index_path)
+        # The clips' SDs (three quarters of an index) stay in the file: the paper's queries read
+        # the PaperStore made from them (1.5 kB a clip instead of 7.6 kB); a few rows are read
+        # when a result is explained or grouped.
+        table, _ = read_index(index_path, on_disk=ON_DISK)
         return cls(root, table, index_path), report
 
     def row_of(self, relpath: str) -> int | None:

@@ -71,6 +71,7 @@ def level_sums(q_ap: np.ndarray, q_sd: np.ndarray, ap: np.ndarray, sd: np.ndarra
     -------
     (N, 7) float64 ndarray
     """
+    ap, sd = np.asarray(ap), np.asarray(sd)  # (a column left in the index file is read here)
     n = ap.shape[0]
     q_ap = np.asarray(q_ap).reshape(-1)
     q_sd = np.asarray(q_sd).reshape(-1, 3)

@@ -423,3 +423,73 @@ def test_an_index_of_format_3_is_refused_by_read_and_rebuilt_by_indexing(small_l
     again = index_library(small_library, jobs=1)
     assert again.rebuilt == f"index format version 3 -> {INDEX_FORMAT_VERSION}" and again.indexed == rep.clips
     assert list(read_index(rep.index_path)[0]["path"]) == paths
+
+
+# --------------------------------------------------------------------------- columns left on disk
+
+
+def test_a_column_left_on_disk_reads_as_the_array_would(small_library):
+    from mocapsearch.core.index import DiskColumn
+
+    rep = index_library(small_library, jobs=1)
+    eager, _ = read_index(rep.index_path)
+    lazy, _ = read_index(rep.index_path, on_disk=("sd",))
+    col, want = lazy["sd"], eager["sd"]
+    assert isinstance(col, DiskColumn) and not isinstance(lazy["ap"], DiskColumn)
+    assert len(col) == len(want) and col.shape == want.shape and col.dtype == want.dtype
+    n = len(want)
+    np.testing.assert_array_equal(col[3], want[3])
+    np.testing.assert_array_equal(col[-1], want[-1])
+    np.testing.assert_array_equal(col[2:7], want[2:7])
+    np.testing.assert_array_equal(col[::3], want[::3])
+    rows = np.array([n - 1, 0, 5, 5, 2])  # unordered, repeated
+    np.testing.assert_array_equal(col[rows], want[rows])
+    mask = np.arange(n) % 2 == 0
+    np.testing.assert_array_equal(col[mask], want[mask])
+    assert col[np.array([], dtype=int)].shape == (0,) + want.shape[1:]
+    np.testing.assert_array_equal(np.asarray(col), want)
+    with pytest.raises(IndexError):
+        col[n]
+    # Everything else is read as before.
+    for c in eager.columns:
+        if c != "sd":
+            np.testing.assert_array_equal(lazy[c], eager[c], err_msg=c)
+
+
+def test_a_library_searches_the_same_with_its_sds_left_on_disk(small_library):
+    from mocapsearch.core.index import DiskColumn
+
+    lib, _ = Library.open(small_library)
+    assert isinstance(lib.table["sd"], DiskColumn)
+    eager = Library(lib.root, read_index(lib.index_path)[0], lib.index_path)
+    for method in ("paper", "enhanced"):
+        for i in (0, len(lib) - 1):
+            a, b = lib.score_row(i, method=method), eager.score_row(i, method=method)
+            np.testing.assert_array_equal(a.rank(0.5, 2), b.rank(0.5, 2))
+            np.testing.assert_allclose(a.scores(0.5, 2), b.scores(0.5, 2), rtol=0, atol=1e-12)
+    for k in range(3):
+        for x, y in zip(lib.features_of(k, -1), eager.features_of(k, -1)):
+            np.testing.assert_array_equal(x, y)
+
+
+def test_a_damaged_column_left_on_disk_is_found_when_the_index_is_opened(small_library):
+    rep = index_library(small_library, jobs=1)
+    with h5py.File(rep.index_path, "r") as f:
+        info = f["features/sd"].id.get_chunk_info(0)
+    _flip_file_byte(rep.index_path, info.byte_offset + info.size // 2)
+    with pytest.raises(IndexFileError, match="column sd does not match its checksum"):
+        read_index(rep.index_path, on_disk=("sd",))
+    # The library is indexed anew, with the same rows.
+    lib, again = Library.open(small_library)
+    assert again.rebuilt and len(lib) == len(read_index(rep.index_path)[0])
+
+
+def test_a_column_left_on_disk_keeps_reading_its_own_file_after_a_reindex(small_library):
+    """A re-index replaces the file (written aside, renamed over it): an open library keeps
+    reading the rows it was opened with, not those of the new file."""
+    lib, _ = Library.open(small_library)
+    before = lib.table["sd"][0].copy()
+    os.unlink(small_library / lib.paths[0])  # every row moves up by one in the new index
+    index_library(small_library, jobs=1)
+    np.testing.assert_array_equal(lib.table["sd"][0], before)
+    assert len(read_index(lib.index_path)[0]) == len(lib) - 1
