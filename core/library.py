@@ -13,7 +13,8 @@ from .features import ClipFeatures
 from .index import IndexTable, default_index_path, index_library, read_index
 
 #: Feature columns a library opened for searching leaves in its index file (see DiskColumn).
-ON_DISK = ("sd",)
+#: POSIX only: there a re-index can rename a new file over one that is open; Windows refuses.
+ON_DISK = ("sd",) if os.name == "posix" else ()
 from .similarity import PaperStore, QueryScores, score_store
 from .enhanced import EnhancedParams, EnhancedScores, Embedding, default_params, embed, mirror_inputs, score_embedding
 from .methods import check_method
