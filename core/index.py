@@ -42,6 +42,11 @@ the same code as a clip row; they are kept with their clip row (an unchanged fil
 windows, a changed one gets new ones, a deleted one loses them). The attribute
 ``window_scheme`` records the window lengths and hop; an index of another scheme is rebuilt.
 
+A library opened for searching reads the index with ``on_disk=("sd",)``: the clips' SDs,
+three quarters of the bytes, stay in the file as a :class:`DiskColumn` (checked against their
+checksum when the index is opened, then read by rows), since the paper's queries read a
+compact store made from them (core/similarity.py's PaperStore).
+
 An index is only ever replaced whole: written to a temporary file beside it, flushed to
 disk and renamed over the old one, so a run that is interrupted at any moment leaves the
 previous index (or the last checkpoint) intact. Long runs write such a checkpoint every
