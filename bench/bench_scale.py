@@ -95,8 +95,9 @@ def main(argv=None):
         print(f"{len(real)} real clips; rows below repeat them with noise\n")
         if args.only != "paper":
             print("Enhanced method")
-            print("| N | projection MB | query + mirror ms | floor pass ms | ratio | re-rank ms | re-rank / query |")
-            print("|" + "---|" * 7)
+            print("| N | projection MB | query + mirror ms | floor pass ms | ratio | re-rank, new L ms | re-rank / query | "
+                  "re-rank, new t ms |")
+            print("|" + "---|" * 8)
         rows_out = []
         for n in args.sizes:
             idx = rng.integers(0, len(real), n)
@@ -113,10 +114,14 @@ def main(argv=None):
 
                 t_floor_e, _ = best_of(lambda: float(e.local.sum()) + float(e.glob.sum()))
                 t_q_e, sc = best_of(enhanced_query)
-                t_rr, _ = best_of(lambda: sc.rank(0.37, 3, mirror=True, top=100), repeat=5)
+                # A new L (each call another level: the scores keep the sums of the last two
+                # levels), then a drag of t at the last L.
+                levels, ts = iter([3, 4, 5, 6, 0]), iter([0.31, 0.42, 0.53, 0.64, 0.75])
+                t_rr, _ = best_of(lambda: sc.rank(0.37, next(levels), mirror=True, top=100), repeat=5)
+                t_rt, _ = best_of(lambda: sc.rank(next(ts), 0, mirror=True, top=100), repeat=5)
                 e_mb = (e.local.nbytes + e.glob.nbytes) / 1e6
                 print(f"| {n:,} | {e_mb:.0f} | {t_q_e * 1e3:.1f} | {t_floor_e * 1e3:.2f} | {t_q_e / t_floor_e:.1f} | "
-                      f"{t_rr * 1e3:.2f} | {t_rr / t_q_e:.3f} |", flush=True)
+                      f"{t_rr * 1e3:.2f} | {t_rr / t_q_e:.3f} | {t_rt * 1e3:.2f} |", flush=True)
                 del e, motion, sc
             if args.only != "enhanced":
                 rows_out.append(paper_row(n, idx, ap, real, rng, args.queries, PaperStore, score_store))

@@ -268,19 +268,28 @@ class EnhancedWindowScores:
         self._starts, self._counts = window_groups(self.parent)
 
 
-def _rows_at(terms, terms_mirror, tau, t, level, mirror):
-    """(Sim, local-only Sim, global-only Sim, mirror won) of rows at (t, L)."""
+def _level_terms(terms, level: int):
+    """The three terms of d(t, L) at level L, (N, 3): the Mahalanobis part's plus level L's."""
+    return None if terms is None else terms[:, 0, :] + terms[:, 1 + level, :]
+
+
+def _rows_at(terms, terms_mirror, tau, t, level, mirror, summed=None):
+    """(Sim, local-only Sim, global-only Sim, mirror won) of rows at (t, L).
+
+    ``summed``: ``(_level_terms(terms, L), _level_terms(terms_mirror, L))`` when the caller
+    keeps them (a drag of t at one L then reads (N, 3) numbers, not the (N, 8, 3) terms)."""
     if not 0.0 <= t <= 1.0:
         raise ValueError(f"t must lie in [0, 1], not {t}")
     level = int(level)
     w = _weights(t)
-    a = terms[:, 0, :] + terms[:, 1 + level, :]
+    a, am = summed if summed is not None else (_level_terms(terms, level), None)
     d = a @ w
     won = np.zeros(len(d), dtype=bool)
     if mirror:
         if terms_mirror is None:
             raise ValueError("these scores were computed without the mirror image")
-        am = terms_mirror[:, 0, :] + terms_mirror[:, 1 + level, :]
+        if am is None:
+            am = _level_terms(terms_mirror, level)
         dm = am @ w
         won = dm < d  # the smaller distance is the greater Sim
         d = np.where(won, dm, d)
@@ -306,12 +315,26 @@ class EnhancedScores(RankedScores):
     windows: EnhancedWindowScores | None = None
     method: str = "enhanced"
 
+    def _summed(self, terms, terms_mirror, level: int):
+        """:func:`_level_terms` of the clips' (or windows') terms at ``level``, kept for the
+        last two levels asked for (a drag of t re-ranks from them)."""
+        cache = self.__dict__.setdefault("_summed_cache", {})
+        key = (id(terms), int(level))
+        got = cache.get(key)
+        if got is None:
+            if len(cache) >= 4:  # two levels of clips and windows
+                cache.pop(next(iter(cache)))
+            got = cache[key] = (_level_terms(terms, int(level)), _level_terms(terms_mirror, int(level)))
+        return got
+
     def best(self, t: float = 0.5, level: int = 2, mirror: bool = False) -> Best:
-        s, ls, cs, won = _rows_at(self.terms, self.terms_mirror, self.tau, t, level, mirror)
+        s, ls, cs, won = _rows_at(self.terms, self.terms_mirror, self.tau, t, level, mirror,
+                                  self._summed(self.terms, self.terms_mirror, level))
         w = self.windows
         if w is None or not len(w.parent):
             return Best(s, ls, cs, np.full(len(s), -1, dtype=np.int64), won)
-        ws, wls, wcs, wwon = _rows_at(w.terms, w.terms_mirror, self.tau, t, level, mirror)
+        ws, wls, wcs, wwon = _rows_at(w.terms, w.terms_mirror, self.tau, t, level, mirror,
+                                      self._summed(w.terms, w.terms_mirror, level))
         return combine_windows(s, ls, cs, won, w.parent, w.index, w._starts, w._counts, ws, wls, wcs, wwon)
 
 

@@ -259,3 +259,34 @@ def test_cli_query_with_a_fitted_parameter_file(tmp_path, capsys):
     assert (out["t"], out["level"]) == (0.7, 3)  # the file's defaults
     assert main(["query", str(q), "-l", str(lib_dir), "--params", str(tmp_path / "mine.npz"), "--method", "paper"]) == 2
     assert "--params goes with --method enhanced" in capsys.readouterr().err
+
+
+def test_a_re_rank_from_kept_level_sums_equals_one_from_the_terms():
+    """EnhancedScores keeps the summed terms of the last levels asked for (a drag of t reads
+    those): any sequence of (t, L, mirror) gives what a fresh object gives."""
+    from mocapsearch.core.enhanced import EnhancedScores, EnhancedWindowScores
+
+    rng = np.random.default_rng(4)
+    n, w = 300, 40
+
+    def make():
+        terms, tm = np.abs(rng.standard_normal((n, 8, 3))), np.abs(rng.standard_normal((n, 8, 3)))
+        wt, wtm = np.abs(rng.standard_normal((w, 8, 3))), np.abs(rng.standard_normal((w, 8, 3)))
+        parent = np.sort(rng.integers(0, n, w))
+        return terms, tm, wt, wtm, parent
+
+    terms, tm, wt, wtm, parent = make()
+
+    def scores():
+        return EnhancedScores(terms, tm, np.linspace(1, 2, 7), np.arange(n), np.ones(n, bool),
+                              EnhancedWindowScores(wt, wtm, parent, np.arange(w)))
+
+    kept = scores()
+    for t, level, mirror in [(0.5, 2, False), (0.2, 2, True), (0.9, 5, True), (0.5, 2, True),
+                             (0.1, 6, False), (0.7, 0, True), (0.5, 5, False), (0.3, 2, True)]:
+        a, b = kept.best(t, level, mirror), scores().best(t, level, mirror)
+        np.testing.assert_array_equal(a.sim, b.sim)
+        np.testing.assert_array_equal(a.lsim, b.lsim)
+        np.testing.assert_array_equal(a.csim, b.csim)
+        np.testing.assert_array_equal(a.window, b.window)
+        np.testing.assert_array_equal(kept.rank(t, level, mirror, top=20), scores().rank(t, level, mirror, top=20))
