@@ -31,26 +31,13 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
+import timing  # noqa: E402
+from timing import best_of, paired  # noqa: E402
+
 from mocapsearch.core.index import index_library, read_index
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 DEFAULT_DATA = os.path.join(HERE, "..", "..", "shared", "data")
-
-
-#: The clock of the paper's query figures (``paired``): wall time, or with ``--clock cpu`` this
-#: thread's CPU time (on a machine shared with other jobs, the time they take the core from us
-#: is then not counted; that query runs on this thread only). Everything else: wall time.
-CLOCK = time.perf_counter
-
-
-def best_of(fn, repeat=3):
-    best = float("inf")
-    out = None
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        out = fn()
-        best = min(best, time.perf_counter() - t0)
-    return best, out
 
 
 def motion_blocks(files):
@@ -156,17 +143,6 @@ def bench_open(index_path, n_rows, tmp, repeat=5):
     os.unlink(path)
 
 
-def paired(fns, repeat=5):
-    """Best time of each function, the functions run in turn in every round (a busy machine then
-    slows them alike)."""
-    best = [float("inf")] * len(fns)
-    outs = [None] * len(fns)
-    for _ in range(repeat):
-        for k, fn in enumerate(fns):
-            t0 = CLOCK()
-            outs[k] = fn()
-            best[k] = min(best[k], CLOCK() - t0)
-    return best, outs
 
 
 def bench_query(index_path, n_rows_synthetic, n_queries=5):
@@ -204,9 +180,9 @@ def bench_query(index_path, n_rows_synthetic, n_queries=5):
                 lambda: store.floor_pass(ap[q]),
                 lambda: score_store(ap[q], sd[q], gsd[q], store, tiebreak, valid, mirror=False),
                 lambda: store.floor_pass(ap[q], mirror=True),
-                lambda: score_store(ap[q], sd[q], gsd[q], store, tiebreak, valid, mirror=True)])
+                lambda: score_store(ap[q], sd[q], gsd[q], store, tiebreak, valid, mirror=True)], repeat=5)
             (t_rr, t_rrm), _ = paired([lambda: scores.rank(0.37, 3, top=100),
-                                       lambda: scores_m.rank(0.37, 3, mirror=True, top=100)])
+                                       lambda: scores_m.rank(0.37, 3, mirror=True, top=100)], repeat=5)
             fig += [store.bytes_read(ap[q]), t_floor, t_query, t_mirror, t_rr, t_rrm, t_floor_m,
                     store.bytes_read(ap[q], mirror=True), 0]
         fig /= n_queries
@@ -332,8 +308,7 @@ def main(argv=None):
     p.add_argument("--only", choices=("index", "open", "query", "enhanced", "float16"),
                    help="index the data, then run only this part (default: everything)")
     args = p.parse_args(argv)
-    global CLOCK
-    CLOCK = time.thread_time if args.clock == "cpu" else time.perf_counter
+    timing.use_cpu_clock(args.clock == "cpu")
     if not os.path.isdir(args.data):
         sys.exit(f"no data at {args.data}")
     print(f"machine: {os.cpu_count()} cores, numpy {np.__version__}, python {sys.version.split()[0]}; "

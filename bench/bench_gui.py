@@ -202,19 +202,26 @@ def bench_gl_floor(app):
     return out
 
 
-def bench_player(app, seconds: float = 3.0):
+def _four_demo_clips():
+    """The four demo clips both player figures play, ready for the player."""
     from mocapsearch.app.qt_main_window import demo_library_path
-    from mocapsearch.app.qt_player import QtPlayer
     from mocapsearch.core.features import compute_features
     from mocapsearch.core.loading import load_clip
     from mocapsearch.core.playback import display_clip
 
     demo = demo_library_path()
     names = ["walk_fast-large.bvh", "run_slow-small.bvh", "wave-both-hands_fast-large.bvh", "kick_slow-large.bvh"]
-    clips = []
+    out = []
     for nm in names:
         c = load_clip(os.path.join(demo, nm))
-        clips.append(display_clip(c, compute_features(c), nm))
+        out.append(display_clip(c, compute_features(c), nm))
+    return out
+
+
+def bench_player(app, seconds: float = 3.0):
+    from mocapsearch.app.qt_player import QtPlayer
+
+    clips = _four_demo_clips()
     results = {}
     for label, shown in (("empty canvas", []), ("4 skeletons, trails", clips)):
         p = QtPlayer()
@@ -254,17 +261,9 @@ def bench_player_in_window(app, seconds: float = 3.0):
     composes the whole window. Returns (median frame interval, draws/s, canvas size)."""
     from PySide6.QtCore import QSettings
 
-    from mocapsearch.app.qt_main_window import QtMainWindow, demo_library_path
-    from mocapsearch.core.features import compute_features
-    from mocapsearch.core.loading import load_clip
-    from mocapsearch.core.playback import display_clip
+    from mocapsearch.app.qt_main_window import QtMainWindow
 
-    demo = demo_library_path()
-    names = ["walk_fast-large.bvh", "run_slow-small.bvh", "wave-both-hands_fast-large.bvh", "kick_slow-large.bvh"]
-    clips = []
-    for nm in names:
-        c = load_clip(os.path.join(demo, nm))
-        clips.append(display_clip(c, compute_features(c), nm))
+    clips = _four_demo_clips()
     settings = QSettings(os.path.join(tempfile.mkdtemp(), "s.ini"), QSettings.IniFormat)
     w = QtMainWindow(settings)
     w.show()

@@ -23,6 +23,10 @@ import time
 
 import numpy as np
 
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+from timing import best_of  # noqa: E402
+
 from mocapsearch.core import bvh, features as fe
 from mocapsearch.core.index import _take_windows, index_library
 from mocapsearch.core.loading import load_clip_bytes
@@ -35,12 +39,7 @@ DEFAULT_DATA = os.path.join(HERE, "..", "..", "shared", "data")
 
 
 def cpu_best(fn, repeat=3):
-    best, out = float("inf"), None
-    for _ in range(repeat):
-        t0 = time.process_time()
-        out = fn()
-        best = min(best, time.process_time() - t0)
-    return best, out
+    return best_of(fn, repeat, clock=time.process_time)
 
 
 def main(argv=None):

@@ -25,38 +25,16 @@ import os
 import resource
 import sys
 import tempfile
-import time
 
 import numpy as np
 
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+import timing  # noqa: E402
+from timing import best_of, paired  # noqa: E402
+
 HERE = os.path.dirname(os.path.abspath(__file__))
 DEFAULT_DATA = os.path.join(HERE, "..", "..", "shared", "data")
-
-
-#: The clock of the paper's query figures (``paired``): wall time, or with ``--clock cpu`` this
-#: thread's CPU time (on a machine shared with other jobs, the time they take the core from us
-#: is then not counted; that query runs on this thread only). Everything else: wall time.
-CLOCK = time.perf_counter
-
-
-def best_of(fn, repeat=3):
-    best, out = float("inf"), None
-    for _ in range(repeat):
-        t = time.perf_counter()
-        out = fn()
-        best = min(best, time.perf_counter() - t)
-    return best, out
-
-
-def paired(fns, repeat=3):
-    """Best time of each function, the functions run in turn in every round."""
-    best, outs = [float("inf")] * len(fns), [None] * len(fns)
-    for _ in range(repeat):
-        for k, fn in enumerate(fns):
-            t = CLOCK()
-            outs[k] = fn()
-            best[k] = min(best[k], CLOCK() - t)
-    return best, outs
 
 
 def rss_mb() -> float:
@@ -77,8 +55,7 @@ def main(argv=None):
                    help="wall time (default) or this thread's CPU time (for a busy shared machine)")
     p.add_argument("--disk-max", type=int, default=100000, help="largest N whose index file is written")
     args = p.parse_args(argv)
-    global CLOCK
-    CLOCK = time.thread_time if args.clock == "cpu" else time.perf_counter
+    timing.use_cpu_clock(args.clock == "cpu")
     print(f"machine: {os.cpu_count()} cores, numpy {np.__version__}, python {sys.version.split()[0]}; "
           f"paper query clock: {'CPU time of this thread' if args.clock == 'cpu' else 'wall'}")
     with tempfile.TemporaryDirectory() as tmp:
