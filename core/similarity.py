@@ -382,6 +382,16 @@ DENSE_SHARE = 0.85
 STORE_CHUNK = 16384
 
 
+def _by_cell(plans) -> dict[int, list]:
+    """The plans of a query's images (``(cell or row, level, qa, qs, fast)`` each) grouped by
+    the cell (or dense row) they read: ``{cell: [(image, level, qa, qs, fast), ...]}``."""
+    uses: dict[int, list] = {}
+    for img, plan in enumerate(plans):
+        for cell, k, qa, qs, fast in plan:
+            uses.setdefault(cell, []).append((img, k, qa, qs, fast))
+    return uses
+
+
 class PaperStore:
     """The paper's features of N rows (clips or windows) in the layout a query reads.
 
@@ -543,10 +553,7 @@ class PaperStore:
 
     def _dense_pass(self, acc, plans, start, stop):
         # Row by row; a row's slice serves every image that reads it while it is in cache.
-        uses: dict[int, list] = {}
-        for img, plan in enumerate(plans):
-            for row, k, qa, qs, fast in plan:
-                uses.setdefault(row, []).append((img, k, qa, qs, fast))
+        uses = _by_cell(plans)
         if not uses:
             return
         step = min(STORE_CHUNK, stop - start)
@@ -563,10 +570,7 @@ class PaperStore:
                     np.add(acc_k, _cell_scores(ap, sd, v, img, fast, True), out=acc_k)
 
     def _sparse_pass(self, acc, plans, start, stop):
-        uses: dict[int, list] = {}
-        for img, plan in enumerate(plans):
-            for cell, k, qa, qs, fast in plan:
-                uses.setdefault(cell, []).append((img, k, qa, qs, fast))
+        uses = _by_cell(plans)
         if not uses:
             return
         work = _Work(self.dtype, STORE_CHUNK, len(plans))
