@@ -577,13 +577,7 @@ class DiskColumn:
     def __len__(self) -> int:
         return self.shape[0]
 
-    @property
-    def nbytes(self) -> int:
-        return int(np.prod(self.shape)) * self.dtype.itemsize
-
     def _read(self, sel) -> np.ndarray:
-        from .errors import IndexFileError
-
         try:
             return np.asarray(self._file[self._name][sel], dtype=self.dtype)
         except Exception as exc:  # noqa: BLE001 - the file went away under us (unmounted, truncated)
@@ -598,8 +592,7 @@ class DiskColumn:
             return self._read(np.s_[k])
         if isinstance(key, slice):
             a, b, step = key.indices(n)
-            out = self._read(np.s_[a:max(a, b)]) if step == 1 else self[np.arange(a, b, step)]
-            return out
+            return self._read(np.s_[a:max(a, b)]) if step == 1 else self[np.arange(a, b, step)]
         rows = np.asarray(key)
         if rows.dtype == bool:
             rows = np.flatnonzero(rows)
