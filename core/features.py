@@ -21,7 +21,7 @@ from .skeleton import Clip
 __all__ = [
     "EFFECTORS", "BASES", "N_LEVELS", "N_REGIONS", "LEVEL_START", "ClipFeatures",
     "compute_features", "region_indices", "MIRROR_EFFECTORS", "HEAD_MIRROR_REGIONS",
-    "FEATURE_VERSION", "window_features",
+    "FEATURE_VERSION", "window_features", "merge_moments",
 ]
 
 #: Bumped whenever a change alters any stored feature; an index of another version is rebuilt.
@@ -225,6 +225,15 @@ _CHILDREN = _children()
 _FINEST = N_LEVELS - 1
 
 
+def merge_moments(na, mean_a, m2a, nb, mean_b, m2b):
+    """Count, mean and M2 of two sets of points merged (Chan et al.'s pairwise update):
+    counts (...,), means and M2 (..., 3). An empty set (count 0, mean 0) leaves the other as is."""
+    n = na + nb
+    frac = (nb / np.where(n > 0, n, 1.0))[..., None]
+    delta = mean_b - mean_a
+    return n, mean_a + delta * frac, m2a + m2b + delta * delta * (na[..., None] * frac)
+
+
 def cell_moments(local: np.ndarray):
     """Per (effector, region) cell: count (C,), mean (C, 3) and M2 (C, 3) of the points.
 
@@ -262,14 +271,9 @@ def cell_moments(local: np.ndarray):
     m2[:, s:] = m2_f.reshape(B * 5, n_fine, 3)
     for k in range(_FINEST - 1, -1, -1):
         c1, c2 = _CHILDREN[k]
-        na, nb = count[:, c1], count[:, c2]
-        n = na + nb
-        frac = (nb / np.where(n > 0, n, 1.0))[..., None]
-        delta = mean[:, c2] - mean[:, c1]
         r = slice(LEVEL_START[k], LEVEL_START[k + 1])
-        count[:, r] = n
-        mean[:, r] = mean[:, c1] + delta * frac
-        m2[:, r] = m2[:, c1] + m2[:, c2] + delta * delta * (na[..., None] * frac)
+        count[:, r], mean[:, r], m2[:, r] = merge_moments(count[:, c1], mean[:, c1], m2[:, c1],
+                                                          count[:, c2], mean[:, c2], m2[:, c2])
     C = 5 * N_REGIONS
     if batched:
         return count.reshape(B, C), mean.reshape(B, C, 3), m2.reshape(B, C, 3)

@@ -31,7 +31,8 @@ from .errors import MotionFileError
 from .motion import RATE, heading_angles, motion_descriptor
 from .features import (
     N_REGIONS, ClipFeatures, _body_frames, _normalise, axis_of, axis_vector, cell_moments,
-    check_finite, first_not_along, global_frame, outward_positions, region_features, static_radii,
+    check_finite, first_not_along, global_frame, merge_moments, outward_positions, region_features,
+    static_radii,
 )
 from .roles import map_roles
 from .skeleton import Clip
@@ -54,13 +55,7 @@ class _Moments:
         self.m2 = np.zeros(shape)
 
     def merge(self, n, mean, m2):
-        tot = self.n + n
-        safe = np.where(tot > 0, tot, 1.0)
-        delta = mean - self.mean
-        w = (n / safe)[:, None]
-        self.m2 += m2 + delta * delta * (self.n * n / safe)[:, None]
-        self.mean += delta * w
-        self.n = tot
+        self.n, self.mean, self.m2 = merge_moments(self.n, self.mean, self.m2, n, mean, m2)
 
 
 def _chunks(fh, rest: bytes, chunk_bytes: int, digest):
