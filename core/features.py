@@ -461,7 +461,6 @@ def window_features(take: Clip, feats: ClipFeatures, ranges: np.ndarray) -> dict
     F = take.n_frames
     # First frame at or after each frame whose forward is not along the up axis (F if none).
     next_ok = np.minimum.accumulate(np.where(ok, np.arange(F), F)[::-1])[::-1]
-    a_vec = np.array([0.0, 0.0, 1.0]) if abs(U[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
     pelvis = P["pelvis"]
     scale = feats.scale
     W = len(ranges)
@@ -478,9 +477,9 @@ def window_features(take: Clip, feats: ClipFeatures, ranges: np.ndarray) -> dict
             idx = S[:, None] + np.arange(n)  # (B, n)
             first = next_ok[S]
             has = first < S + n
-            f0 = np.where(has[:, None], proj[np.minimum(first, F - 1)], a_vec - (a_vec @ U) * U)
-            h = f0 / np.linalg.norm(f0, axis=-1, keepdims=True)
-            e = np.cross(h, U)
+            # Each window's ground frame from its first usable forward, as for a clip of its own.
+            h, e = (np.array(x) for x in zip(*(global_frame(U, fwd[f] if ok_ else None)
+                                                 for f, ok_ in zip(first.tolist(), has.tolist()))))
             pw = pelvis[idx]  # (B, n, 3)
             g = np.stack([np.einsum("bnk,bk->bn", pw, e), pw @ U, np.einsum("bnk,bk->bn", pw, h)], axis=-1) / scale
             with np.errstate(over="ignore", invalid="ignore"):
