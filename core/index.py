@@ -491,10 +491,14 @@ def write_index(path: str, table: IndexTable, options: dict | None = None) -> No
         raise
 
 
-def _read_column(ds, shape, dt, pool) -> tuple[np.ndarray, list]:
+def _read_column(ds, shape, dt, pool, keep: bool = True) -> tuple[np.ndarray | None, list]:
     """Read a numeric column a block of ``_CHUNK_ROWS`` rows (a chunk) a call, straight into place
     (the GIL is free in between); the page sums of each block (whole pages) start on ``pool`` as
-    soon as it is read. Returns the column and the futures of those sums, in order."""
+    soon as it is read. Returns the column and the futures of those sums, in order.
+
+    ``keep=False`` (a column left in the file, :class:`DiskColumn`): the blocks go through a
+    ring of three buffers, each refilled once its sums are done, and only the sums are returned
+    (the column is None): checking it never holds more than three blocks."""
     n = ds.shape[0]
     parts = []
     empty = False
@@ -502,51 +506,22 @@ def _read_column(ds, shape, dt, pool) -> tuple[np.ndarray, list]:
         empty = ds.chunks is not None and ds.id.get_num_chunks() == 0  # only failed files: none written
     except (AttributeError, RuntimeError):  # HDF5 without chunk queries
         pass
-    out = np.zeros((n,) + shape, dtype=dt) if empty else np.empty(ds.shape, dtype=dt)
-    for start in range(0, n, _CHUNK_ROWS):
-        sel = np.s_[start:min(start + _CHUNK_ROWS, n)]
+    row = shape if empty else ds.shape[1:]
+    out = (np.zeros if empty else np.empty)((n,) + row, dtype=dt) if keep else None
+    ring = [np.zeros((min(n, _CHUNK_ROWS),) + row, dtype=dt) for _ in range(0 if keep else 3)]
+    for k, start in enumerate(range(0, n, _CHUNK_ROWS)):
+        stop = min(start + _CHUNK_ROWS, n)
+        sel = np.s_[start:stop]
+        if keep:
+            dest, dest_sel = out, sel
+        else:
+            if k >= len(ring):
+                parts[k - len(ring)].result()  # that buffer's sums are done: it can be refilled
+            dest, dest_sel = ring[k % len(ring)], np.s_[0:stop - start]
         if not empty:
-            ds.read_direct(out, sel, sel)
-        parts.append(pool.submit(_page_sums, out[sel]))
+            ds.read_direct(dest, sel, dest_sel)
+        parts.append(pool.submit(_page_sums, dest[dest_sel]))
     return out, parts
-
-
-class _Done:
-    """A finished result in the shape of a future (for :func:`_combined_crc`)."""
-
-    def __init__(self, value):
-        self._value = value
-
-    def result(self):
-        return self._value
-
-    def cancel(self):
-        return False
-
-
-def _check_on_disk(ds, shape, dt, pool=None) -> list:
-    """The page sums of a column that stays in the file, read a block at a time into a ring of
-    three buffers (so that checking it never holds more than three blocks): each block's sums
-    run on ``pool`` while the next block is read, and a buffer is reused once its sums are done."""
-    n = ds.shape[0]
-    if ds.shape[1:] != shape:
-        return [_Done(np.zeros(0, dtype="<u8"))]  # the shape check that follows names it
-    try:
-        if ds.chunks is not None and ds.id.get_num_chunks() == 0:
-            zeros = np.zeros((min(n, _CHUNK_ROWS),) + shape, dtype=dt)
-            return [_Done(_page_sums(zeros[:min(_CHUNK_ROWS, n - a)])) for a in range(0, n, _CHUNK_ROWS)]
-    except (AttributeError, RuntimeError):
-        pass
-    ring = [np.empty((min(n, _CHUNK_ROWS),) + shape, dtype=dt) for _ in range(3 if pool else 1)]
-    parts = []
-    for k, a in enumerate(range(0, n, _CHUNK_ROWS)):
-        b = min(n, a + _CHUNK_ROWS)
-        if k >= len(ring):
-            parts[k - len(ring)].result()  # that buffer's sums are done: it can be refilled
-        view = ring[k % len(ring)][:b - a]
-        ds.read_direct(view, np.s_[a:b], np.s_[0:b - a])
-        parts.append(pool.submit(_page_sums, view) if pool else _Done(_page_sums(view)))
-    return parts
 
 
 def _combined_crc(parts: list) -> int:
@@ -684,7 +659,7 @@ def _read_index(path, h5py, pool, pending, on_disk=()):
                 pending[c] = [pool.submit(_page_sums, _stored(c, cols[c]))]
             for c, (shape, dt) in _FEATURE_COLUMNS.items():
                 if c in on_disk:
-                    pending[c] = _check_on_disk(f["features"][c], shape, dt, pool)
+                    _, pending[c] = _read_column(f["features"][c], shape, dt, pool, keep=False)
                     if kept is None:
                         kept = h5py.File(path, "r")
                     cols[c] = DiskColumn(kept, f"features/{c}", f["features"][c].shape, dt)
