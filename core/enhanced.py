@@ -273,23 +273,20 @@ def _level_terms(terms, level: int):
     return None if terms is None else terms[:, 0, :] + terms[:, 1 + level, :]
 
 
-def _rows_at(terms, terms_mirror, tau, t, level, mirror, summed=None):
-    """(Sim, local-only Sim, global-only Sim, mirror won) of rows at (t, L).
-
-    ``summed``: ``(_level_terms(terms, L), _level_terms(terms_mirror, L))`` when the caller
-    keeps them (a drag of t at one L then reads (N, 3) numbers, not the (N, 8, 3) terms)."""
+def _rows_at(summed, tau, t, level, mirror):
+    """(Sim, local-only Sim, global-only Sim, mirror won) of rows at (t, L), from ``summed``:
+    ``(_level_terms(terms, L), _level_terms(terms_mirror, L))`` (a drag of t at one L then
+    reads (N, 3) numbers, not the (N, 8, 3) terms)."""
     if not 0.0 <= t <= 1.0:
         raise ValueError(f"t must lie in [0, 1], not {t}")
     level = int(level)
     w = _weights(t)
-    a, am = summed if summed is not None else (_level_terms(terms, level), None)
+    a, am = summed
     d = a @ w
     won = np.zeros(len(d), dtype=bool)
     if mirror:
-        if terms_mirror is None:
-            raise ValueError("these scores were computed without the mirror image")
         if am is None:
-            am = _level_terms(terms_mirror, level)
+            raise ValueError("these scores were computed without the mirror image")
         dm = am @ w
         won = dm < d  # the smaller distance is the greater Sim
         d = np.where(won, dm, d)
@@ -328,13 +325,11 @@ class EnhancedScores(RankedScores):
         return got
 
     def best(self, t: float = 0.5, level: int = 2, mirror: bool = False) -> Best:
-        s, ls, cs, won = _rows_at(self.terms, self.terms_mirror, self.tau, t, level, mirror,
-                                  self._summed(self.terms, self.terms_mirror, level))
+        s, ls, cs, won = _rows_at(self._summed(self.terms, self.terms_mirror, level), self.tau, t, level, mirror)
         w = self.windows
         if w is None or not len(w.parent):
             return Best(s, ls, cs, np.full(len(s), -1, dtype=np.int64), won)
-        ws, wls, wcs, wwon = _rows_at(w.terms, w.terms_mirror, self.tau, t, level, mirror,
-                                      self._summed(w.terms, w.terms_mirror, level))
+        ws, wls, wcs, wwon = _rows_at(self._summed(w.terms, w.terms_mirror, level), self.tau, t, level, mirror)
         return combine_windows(s, ls, cs, won, w.parent, w.index, w._starts, w._counts, ws, wls, wcs, wwon)
 
 

@@ -289,3 +289,9 @@ def test_a_re_rank_from_kept_level_sums_equals_one_from_the_terms():
         np.testing.assert_array_equal(a.csim, b.csim)
         np.testing.assert_array_equal(a.window, b.window)
         np.testing.assert_array_equal(kept.rank(t, level, mirror, top=20), scores().rank(t, level, mirror, top=20))
+        # And what d(t, L) of the terms gives, written out.
+        want = similarity(terms, kept.tau, t, level)
+        if mirror:
+            want = np.maximum(want, similarity(tm, kept.tau, t, level))
+        whole = a.window < 0
+        np.testing.assert_allclose(a.sim[whole], want[whole], rtol=1e-12, atol=0)
