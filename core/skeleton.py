@@ -24,6 +24,8 @@ CHANNEL_NAMES = (
     "Xposition", "Yposition", "Zposition", "Xrotation", "Yrotation", "Zrotation",
 )
 _AXIS = {"X": 0, "Y": 1, "Z": 2}
+#: The two axes a rotation about each axis mixes, in right-handed order.
+_PLANE = ((1, 2), (2, 0), (0, 1))
 
 #: Frames computed at once by forward kinematics; bounds memory on very long clips.
 FK_CHUNK = 65536  # frames at once; lowered for rigs with many joints (see positions)
@@ -223,6 +225,21 @@ class _FKPlan:
                     np.array(pos_col, dtype=np.int64))
         self.rot_groups = [(key, np.array(ks), np.array(cols)) for key, (ks, cols) in groups.items()]
         self.rotated = has_child
+        # Per depth level: the joints whose world rotation is needed, their parents, and
+        # their rotation channels grouped by order (positions within the level's joints).
+        self.rot_levels = []
+        for idx in self.levels:
+            ks = idx[has_child[idx]]
+            if not ks.size:
+                self.rot_levels.append(None)
+                continue
+            level_groups = []
+            for key, gks, cols in self.rot_groups:
+                sel = np.flatnonzero(np.isin(ks, gks))
+                if sel.size:
+                    order_in = [int(np.flatnonzero(gks == k)[0]) for k in ks[sel]]
+                    level_groups.append((None if sel.size == ks.size else sel, key, cols[order_in]))
+            self.rot_levels.append((ks, self.parent[ks], level_groups))
         self.pre = self.post = None
         if sk.pre is not None:
             self.pre, self.post = sk.pre[order], sk.post[order]
@@ -258,11 +275,73 @@ def _euler(order: str, radians: np.ndarray) -> np.ndarray:
     return out
 
 
+def _mix_columns(M: np.ndarray, axis: int, c: np.ndarray, s: np.ndarray) -> None:
+    """``M ← M · R_axis`` in place, frames last: ``M`` (k, 3, 3, n), cosines and sines (k, n).
+
+    An elementary rotation mixes only two columns of ``M``: four products a matrix element,
+    each a numpy operation on rows of ``n`` contiguous frames.
+    """
+    u, v = _PLANE[axis]
+    mu = M[:, :, u].copy()
+    mv = M[:, :, v]
+    c = c[:, None]
+    s = s[:, None]
+    M[:, :, u] = c * mu + s * mv
+    M[:, :, v] = c * mv - s * mu
+
+
 def _forward_kinematics(sk: Skeleton, motion: np.ndarray, wanted: list[int]) -> np.ndarray:
-    """FK of one block of frames (F, C) -> (F, len(wanted), 3), batched per depth level."""
+    """FK of one block of frames (F, C) -> (F, len(wanted), 3), batched per depth level.
+
+    The arrays are laid out frames last ((joints, 3, 3, frames)), so that every numpy
+    operation runs over rows of contiguous frames rather than over 3×3 matrices.
+    """
     plan = _plan(sk, wanted)
+    if plan.pre is not None:
+        return _forward_kinematics_axes(plan, motion)
     n = motion.shape[0]
     K = plan.K
+    m = np.ascontiguousarray(motion.T)  # (C, n)
+    t = np.empty((K, 3, n))
+    t[:] = plan.offsets[:, :, None]
+    pj, pa, pc = plan.pos
+    if pj.size:
+        t[pj, pa] = m[pc]
+    # A joint's world rotation is its parent's times its channels' rotations in order
+    # (identity for a root's parent), applied one elementary rotation at a time.
+    P = np.empty((K, 3, n))
+    W = np.empty((K, 3, 3, n))
+    for d, idx in enumerate(plan.levels):
+        if d == 0:
+            P[idx] = t[idx]
+        else:
+            par = plan.parent[idx]
+            Wp, tk = W[par], t[idx]
+            P[idx] = P[par] + Wp[:, :, 0] * tk[:, None, 0] + Wp[:, :, 1] * tk[:, None, 1] + Wp[:, :, 2] * tk[:, None, 2]
+        rot = plan.rot_levels[d]
+        if rot is None:
+            continue
+        ks, parents, groups = rot
+        if d == 0:
+            Wk = np.zeros((len(ks), 3, 3, n))
+            Wk[:, [0, 1, 2], [0, 1, 2]] = 1.0
+        else:
+            Wk = W[parents]
+        for sel, order, cols in groups:
+            a = np.radians(m[cols])  # (k, len(order), n)
+            c, s = np.cos(a), np.sin(a)
+            G = Wk if sel is None else Wk[sel]
+            for i, axis in enumerate(order):
+                _mix_columns(G, _AXIS[axis], c[:, i], s[:, i])
+            if sel is not None:
+                Wk[sel] = G
+        W[ks] = Wk
+    return P[plan.wanted].transpose(2, 0, 1)
+
+
+def _forward_kinematics_axes(plan, motion):
+    """FK with an ASF bone's fixed axis matrices: local rotation ``pre · R · post``."""
+    n, K = motion.shape[0], plan.K
     t = np.broadcast_to(plan.offsets, (n, K, 3)).copy()
     pj, pa, pc = plan.pos
     if pj.size:
@@ -272,8 +351,7 @@ def _forward_kinematics(sk: Skeleton, motion: np.ndarray, wanted: list[int]) -> 
     R[:, :, [0, 1, 2], [0, 1, 2]] = 1.0
     for order, ks, cols in plan.rot_groups:
         R[:, ks] = _euler(order, np.radians(motion[:, cols]))
-    if plan.pre is not None:
-        R = plan.pre @ R @ plan.post
+    R = plan.pre @ R @ plan.post
     P = np.empty((n, K, 3))
     W = np.empty((n, K, 3, 3))
     for d, idx in enumerate(plan.levels):
