@@ -20,7 +20,7 @@ from .skeleton import Clip
 
 __all__ = [
     "EFFECTORS", "BASES", "N_LEVELS", "N_REGIONS", "LEVEL_START", "ClipFeatures",
-    "compute_features", "region_indices", "MIRROR_EFFECTORS", "HEAD_MIRROR_REGIONS",
+    "compute_features", "compute_features_many", "region_indices", "MIRROR_EFFECTORS", "HEAD_MIRROR_REGIONS",
     "FEATURE_VERSION", "window_features", "merge_moments",
 ]
 
@@ -234,7 +234,7 @@ def merge_moments(na, mean_a, m2a, nb, mean_b, m2b):
     return n, mean_a + delta * frac, m2a + m2b + delta * delta * (na[..., None] * frac)
 
 
-def cell_moments(local: np.ndarray):
+def cell_moments(local: np.ndarray, segments: np.ndarray | None = None):
     """Per (effector, region) cell: count (C,), mean (C, 3) and M2 (C, 3) of the points.
 
     ``local`` (F, 5, 3) outward positions; C = 5 × 127. The points are binned at the finest
@@ -242,15 +242,21 @@ def cell_moments(local: np.ndarray):
     clusters); each coarser region is then the merge of its two finer ones (Chan et al.'s
     pairwise update), since the levels' bins nest. Chunks of a streamed clip merge these.
     ``local`` (B, F, 5, 3), B clips of one length (the windows of a take), gives (B, C),
-    (B, C, 3), (B, C, 3).
+    (B, C, 3), (B, C, 3); so does ``local`` (F, 5, 3) with ``segments`` (F,), the clip
+    0..B-1 of each frame (clips of any lengths joined, in order).
     """
-    batched = local.ndim == 4
-    if not batched:
-        local = local[None]
-    B = local.shape[0]
+    batched = local.ndim == 4 or segments is not None
     n_fine = _N_LAT[_FINEST] * _N_LON[_FINEST]
-    fine = region_indices(local, levels=(_FINEST,))[..., 0] - LEVEL_START[_FINEST]  # (B, F, 5)
-    offset = (np.arange(B)[:, None, None] * 5 + np.arange(5)[None, None, :]) * n_fine
+    if segments is not None:
+        B = int(segments[-1]) + 1 if len(segments) else 0
+        fine = region_indices(local, levels=(_FINEST,))[..., 0] - LEVEL_START[_FINEST]  # (F, 5)
+        offset = (segments[:, None] * 5 + np.arange(5)[None, :]) * n_fine
+    else:
+        if not batched:
+            local = local[None]
+        B = local.shape[0]
+        fine = region_indices(local, levels=(_FINEST,))[..., 0] - LEVEL_START[_FINEST]  # (B, F, 5)
+        offset = (np.arange(B)[:, None, None] * 5 + np.arange(5)[None, None, :]) * n_fine
     idx = (fine + offset).reshape(-1)
     coords = local.reshape(-1, 3)
     n_cells = B * 5 * n_fine
@@ -350,6 +356,16 @@ def global_frame(U: np.ndarray, forward) -> tuple[np.ndarray, np.ndarray]:
     return h, np.cross(h, U)
 
 
+def global_frames(U: np.ndarray, forward: np.ndarray, has: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`global_frame` of many clips at once: ``forward`` (B, 3), ``has`` (B,) False where
+    a clip has no forward off the up axis. Returns ``h``, ``e`` (B, 3)."""
+    a_vec = np.array([0.0, 0.0, 1.0]) if abs(U[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
+    f = np.where(has[:, None], forward, a_vec)
+    h = f - (f @ U)[:, None] * U
+    h = h / np.linalg.norm(h, axis=-1, keepdims=True)
+    return h, cross(h, np.broadcast_to(U, h.shape))
+
+
 def first_not_along(f_up: np.ndarray, U: np.ndarray):
     """The first row of ``f_up`` (F, 3) whose projection normal to ``U`` is longer than 1e-9."""
     proj = f_up - (f_up @ U)[:, None] * U
@@ -393,20 +409,31 @@ def compute_features(clip: Clip, roles: RoleMap | None = None, up: str | None = 
     path = clip.path or "<memory>"
     if roles is None:
         roles = map_roles(clip, role_override)
+    P, frames, radii, local, _ = _frame_features(clip, roles, path)
+    return _clip_features(clip, roles, up, P, frames, radii, local, path)
+
+
+def _frame_features(clip: Clip, roles: RoleMap, path: str):
+    """The per-frame part of the features: role joints' positions ``P``, body frames, part
+    radii and outward positions, and whether every frame had its own body frame."""
     names = list(roles.joints)
     pos = clip.positions([roles.joints[r] for r in names])  # (F, 11, 3)
     if not np.isfinite(pos).all():
         raise MotionFileError(path, "forward kinematics gives non-finite positions")
     P = {r: pos[:, k] for k, r in enumerate(names)}
-    frames = _body_frames(P, path)
+    frames, all_valid = _body_frames(P, path, return_valid=True)
     radii = static_radii(clip, roles, path)
     for k in np.flatnonzero(np.isnan(radii)):
         eff, base = EFFECTORS[k], BASES[k]
         radii[k] = float(np.linalg.norm(P[eff] - P[base], axis=-1).max())
         if radii[k] == 0:
             raise MotionFileError(path, f"the {eff} never leaves its base: the part has no length")
-    local = outward_positions(P, frames, radii)
-    ap, sd = _region_stats(local)
+    return P, frames, radii, outward_positions(P, frames, radii), all_valid
+
+
+def _clip_features(clip, roles, up, P, frames, radii, local, path, stats=None) -> ClipFeatures:
+    """The rest of a clip's features from its per-frame ones (``stats``: its AP and SD if known)."""
+    ap, sd = _region_stats(local) if stats is None else stats
 
     # Global features (§4).
     up_axis = up.lower() if up else detect_up_axis(P["head"], P["pelvis"])
@@ -424,6 +451,80 @@ def compute_features(clip: Clip, roles: RoleMap | None = None, up: str | None = 
     yaw = heading_angles(fwd, e, h)
     motion = motion_descriptor(local, g, yaw, clip.frame_time, gsd)
     return ClipFeatures(ap, sd, gsd, radii, scale, up_axis, local, roles, motion, g, yaw, clip.frame_time)
+
+
+#: Frames of short clips joined for one pass of the per-frame features (bounds its memory).
+_JOIN_FRAMES = 20_000
+
+
+def compute_features_many(clips: list[Clip], roles: list[RoleMap], up: str | None = None) -> list:
+    """:func:`compute_features` of several clips: a ClipFeatures, or the exception it raised, each.
+
+    Clips of one skeleton (the same object: the BVH reader shares a hierarchy's) and role
+    map are joined and go through forward kinematics, body frames, outward positions and
+    region statistics together, which for clips of a few hundred frames costs a fraction
+    of one pass each. The results are those of one clip at a time; a group in which any
+    clip would not be computed from its own frames alone (a borrowed body frame, a part
+    radius from the motion, an error) is computed one clip at a time instead.
+    """
+    out: list = [None] * len(clips)
+    groups: dict = {}
+    for i, (clip, r) in enumerate(zip(clips, roles)):
+        groups.setdefault((id(clip.skeleton), tuple(r.joints.items())), []).append(i)
+    for members in groups.values():
+        for part in _split_by_frames(members, clips):
+            if len(part) > 1 and _features_joined(part, clips, roles, up, out):
+                continue
+            for i in part:
+                try:
+                    out[i] = compute_features(clips[i], roles=roles[i], up=up)
+                except Exception as exc:  # noqa: BLE001 - the caller reports each clip's own error
+                    out[i] = exc
+    return out
+
+
+def _split_by_frames(members: list[int], clips: list[Clip]) -> list[list[int]]:
+    parts, part, n = [], [], 0
+    for i in members:
+        f = clips[i].n_frames
+        if part and n + f > _JOIN_FRAMES:
+            parts.append(part)
+            part, n = [], 0
+        part.append(i)
+        n += f
+    return parts + ([part] if part else [])
+
+
+def _features_joined(part, clips, roles, up, out) -> bool:
+    """The features of clips ``part`` joined (see :func:`compute_features_many`); False if not possible."""
+    first = clips[part[0]]
+    sk, r = first.skeleton, roles[part[0]]
+    lengths = np.array([clips[i].n_frames for i in part])
+    if (lengths == 0).any():
+        return False
+    joined = Clip(sk, np.concatenate([clips[i].motion for i in part]), first.frame_time, first.path)
+    try:
+        with np.errstate(all="ignore"):
+            P, frames, radii, local, all_valid = _frame_features(joined, r, first.path or "<memory>")
+    except Exception:  # noqa: BLE001 - each clip then meets its own error on its own
+        return False
+    if not all_valid or np.isnan(static_radii(first, r, first.path or "<memory>")).any() \
+            or not np.isfinite(local).all():
+        return False
+    ends = np.cumsum(lengths)
+    starts = ends - lengths
+    count, _, m2 = cell_moments(local, segments=np.repeat(np.arange(len(part)), lengths))
+    sd_all = np.sqrt(m2 / np.where(count > 0, count, 1.0)[..., None])
+    for b, (i, s, e) in enumerate(zip(part, starts.tolist(), ends.tolist())):
+        clip = clips[i]
+        Pi = {k: v[s:e] for k, v in P.items()}
+        fi = tuple((u[s:e], rr[s:e]) for u, rr in frames)
+        stats = ((count[b] / (e - s)).reshape(5, N_REGIONS), sd_all[b].reshape(5, N_REGIONS, 3))
+        try:
+            out[i] = _clip_features(clip, r, up, Pi, fi, radii.copy(), local[s:e], clip.path or "<memory>", stats)
+        except Exception as exc:  # noqa: BLE001
+            out[i] = exc
+    return True
 
 
 #: Frames (windows × window length) the window features handle per batch: bounds the memory
@@ -478,8 +579,7 @@ def window_features(take: Clip, feats: ClipFeatures, ranges: np.ndarray) -> dict
             first = next_ok[S]
             has = first < S + n
             # Each window's ground frame from its first usable forward, as for a clip of its own.
-            h, e = (np.array(x) for x in zip(*(global_frame(U, fwd[f] if ok_ else None)
-                                                 for f, ok_ in zip(first.tolist(), has.tolist()))))
+            h, e = global_frames(U, fwd[np.minimum(first, F - 1)], has)
             pw = pelvis[idx]  # (B, n, 3)
             g = np.stack([np.einsum("bnk,bk->bn", pw, e), pw @ U, np.einsum("bnk,bk->bn", pw, h)], axis=-1) / scale
             with np.errstate(over="ignore", invalid="ignore"):

@@ -71,7 +71,8 @@ from typing import Callable
 import numpy as np
 
 from .errors import IndexFileError, IndexVersionError, MocapSearchError, MotionFileError
-from .features import FEATURE_VERSION, N_REGIONS, compute_features, window_features
+from .features import FEATURE_VERSION, N_REGIONS, compute_features, compute_features_many, window_features
+from .roles import map_roles
 from .motion import DESCRIPTOR_DIM
 from .subsequence import TakeFrames, is_long_take, window_ranges, window_rows, window_scheme
 from .labels import ContentLabels, label_from_name
@@ -965,6 +966,47 @@ def index_file(root: str, entry: ScanEntry, options: dict, old_hash: bytes | Non
     A long take (:func:`~.subsequence.is_long_take`) gets its window rows too (``row["windows"]``),
     from the same reading and forward kinematics as the whole clip.
     """
+    return _index_batch(root, [entry], options, [old_hash])[0]
+
+
+#: Clips up to this many frames are held until their batch is read, and their features are
+#: computed together (:func:`~.features.compute_features_many`); longer ones one at a time.
+_JOIN_MAX_FRAMES = 5_000
+
+
+#: Files indexed together by one process between cancel checks.
+_SERIAL_BATCH = 8
+
+
+def _index_batch(root, entries, options, old_hashes):
+    """:func:`index_file` of each of ``entries``; short clips' features are computed together."""
+    out: list = [None] * len(entries)
+    joined = []  # (k, file row, clip, roles)
+    for k, (entry, old_hash) in enumerate(zip(entries, old_hashes)):
+        got = _read_entry(root, entry, options, old_hash)
+        if got[0] != "clip":
+            out[k] = got
+            continue
+        _, file_row, clip = got
+        if clip.n_frames > _JOIN_MAX_FRAMES or is_long_take(clip.n_frames, clip.frame_time):
+            out[k] = _clip_row(root, entry, file_row, clip, options)
+            continue
+        try:
+            roles = map_roles(clip, options.get("roles"))
+        except Exception as exc:  # noqa: BLE001 - reported as the file's error
+            out[k] = _error_row(root, entry, file_row["hash"], exc)
+            continue
+        joined.append((k, file_row, clip, roles))
+    if joined:
+        feats = compute_features_many([j[2] for j in joined], [j[3] for j in joined], options.get("up"))
+        for (k, file_row, clip, _), f in zip(joined, feats):
+            out[k] = _clip_row(root, entries[k], file_row, clip, options, f)
+    return out
+
+
+def _read_entry(root: str, entry: ScanEntry, options: dict, old_hash: bytes | None):
+    """Read, hash and parse one file: ("same", relpath), ("row", row) for a file that gives no
+    clip (unreadable, damaged, or streamed: its row is complete), or ("clip", file row, clip)."""
     full = os.path.join(root, entry.relpath)
     if entry.size > STREAM_BYTES and full.lower().endswith(".bvh"):
         row = _index_streamed(root, entry, full, options, old_hash)
@@ -989,11 +1031,23 @@ def index_file(root: str, entry: ScanEntry, options: dict, old_hash: bytes | Non
                 "label": "", "error": ""}
     try:
         clip = load_clip_bytes(full, data)
-        del data  # the file's bytes are not needed for the features (a huge file would hold them twice)
+    except Exception as exc:  # noqa: BLE001 - one odd file must not end a library's indexing
+        return _error_row(root, entry, digest, exc)
+    return "clip", file_row, clip
+
+
+def _clip_row(root, entry, file_row, clip, options, feats=None):
+    """The row of a parsed clip (``feats``: its features, or the exception computing them raised,
+    if already computed)."""
+    digest = file_row["hash"]
+    if isinstance(feats, Exception):
+        return _error_row(root, entry, digest, feats)
+    try:
         long_take = is_long_take(clip.n_frames, clip.frame_time)
         if long_take:
             clip = TakeFrames(clip)  # one forward-kinematics pass for the take and its windows
-        feats = _features(clip, options)
+        if feats is None:
+            feats = _features(clip, options)
         row = _clip_motion_row(clip, feats)
         if row is None:
             return "row", _empty_row(entry.relpath, entry.size, entry.mtime_ns, digest,
@@ -1001,12 +1055,18 @@ def index_file(root: str, entry: ScanEntry, options: dict, old_hash: bytes | Non
                                      "for the skeleton's size?)")
         if long_take:
             row["windows"] = _take_windows(clip, feats, options)
-    except MotionFileError as exc:
-        return "row", _empty_row(entry.relpath, entry.size, entry.mtime_ns, digest, _short(exc, root))
     except Exception as exc:  # noqa: BLE001 - one odd file must not end a library's indexing
-        return "row", _empty_row(entry.relpath, entry.size, entry.mtime_ns, digest,
-                                 f"{entry.relpath}: unexpected error: {type(exc).__name__}: {exc}"[:_MAX_MESSAGE])
+        return _error_row(root, entry, digest, exc)
     return "row", {**file_row, **row}
+
+
+def _error_row(root, entry, digest, exc):
+    """The row of a file whose clip or features raised ``exc``: its message, no features."""
+    if isinstance(exc, MotionFileError):
+        msg = _short(exc, root)
+    else:
+        msg = f"{entry.relpath}: unexpected error: {type(exc).__name__}: {exc}"[:_MAX_MESSAGE]
+    return "row", _empty_row(entry.relpath, entry.size, entry.mtime_ns, digest, msg)
 
 
 _MAX_MESSAGE = 500
@@ -1040,10 +1100,6 @@ def _short(exc: MotionFileError, root: str) -> str:
     msg = msg[len(prefix):] if msg.startswith(prefix) else msg
     # A message quoting a huge line of the file is cut, for the index and the window.
     return msg if len(msg) <= _MAX_MESSAGE else msg[:_MAX_MESSAGE] + "… (cut)"
-
-
-def _index_batch(root, entries, options, old_hashes):
-    return [index_file(root, e, options, h) for e, h in zip(entries, old_hashes)]
 
 
 def _pool_context():
@@ -1232,11 +1288,13 @@ def index_library(root, index_path: str | None = None, jobs: int | None = None,
     jobs = jobs or os.cpu_count() or 1
     try:
         if jobs <= 1 or total < 8:
-            for e, h in zip(todo, todo_hash):
+            for pos in range(0, total, _SERIAL_BATCH):
                 if should_cancel():
                     report.cancelled = True
                     break
-                handle(index_file(root, e, options, h))
+                for result in _index_batch(root, todo[pos:pos + _SERIAL_BATCH], options,
+                                           todo_hash[pos:pos + _SERIAL_BATCH]):
+                    handle(result)
                 maybe_checkpoint()
         else:
             if not _index_in_pool(root, todo, todo_hash, options, jobs, handle, should_cancel,

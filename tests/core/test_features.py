@@ -14,7 +14,7 @@ from mocapsearch.core.library import Library
 from mocapsearch.core.similarity import QueryScores, score_library
 from mocapsearch.core.skeleton import Clip, Skeleton
 
-from ..conftest import REPO, SPEC, need
+from ..conftest import BN2, REPO, SPEC, need
 
 
 def test_fk_by_hand():
@@ -201,3 +201,50 @@ def test_coarse_regions_merged_from_the_finest_equal_each_level_binned_on_its_ow
     bc, bm, b2 = cell_moments(two)
     np.testing.assert_array_equal(bc[0], count)
     np.testing.assert_allclose(b2[1], cell_moments(local[::-1] * 0.5)[2], rtol=0, atol=1e-15)
+
+
+def _same_features(a, b):
+    for name in ("ap", "sd", "gsd", "radii", "local_positions", "motion", "track", "heading"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+    assert (a.scale, a.up, a.frame_time) == (b.scale, b.up, b.frame_time)
+
+
+def _bn2_clips(pattern, n):
+    from mocapsearch.core.loading import load_clip
+    from mocapsearch.core.roles import map_roles
+
+    clips = [load_clip(p) for p in sorted((need(BN2) / "data").glob(pattern))[:n]]
+    assert len({id(c.skeleton) for c in clips}) == 1  # one hierarchy, shared: they can be joined
+    return clips, [map_roles(c) for c in clips]
+
+
+def test_clips_joined_for_their_features_get_each_the_features_of_its_own(monkeypatch):
+    from mocapsearch.core import features
+
+    clips, roles = _bn2_clips("dataset-2_*_normal_00[12].bvh", 6)
+    clips.append(Clip(clips[2].skeleton, clips[2].motion[:1].copy(), clips[2].frame_time, "one_frame.bvh"))
+    roles.append(roles[2])
+    passes = []
+    real = features._frame_features
+    monkeypatch.setattr(features, "_frame_features", lambda c, *a: passes.append(c.n_frames) or real(c, *a))
+    got = features.compute_features_many(clips, roles)
+    assert passes == [sum(c.n_frames for c in clips)]  # one pass over the joined frames
+    monkeypatch.setattr(features, "_frame_features", real)
+    for clip, r, g in zip(clips, roles, got):
+        _same_features(g, compute_features(clip, roles=r))
+
+
+def test_a_clip_that_fails_among_joined_ones_gets_its_own_error_and_the_others_their_features():
+    from mocapsearch.core.features import compute_features_many
+
+    clips, roles = _bn2_clips("dataset-2_walk_*_001.bvh", 3)
+    bad = copy.deepcopy(clips[1])
+    bad.skeleton = clips[1].skeleton  # still the shared hierarchy: joined with the others
+    bad.motion[:10, :3] = 1e200  # the hips far away: degenerate body frames, then an overflow
+    group = [clips[0], bad, clips[1], clips[2]]
+    got = compute_features_many(group, [roles[0], roles[1], roles[1], roles[2]])
+    with pytest.raises(MotionFileError) as alone:
+        compute_features(bad, roles=roles[1])
+    assert isinstance(got[1], MotionFileError) and str(got[1]) == str(alone.value)
+    for clip, r, g in zip(clips, roles, (got[0], got[2], got[3])):
+        _same_features(g, compute_features(clip, roles=r))

@@ -11,6 +11,7 @@ import h5py
 import numpy as np
 import pytest
 
+from mocapsearch.core import index as index_module
 from mocapsearch.core.errors import IndexFileError
 from mocapsearch.core.features import FEATURE_VERSION, compute_features
 from mocapsearch.core.index import index_library, read_index, write_index
@@ -128,14 +129,18 @@ def test_progress_and_cancel(small_library):
     assert [e.done for e in idx] == list(range(1, rep.clips + 1))
     assert all(e.total == rep.clips for e in idx)
 
+    total = rep.clips
     os.unlink(rep.index_path)
     seen = []
     rep = index_library(small_library, jobs=1, progress=seen.append,
                         cancel=lambda: sum(e.phase == "index" for e in seen) >= 3)
-    assert rep.cancelled and rep.clips == 3
+    # The cancel is seen between batches of files (their features are computed together):
+    # the first batch is finished, nothing after it is started.
+    assert rep.cancelled and rep.clips == min(total, index_module._SERIAL_BATCH)
+    assert rep.clips < total
     # What was done is kept; the next run finishes the job.
     rep2 = index_library(small_library, jobs=1)
-    assert rep2.reused == 3 and not rep2.cancelled
+    assert rep2.reused == rep.clips and rep2.clips == total and not rep2.cancelled
 
 
 def test_damaged_index_is_detected_and_rebuilt(small_library):
