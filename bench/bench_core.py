@@ -77,8 +77,54 @@ def bench_index(data_dir, tmp):
         print(f"{label:<34}{t:9.3f}{frames / t:11.0f}{size / t / 1e6:8.1f}{t / t_floor:16.2f}")
     if len(rows) > 1:
         print(f"speed-up {rows[-1][0]} processes over 1: {rows[0][1] / rows[-1][1]:.2f}x")
+        machine_scaling(data_dir, blocks)
     bench_peers(files, frames / rows[0][1])
     return os.path.join(tmp, "index-1.h5")
+
+
+def _one_then_two(halves, repeat=3):
+    """Best wall time of ``halves`` (two callables) run one after the other here, and at once in
+    two forked processes (no pool, no results sent back: what the machine gives two cores)."""
+    import multiprocessing as mp
+
+    ctx = mp.get_context("fork")
+    t_one = t_two = float("inf")
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        for fn in halves:
+            fn()
+        t_one = min(t_one, time.perf_counter() - t0)
+        procs = [ctx.Process(target=fn) for fn in halves]
+        t0 = time.perf_counter()
+        for p in procs:
+            p.start()
+        for p in procs:
+            p.join()
+        t_two = min(t_two, time.perf_counter() - t0)
+    return t_one, t_two
+
+
+def machine_scaling(data_dir, blocks):
+    """How much two processes gain on this machine for the same work split in two halves with
+    no coordination at all: the floor (loadtxt), and the indexer's per-file work."""
+    from mocapsearch.core.index import _index_batch, scan_library
+
+    def floor_half(k):
+        return lambda: [np.loadtxt(io.BytesIO(b), comments=None, ndmin=2) for b in blocks[k::2]]
+
+    entries, _ = scan_library(data_dir)
+
+    def index_half(k):
+        mine = entries[k::2]
+        return lambda: [_index_batch(data_dir, mine[i:i + 16], {}, [None] * len(mine[i:i + 16]))
+                        for i in range(0, len(mine), 16)]
+
+    print("\nThe machine's own 2-process gain: each half of the files in its own process, no pool")
+    print(f"{'work':<44}{'1 process s':>12}{'2 at once s':>12}{'speed-up':>10}")
+    for name, halves in (("floor: loadtxt of the motion numbers", [floor_half(0), floor_half(1)]),
+                         ("read + features of each file (no HDF5)", [index_half(0), index_half(1)])):
+        one, two = _one_then_two(halves)
+        print(f"{name:<44}{one:12.3f}{two:12.3f}{one / two:9.2f}x")
 
 
 def bench_peers(files, ours_fps, n_files=24):

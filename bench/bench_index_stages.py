@@ -71,7 +71,10 @@ def main(argv=None):
     rows.append(("forward kinematics of the 11 role joints", cpu_best(
         lambda: [c.positions(j) for c, j in zip(clips, joints)])[0]))
     t_feat, feats = cpu_best(lambda: [fe.compute_features(c, roles=r) for c, r in zip(clips, roles)])
-    rows.append(("all features of whole clips (FK included)", t_feat))
+    rows.append(("all features of whole clips (FK included), one by one", t_feat))
+    batches = [list(range(i, min(i + 16, len(clips)))) for i in range(0, len(clips), 16)]
+    rows.append(("same, a batch's clips joined (as the indexer does)", cpu_best(
+        lambda: [fe.compute_features_many([clips[i] for i in b], [roles[i] for i in b]) for b in batches])[0]))
     rows.append(("  of which: region statistics (AP, SD)", cpu_best(
         lambda: [fe.cell_moments(f.local_positions) for f in feats])[0]))
     rows.append(("  of which: the motion descriptor", cpu_best(

@@ -234,7 +234,12 @@ def merge_moments(na, mean_a, m2a, nb, mean_b, m2b):
     return n, mean_a + delta * frac, m2a + m2b + delta * delta * (na[..., None] * frac)
 
 
-def cell_moments(local: np.ndarray, segments: np.ndarray | None = None):
+def fine_regions(local: np.ndarray) -> np.ndarray:
+    """The finest level's region (0..63) of each point of ``local`` (..., 3)."""
+    return region_indices(local, levels=(_FINEST,))[..., 0] - LEVEL_START[_FINEST]
+
+
+def cell_moments(local: np.ndarray, segments: np.ndarray | None = None, fine: np.ndarray | None = None):
     """Per (effector, region) cell: count (C,), mean (C, 3) and M2 (C, 3) of the points.
 
     ``local`` (F, 5, 3) outward positions; C = 5 × 127. The points are binned at the finest
@@ -243,19 +248,20 @@ def cell_moments(local: np.ndarray, segments: np.ndarray | None = None):
     pairwise update), since the levels' bins nest. Chunks of a streamed clip merge these.
     ``local`` (B, F, 5, 3), B clips of one length (the windows of a take), gives (B, C),
     (B, C, 3), (B, C, 3); so does ``local`` (F, 5, 3) with ``segments`` (F,), the clip
-    0..B-1 of each frame (clips of any lengths joined, in order).
+    0..B-1 of each frame (clips of any lengths joined, in order). ``fine``: the points'
+    :func:`fine_regions` when known (the windows of a take share their frames').
     """
     batched = local.ndim == 4 or segments is not None
     n_fine = _N_LAT[_FINEST] * _N_LON[_FINEST]
     if segments is not None:
         B = int(segments[-1]) + 1 if len(segments) else 0
-        fine = region_indices(local, levels=(_FINEST,))[..., 0] - LEVEL_START[_FINEST]  # (F, 5)
+        fine = fine_regions(local) if fine is None else fine  # (F, 5)
         offset = (segments[:, None] * 5 + np.arange(5)[None, :]) * n_fine
     else:
         if not batched:
             local = local[None]
         B = local.shape[0]
-        fine = region_indices(local, levels=(_FINEST,))[..., 0] - LEVEL_START[_FINEST]  # (B, F, 5)
+        fine = fine_regions(local) if fine is None else fine.reshape(local.shape[:-1])  # (B, F, 5)
         offset = (np.arange(B)[:, None, None] * 5 + np.arange(5)[None, None, :]) * n_fine
     idx = (fine + offset).reshape(-1)
     coords = local.reshape(-1, 3)
@@ -554,6 +560,7 @@ def window_features(take: Clip, feats: ClipFeatures, ranges: np.ndarray) -> dict
     if not all_valid or np.isnan(radii).any() or len(feats.local_positions) != take.n_frames:
         return None
     local = feats.local_positions
+    fine = fine_regions(local)  # (F, 5): a window's points are some of the take's
     U = axis_vector(feats.up)
     (u_up, r_up), _ = frames
     fwd = cross(u_up, r_up)
@@ -587,7 +594,7 @@ def window_features(take: Clip, feats: ClipFeatures, ranges: np.ndarray) -> dict
             fw = fwd[idx]
             yaw = np.unwrap(np.arctan2(np.einsum("bnk,bk->bn", fw, e), np.einsum("bnk,bk->bn", fw, h)), axis=1)
             loc = local[idx]  # (B, n, 5, 3)
-            count, _, m2 = cell_moments(loc)
+            count, _, m2 = cell_moments(loc, fine=fine[idx])
             B = len(sel)
             sd = np.sqrt(m2 / np.where(count > 0, count, 1.0)[..., None])
             out["ap"][sel] = (count / n).reshape(B, 5, N_REGIONS)

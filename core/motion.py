@@ -119,6 +119,8 @@ def resample(x: np.ndarray, frame_time: float, rate: float = RATE) -> np.ndarray
         return np.asarray(x, dtype=np.float64)
     duration = (n_frames - 1) * frame_time
     n = max(2, int(round(duration * rate)) + 1)
+    if n == n_frames:  # at the rate already: the samples are the frames (x·1 + x'·0 below)
+        return np.asarray(x, dtype=np.float64)
     pos = np.linspace(0.0, n_frames - 1, n)
     i0 = np.minimum(pos.astype(np.int64), n_frames - 2)
     w = (pos - i0).reshape((-1,) + (1,) * (x.ndim - 1))
@@ -157,14 +159,24 @@ def _corr(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.where(ok, (a * b).sum(axis=1) / np.where(ok, den, 1.0), 0.0)
 
 
+def _sq3(v: np.ndarray) -> np.ndarray:
+    """``(v * v).sum(axis=-1)`` of (..., 3), the same sums in the same order, without numpy's
+    slow reduction over so short an axis."""
+    x, y, z = v[..., 0], v[..., 1], v[..., 2]
+    return x * x + y * y + z * z
+
+
 def _sign_changes(v: np.ndarray) -> np.ndarray:
     """Sign changes of each column of ``v`` (B, T, K) along T, ignoring samples below ``_STILL``."""
-    s = np.where(np.abs(v) > _STILL, np.sign(v), 0.0)
+    s = (v > _STILL).astype(np.int64) - (v < -_STILL)  # -1, 0 (still), 1
     if s.shape[1] == 0:
         return np.zeros((v.shape[0], v.shape[2]))
-    t = np.arange(s.shape[1])[None, :, None]
-    last = np.maximum.accumulate(np.where(s != 0, t, -1), axis=1)  # last non-still sample
-    held = np.where(last >= 0, np.take_along_axis(s, np.maximum(last, 0), axis=1), 0.0)
+    # The sign of the last non-still sample so far: the running maximum of 4·t + sign + 1
+    # over the non-still samples t carries that sign in its two low bits.
+    t = np.arange(s.shape[1], dtype=np.int64)[None, :, None] << 2
+    code = np.where(s != 0, t + s + 1, -1)
+    last = np.maximum.accumulate(code, axis=1)
+    held = np.where(last >= 0, (last & 3) - 1, 0)
     return ((held[:, 1:] != held[:, :-1]) & (held[:, :-1] != 0) & (held[:, 1:] != 0)).sum(axis=1).astype(float)
 
 
@@ -213,11 +225,11 @@ def motion_descriptors(local: np.ndarray, pelvis: np.ndarray, heading: np.ndarra
     else:  # a single frame (or two) does not move
         v = np.zeros((B, 1, 5, 3))
         a = np.zeros((B, 1, 5, 3))
-    speed = np.sqrt((v * v).sum(axis=-1))
+    speed = np.sqrt(_sq3(v))
     vv = v.reshape(B, v.shape[1], 15)
     out.append(speed.mean(axis=1))
     out.append(vv.std(axis=1))
-    out.append(np.sqrt((a * a).sum(axis=-1)).mean(axis=1) / 10.0)
+    out.append(np.sqrt(_sq3(a)).mean(axis=1) / 10.0)
     # Both hands, both feet, each hand with the opposite foot.
     out.append(_corr(speed[:, :, [1, 3, 1, 2]], speed[:, :, [2, 4, 4, 3]]))
     duration = max(n * dt, dt)
