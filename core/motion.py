@@ -168,15 +168,15 @@ def _sq3(v: np.ndarray) -> np.ndarray:
 
 def _sign_changes(v: np.ndarray) -> np.ndarray:
     """Sign changes of each column of ``v`` (B, T, K) along T, ignoring samples below ``_STILL``."""
-    s = (v > _STILL).astype(np.int64) - (v < -_STILL)  # -1, 0 (still), 1
+    s = (v > _STILL).view(np.int8) - (v < -_STILL).view(np.int8)  # -1, 0 (still), 1
     if s.shape[1] == 0:
         return np.zeros((v.shape[0], v.shape[2]))
     # The sign of the last non-still sample so far: the running maximum of 4·t + sign + 1
     # over the non-still samples t carries that sign in its two low bits.
-    t = np.arange(s.shape[1], dtype=np.int64)[None, :, None] << 2
+    t = np.arange(s.shape[1], dtype=np.int32 if s.shape[1] < 1 << 28 else np.int64)[None, :, None] << 2
     code = np.where(s != 0, t + s + 1, -1)
     last = np.maximum.accumulate(code, axis=1)
-    held = np.where(last >= 0, (last & 3) - 1, 0)
+    held = np.where(last >= 0, (last & 3) - 1, 0).astype(np.int8)
     return ((held[:, 1:] != held[:, :-1]) & (held[:, :-1] != 0) & (held[:, 1:] != 0)).sum(axis=1).astype(float)
 
 
