@@ -155,7 +155,10 @@ class Embedding:
     bounds: np.ndarray
 
     def take(self, rows) -> "Embedding":
-        return Embedding(self.local[rows], self.glob[rows], self.bounds)
+        local, glob = self.local[rows], self.glob[rows]
+        if local.ndim == 2:  # column-major, as embed() writes them (see part_terms_many)
+            local, glob = np.asfortranarray(local), np.asfortranarray(glob)
+        return Embedding(local, glob, self.bounds)
 
 
 _EMBED_CHUNK = 16384
@@ -181,7 +184,9 @@ def _fused(params: EnhancedParams):
 def embed(params: EnhancedParams, motion: np.ndarray, ap: np.ndarray, dtype=np.float32) -> Embedding:
     """Project descriptors (N, 104) and occupancies (N, 5, 127) (or one clip's, unbatched).
 
-    float32 in chunks of rows: a library of 100k clips projects in about a second."""
+    float32 in chunks of rows: a library of 100k clips projects in about a second. The
+    arrays are column-major (Fortran order): a column of all clips is contiguous, which is
+    what a query's pass reads (:func:`part_terms_many`)."""
     motion = np.asarray(motion)
     single = motion.ndim == 1
     motion = np.atleast_2d(motion)
@@ -189,18 +194,19 @@ def embed(params: EnhancedParams, motion: np.ndarray, ap: np.ndarray, dtype=np.f
     ap = np.asarray(ap).reshape(n, 5, -1)
     Wl, Wg, ap_w, bounds = _fused(params)
     P = int(bounds[-1])
-    local = np.empty((n, P), dtype=np.float32)
-    glob = np.empty((n, P), dtype=np.float32)
+    local = np.empty((n, P), dtype=dtype, order="F")
+    glob = np.empty((n, P), dtype=dtype, order="F")
     mu = params.mu.astype(np.float32)
     for a in range(0, n, _EMBED_CHUNK):
         b = min(n, a + _EMBED_CHUNK)
         m = motion[a:b].astype(np.float32) - mu
-        np.matmul(m[:, :LOCAL_DIM], Wl, out=local[a:b])
-        np.matmul(m[:, LOCAL_DIM:], Wg, out=glob[a:b])
+        lc = m[:, :LOCAL_DIM] @ Wl
         for L in range(N_LEVELS):
             c0, c1 = bounds[1 + L], bounds[2 + L]
-            local[a:b, c0:c1] += _level_ap(ap[a:b], L).astype(np.float32) @ ap_w[L]
-    e = Embedding(local.astype(dtype, copy=False), glob.astype(dtype, copy=False), bounds)
+            lc[:, c0:c1] += _level_ap(ap[a:b], L).astype(np.float32) @ ap_w[L]
+        local[a:b] = lc
+        glob[a:b] = m[:, LOCAL_DIM:] @ Wg
+    e = Embedding(local, glob, bounds)
     return e.take(0) if single else e
 
 
@@ -208,7 +214,7 @@ def mirror_inputs(motion: np.ndarray, ap: np.ndarray):
     return mirror_descriptor(np.asarray(motion)), _mirror_ap(ap)
 
 
-_TERM_CHUNK = 512
+_TERM_BLOCK = 512  # clips per block of a query's pass: a block's columns stay in L2
 
 
 def part_terms(q: Embedding, lib: Embedding) -> np.ndarray:
@@ -216,25 +222,68 @@ def part_terms(q: Embedding, lib: Embedding) -> np.ndarray:
     return part_terms_many([q], lib)[0]
 
 
+def _part_groups(bounds) -> list:
+    """Runs of consecutive parts of one width: (first part, last part + 1, width). The LDA
+    parts (19 columns each) form one run, summed by one einsum call a block."""
+    widths = np.diff(bounds)
+    groups, p = [], 0
+    while p < len(widths):
+        q = p
+        while q + 1 < len(widths) and widths[q + 1] == widths[p]:
+            q += 1
+        groups.append((p, q + 1, int(widths[p])))
+        p = q + 1
+    return groups
+
+
 def part_terms_many(queries: list, lib: Embedding) -> list:
     """:func:`part_terms` of several queries (a query and its mirror image) in one pass over
-    the library's projection, in chunks of rows small enough to stay in the cache."""
-    n = len(lib.local)
-    starts = lib.bounds[:-1]
-    outs = [np.empty((n, len(starts), 3)) for _ in queries]
-    qs = [(np.asarray(q.local, dtype=lib.local.dtype), np.asarray(q.glob, dtype=lib.glob.dtype)) for q in queries]
-    for a in range(0, n, _TERM_CHUNK):
-        b = min(n, a + _TERM_CHUNK)
-        L, G = lib.local[a:b], lib.glob[a:b]
-        for (ql, qg), out in zip(qs, outs):
-            dl = L - ql
-            dg = G - qg
-            out[a:b, :, 2] = np.add.reduceat(dl * dg, starts, axis=1)
-            dl *= dl
-            dg *= dg
-            out[a:b, :, 0] = np.add.reduceat(dl, starts, axis=1)
-            out[a:b, :, 1] = np.add.reduceat(dg, starts, axis=1)
-    return outs
+    the library's projection.
+
+    The projection is column-major (:func:`embed`): a block of clips is, per column, a
+    contiguous run, so the differences and the sums over each part's columns run along
+    the clips (long vectors) and each part's three sums of products are one einsum call
+    each, with no product array written. Every query is scored against a block while it
+    is in the cache: the mirror image costs no second read of the projection. Each term
+    is a sum of products of exact per-column differences (no expansion of the squares):
+    a clip equal to the query has terms of exactly 0. The terms are of the projection's
+    dtype; the (N, 8, 3) arrays returned are views of (3, 8, N) ones."""
+    dtype = lib.local.dtype
+    LT, GT = lib.local.T, lib.glob.T  # (P, N): C-contiguous for a column-major projection
+    if LT.strides[-1] != dtype.itemsize or GT.strides[-1] != dtype.itemsize:
+        LT, GT = np.ascontiguousarray(LT), np.ascontiguousarray(GT)
+    n = LT.shape[1]
+    groups = _part_groups(lib.bounds)
+    outs = [np.empty((3, len(lib.bounds) - 1, n), dtype=dtype) for _ in queries]
+    qs = [(np.asarray(q.local, dtype=dtype)[:, None], np.asarray(q.glob, dtype=dtype)[:, None]) for q in queries]
+    rows = max(w * (p1 - p0) for p0, p1, w in groups)
+    dl_buf = np.empty(rows * _TERM_BLOCK, dtype=dtype)
+    dg_buf = np.empty(rows * _TERM_BLOCK, dtype=dtype)
+    for a in range(0, n, _TERM_BLOCK):
+        b = min(n, a + _TERM_BLOCK)
+        m = b - a
+        src_l, src_g, a_out = LT[:, a:b], GT[:, a:b], slice(a, b)
+        if m == 1:
+            # A block of one clip: einsum would then sum along the columns in another order;
+            # two copies keep the order (and the last bit) of every other block.
+            src_l, src_g, m = np.repeat(src_l, 2, axis=1), np.repeat(src_g, 2, axis=1), 2
+            pair = [np.empty((3, len(lib.bounds) - 1, 2), dtype=dtype) for _ in queries]
+        for p0, p1, w in groups:
+            r0, r1 = lib.bounds[p0], lib.bounds[p1]
+            L, G = src_l[r0:r1], src_g[r0:r1]
+            dl = dl_buf[:(r1 - r0) * m].reshape(p1 - p0, w, m)
+            dg = dg_buf[:(r1 - r0) * m].reshape(p1 - p0, w, m)
+            for k, ((ql, qg), out) in enumerate(zip(qs, outs)):
+                np.subtract(L, ql[r0:r1], out=dl.reshape(r1 - r0, m))
+                np.subtract(G, qg[r0:r1], out=dg.reshape(r1 - r0, m))
+                o = out[:, p0:p1, a_out] if b - a == m else pair[k][:, p0:p1]
+                np.einsum("pij,pij->pj", dl, dl, out=o[0])
+                np.einsum("pij,pij->pj", dg, dg, out=o[1])
+                np.einsum("pij,pij->pj", dl, dg, out=o[2])
+        if b - a != m:
+            for out, pr in zip(outs, pair):
+                out[:, :, a:b] = pr[:, :, :1]
+    return [out.transpose(2, 1, 0) for out in outs]
 
 
 def distance(terms: np.ndarray, t, level: int) -> np.ndarray:
