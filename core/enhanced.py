@@ -288,7 +288,7 @@ def part_terms_many(queries: list, lib: Embedding) -> list:
 
 def distance(terms: np.ndarray, t, level: int) -> np.ndarray:
     """``d(t, L)`` from :func:`part_terms` (..., 8, 3)."""
-    a = terms[..., 0, :] + terms[..., 1 + level, :]
+    a = np.add(terms[..., 0, :], terms[..., 1 + level, :], dtype=np.float64)  # as _level_terms
     return np.maximum(a @ _weights(t), 0.0)
 
 
@@ -319,7 +319,14 @@ class EnhancedWindowScores:
 
 def _level_terms(terms, level: int):
     """The three terms of d(t, L) at level L, (N, 3): the Mahalanobis part's plus level L's."""
-    return None if terms is None else terms[:, 0, :] + terms[:, 1 + level, :]
+    if terms is None:
+        return None
+    # Summed in float64 into a C-ordered (N, 3) array, whatever the terms' dtype and layout
+    # (part_terms_many gives float32 views of (3, 8, N) arrays): a re-rank's a @ w then
+    # reads contiguous rows.
+    out = np.empty((len(terms), 3))
+    np.add(terms[:, 0, :], terms[:, 1 + level, :], out=out, dtype=np.float64)
+    return out
 
 
 def _rows_at(summed, tau, t, level, mirror):
