@@ -380,6 +380,9 @@ DENSE_SHARE = 0.85
 #: Rows of a dense cell (entries of a listed one) scored at once: the temporaries stay in the
 #: core's cache.
 STORE_CHUNK = 16384
+#: A listed cell with fewer entries than this (in the rows scored) is scored in a batch with
+#: other such cells: per-call overhead, not arithmetic, is their cost.
+SMALL_CELL = 4096
 
 
 def _by_cell(plans) -> dict[int, list]:
@@ -543,9 +546,9 @@ class PaperStore:
             plans = [self._plan(a, s) for a, s in images]
             self._dense_pass(acc, [p[0] for p in plans], start, stop)
             self._sparse_pass(acc, [p[1] for p in plans], start, stop)
-        # The cells' 2·S summed: LS = 0.5 · Σ 2·S / J.
-        acc *= 0.5
-        acc *= 1.0 / _J
+        # The cells' 2·S summed: LS = 0.5 · Σ 2·S / J, in one pass: 0.1 is 0.2 halved exactly,
+        # so x · 0.1 is (x · 0.5) · (1 / 5) to the last bit.
+        acc *= 0.5 * (1.0 / _J)
         # Rounding can put a clip with itself a hair above 1 (1 + 1e-8 against float32 rows).
         np.clip(acc, 0.0, 1.0, out=acc)
         out = [acc[i].T for i in range(len(images))]   # (m, 7) views of (7, m): a re-rank reads columns
@@ -558,7 +561,9 @@ class PaperStore:
             return
         step = min(STORE_CHUNK, stop - start)
         work = _Work(self.dtype, step, len(plans))
-        for row in sorted(uses):
+        # Level by level (cells of one level in their order: the same sums), so one level's
+        # row of sums stays in cache from cell to cell.
+        for row in sorted(uses, key=lambda r: (uses[r][0][1], r)):
             mine = [(img, k, work.set(img, qa, qs), fast) for img, k, qa, qs, fast in uses[row]]
             for a in range(start, stop, step):
                 b = min(stop, a + step)
@@ -573,30 +578,96 @@ class PaperStore:
         uses = _by_cell(plans)
         if not uses:
             return
+        m_rows = stop - start
+        flat = acc.reshape(len(plans), -1)       # (images, 7·m): entry of row r at level k: k·m + r
         work = _Work(self.dtype, STORE_CHUNK, len(plans))
         ids_buf = np.empty(STORE_CHUNK, dtype=np.intp)
         w64_buf = np.empty(STORE_CHUNK)
-        for cell in sorted(uses):
+        ranged = start > 0 or stop < self.n
+        small = []                                # (lo, hi, cell) of the cells scored in batches
+        for cell in sorted(uses, key=lambda c: (uses[c][0][1], c)):  # level by level, as the dense pass
             lo, hi = int(self.sparse_ptr[cell]), int(self.sparse_ptr[cell + 1])
-            if start > 0 or stop < self.n:
+            if ranged:
                 rows = self.sparse_rows[lo:hi]
                 key = rows.dtype.type  # a key of another type would convert the whole run first
                 lo, hi = lo + int(rows.searchsorted(key(start))), lo + int(rows.searchsorted(key(stop)))
             if hi <= lo:
                 continue
-            mine = [(img, k, work.set(img, qa, qs, hi - lo), fast) for img, k, qa, qs, fast in uses[cell]]
+            if hi - lo < min(SMALL_CELL, STORE_CHUNK):  # (a batch holds up to STORE_CHUNK entries)
+                small.append((lo, hi, cell))
+                continue
+            k = REGION_LEVEL[self.sparse_cells[cell] % N_REGIONS]
+            mine = [(img, work.set(img, qa, qs, hi - lo), fast) for img, _, qa, qs, fast in uses[cell]]
             for a in range(lo, hi, STORE_CHUNK):
                 b = min(hi, a + STORE_CHUNK)
                 m = b - a
                 v = work.views(m)
                 ids = ids_buf[:m]
-                np.subtract(self.sparse_rows[a:b], start, out=ids, casting="unsafe")
+                # The entries' places in the flat sums: k·m + row - start (an int32 run, converted).
+                np.subtract(self.sparse_rows[a:b], start - int(k) * m_rows, out=ids, casting="unsafe")
                 ap = self.sparse_ap[a:b]
                 sd = self.sparse_sd[:, a:b]
-                for img, k, _, fast in mine:
-                    w64 = w64_buf[:m]
+                w64 = w64_buf[:m]
+                for img, _, fast in mine:
                     np.copyto(w64, _cell_scores(ap, sd, v, img, fast, False))
-                    np.add.at(acc[img, k], ids, w64)  # numpy's fast path: float64 into float64, intp rows
+                    np.add.at(flat[img], ids, w64)  # numpy's fast path: float64 into float64, intp rows
+        if small:
+            self._small_cells(flat, uses, small, start, m_rows, work, ids_buf, w64_buf)
+
+    def _small_cells(self, flat, uses, small, start, m_rows, work, ids_buf, w64_buf):
+        """Cells of few entries, gathered into batches of up to STORE_CHUNK entries, so that
+        one set of numpy calls scores many cells (a query's own numbers repeated per entry)."""
+        batches, cur, size = [], [], 0
+        for seg in small:
+            if size + seg[1] - seg[0] > STORE_CHUNK and cur:
+                batches.append(cur)
+                cur, size = [], 0
+            cur.append(seg)
+            size += seg[1] - seg[0]
+        batches.append(cur)
+        dt = self.dtype
+        sd_buf = np.empty((3, STORE_CHUNK), dt)
+        ap_buf = np.empty(STORE_CHUNK, dt)
+        rows_buf = np.empty(STORE_CHUNK, self.sparse_rows.dtype)
+        n_img = flat.shape[0]
+        for batch in batches:
+            lo = [s[0] for s in batch]
+            hi = [s[1] for s in batch]
+            m = sum(hi) - sum(lo)
+            counts = np.array([b - a for a, b in zip(lo, hi)])
+            sd, ap, rows = sd_buf[:, :m], ap_buf[:m], rows_buf[:m]
+            np.concatenate([self.sparse_sd[:, a:b] for a, b in zip(lo, hi)], axis=1, out=sd)
+            np.concatenate([self.sparse_ap[a:b] for a, b in zip(lo, hi)], out=ap)
+            np.concatenate([self.sparse_rows[a:b] for a, b in zip(lo, hi)], out=rows)
+            cells = [s[2] for s in batch]
+            level = REGION_LEVEL[self.sparse_cells[cells] % N_REGIONS]
+            ids = ids_buf[:m]
+            np.copyto(ids, rows)
+            np.add(ids, np.repeat(level * m_rows - start, counts), out=ids)
+            w64 = w64_buf[:m]
+            X, Y, X0, X1, X2, r, w, three, _, _ = work.views(m)
+            for img in range(n_img):
+                # The image's numbers of each cell of the batch (a cell it does not read: its
+                # entries add 0).
+                qa = np.zeros(len(batch), dt)
+                qs = np.ones((3, len(batch)), dt)
+                read = np.zeros(len(batch), bool)
+                fast = True
+                for i, cell in enumerate(cells):
+                    for im, _, a_, s_, f_ in uses[cell]:
+                        if im == img:
+                            qa[i], qs[:, i], read[i] = a_, s_, True
+                            fast = fast and f_
+                if not read.any():
+                    continue
+                qs_e = [None] * n_img
+                qa_e = [None] * n_img
+                qs_e[img] = np.repeat(qs, counts, axis=1)
+                qa_e[img] = np.repeat(qa, counts)
+                np.copyto(w64, _cell_scores(ap, sd, (X, Y, X0, X1, X2, r, w, three, qs_e, qa_e), img, fast, False))
+                if not read.all():
+                    w64[~np.repeat(read, counts)] = 0.0
+                np.add.at(flat[img], ids, w64)
 
     def csim(self, q_gsd, start: int = 0, stop: int | None = None) -> np.ndarray:
         """:func:`csim` of the query's σ against rows ``[start, stop)`` (the same operations)."""
