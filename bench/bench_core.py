@@ -289,7 +289,7 @@ def bench_enhanced_query(index_path, n_rows_synthetic):
           "computed once, when it is opened)")
     print(f"{'clips':>8}{'project s':>11}{'floor pass ms':>15}{'query ms':>10}{'ratio':>7}{'+mirror ms':>12}"
           f"{'re-rank ms':>12}{'re-rank/query':>15}{'MB':>7}")
-    for n in (2000, n_rows_synthetic):
+    for n in (3000, n_rows_synthetic):
         idx = rng.integers(0, len(m_r), n)
         motion = (m_r[idx] * rng.uniform(0.9, 1.1, (n, m_r.shape[1]))).astype(np.float32)
         ap = ap_r[idx]

@@ -214,7 +214,7 @@ def mirror_inputs(motion: np.ndarray, ap: np.ndarray):
     return mirror_descriptor(np.asarray(motion)), _mirror_ap(ap)
 
 
-_TERM_BLOCK = 512  # clips per block of a query's pass: a block's columns stay in L2
+_TERM_BLOCK = 4096  # clips per block of a query's pass (512: 51 ms at 100k, 4096: 40 ms; bench_core)
 
 
 def part_terms(q: Embedding, lib: Embedding) -> np.ndarray:

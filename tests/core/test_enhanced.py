@@ -42,6 +42,21 @@ def test_similarity_of_a_clip_with_itself_is_one_and_all_lie_in_0_1(bn2):
                     assert np.all(v > 0) and np.all(v <= 1.0 + 1e-12)
 
 
+def test_a_query_scores_each_clip_the_same_whatever_block_of_the_pass_it_falls_in(bn2, monkeypatch):
+    # The library's pass goes in blocks of clips: blocks of 7, and blocks that end with a
+    # block of one clip (which einsum would sum in another order if it were not doubled).
+    whole = bn2.score_row(57, mirror=True, method="enhanced")
+    n = len(whole.scores(0.5, 3)[0])
+    for size in (7, n - 1):
+        monkeypatch.setattr(enhanced, "_TERM_BLOCK", size)
+        blocks = bn2.score_row(57, mirror=True, method="enhanced")
+        for t in T_VALUES:
+            for level in (0, 3, 6):
+                for mirror in (False, True):
+                    np.testing.assert_array_equal(whole.scores(t, level, mirror=mirror)[0],
+                                                  blocks.scores(t, level, mirror=mirror)[0])
+
+
 def test_mirror_symmetry_sim_of_the_mirror_images_is_the_same(bn2):
     p = bn2.params
     t = bn2.table
