@@ -109,8 +109,11 @@ def window_ranges(n_frames: int, frame_time: float) -> np.ndarray:
         out.append(np.stack([starts, starts + n], axis=1))
     if not out:
         return np.zeros((0, 2), dtype=np.int64)
-    r = np.unique(np.concatenate(out).astype(np.int64), axis=0)  # sorted rows, no repeats
-    return r
+    r = np.concatenate(out).astype(np.int64)
+    r = r[np.lexsort((r[:, 1], r[:, 0]))]  # sorted by start, then stop
+    keep = np.ones(len(r), dtype=bool)
+    keep[1:] = (r[1:] != r[:-1]).any(axis=1)  # no repeats (numpy.unique(axis=0) is 20x slower)
+    return r[keep]
 
 
 def eligible_windows(window_seconds: np.ndarray, query_seconds: float) -> np.ndarray:
