@@ -4,11 +4,23 @@
 shared floor grid; :class:`QtPlayer` embeds it with a transport bar and mirrors a
 :class:`~mocapsearch.core.playback.Playback` clock (the model holds time, speed, loop and
 play/pause; the widgets only show them).
+
+The canvas is shown one of two ways (:func:`player_view_mode`):
+
+* ``"gl"``: vispy's own Qt widget (a ``QOpenGLWidget``) in the window. Qt then composes the
+  whole top-level window through OpenGL on every repaint of any widget in it: cheap on a GPU,
+  most of a repaint's time under a software renderer (Mesa's llvmpipe).
+* ``"image"``: the vispy canvas stays a hidden widget that renders into its framebuffer
+  object, and a plain widget paints the frame read back from it (``grabFramebuffer``). The
+  window has no OpenGL widget and is composed as a raster window; each drawn frame costs a
+  read-back of the canvas' pixels. The default under a software renderer.
 """
 
 from __future__ import annotations
 
+import functools
 import math
+import os
 import time
 
 import numpy as np
@@ -16,7 +28,8 @@ import vispy
 
 vispy.use(app="pyside6")
 
-from PySide6.QtCore import QEvent, Qt, QTimer, Signal  # noqa: E402
+from PySide6.QtCore import QCoreApplication, QEvent, Qt, QTimer, Signal  # noqa: E402
+from PySide6.QtGui import QColor, QPainter, QResizeEvent  # noqa: E402
 from PySide6.QtWidgets import (  # noqa: E402
     QCheckBox,
     QComboBox,
@@ -33,7 +46,23 @@ from vispy.color import Color  # noqa: E402
 
 from mocapsearch.core.playback import SPEEDS, DisplayClip, Playback  # noqa: E402
 
-__all__ = ["SkeletonCanvas", "QtPlayer", "QUERY_COLOR", "RESULT_COLORS", "skeleton_color"]
+__all__ = [
+    "SkeletonCanvas",
+    "QtPlayer",
+    "QUERY_COLOR",
+    "RESULT_COLORS",
+    "skeleton_color",
+    "player_view_mode",
+    "gl_renderer",
+    "VIEW_MODE_ENV",
+]
+
+#: Environment variable choosing how the player is shown: "gl", "image" or "auto" (default).
+VIEW_MODE_ENV = "MOCAPSEARCH_PLAYER_VIEW"
+VIEW_MODES = ("gl", "image")
+#: Substrings of GL_RENDERER naming a renderer that runs on the CPU.
+_SOFTWARE_RENDERERS = ("llvmpipe", "softpipe", "swrast", "software", "swiftshader", "gdi generic",
+                       "basic render driver")
 
 BACKGROUND = "#16191f"
 GRID_COLOR = (0.42, 0.46, 0.54, 0.45)
@@ -90,6 +119,129 @@ def pelvis_joint(clip: DisplayClip) -> int:
     return next((j for j in left[1:] if j in right), left[-1])
 
 
+@functools.lru_cache(maxsize=1)
+def gl_renderer() -> str:
+    """The GL_RENDERER string of a context made the way Qt makes them here ("" if none)."""
+    from PySide6.QtGui import QOffscreenSurface, QOpenGLContext
+
+    ctx = QOpenGLContext()
+    if not ctx.create():
+        return ""
+    surface = QOffscreenSurface()
+    surface.setFormat(ctx.format())
+    surface.create()
+    try:
+        if not ctx.makeCurrent(surface):
+            return ""
+        GL_RENDERER = 0x1F01
+        return str(ctx.functions().glGetString(GL_RENDERER) or "")
+    finally:
+        ctx.doneCurrent()
+        surface.destroy()
+
+
+def player_view_mode() -> str:
+    """How the player is shown: ``$MOCAPSEARCH_PLAYER_VIEW`` if it is "gl" or "image", else
+    "image" under a software OpenGL renderer (llvmpipe, ...) and "gl" on a GPU."""
+    mode = os.environ.get(VIEW_MODE_ENV, "auto").strip().lower()
+    if mode in VIEW_MODES:
+        return mode
+    renderer = gl_renderer().lower()
+    return "image" if any(s in renderer for s in _SOFTWARE_RENDERERS) else "gl"
+
+
+class _OffscreenSceneCanvas(scene.SceneCanvas):
+    """A ``SceneCanvas`` whose update requests also reach a callback (its own widget is hidden
+    and never paints: the callback has the frame drawn and shown)."""
+
+    def update(self, node=None):
+        super().update(node)
+        on_update = getattr(self, "_on_update", None)
+        if on_update is not None and not self._drawing:
+            on_update()
+
+
+class _CanvasImage(QWidget):
+    """The visible player area of the "image" mode: paints the hidden vispy canvas' frame.
+
+    On a paint after an update request it has the canvas draw into its framebuffer object and
+    reads the pixels back (``QOpenGLWidget.grabFramebuffer``: vispy's draw event fires as on
+    screen); other paints (an expose) reuse the last frame. Resizes are passed on to the canvas,
+    mouse and wheel events too (the camera: orbit, zoom, pan).
+    """
+
+    def __init__(self, canvas: scene.SceneCanvas, parent=None):
+        super().__init__(parent)
+        self._canvas = canvas
+        self._gl = canvas.native
+        self._image = None
+        self._dirty = True
+        self.setAttribute(Qt.WA_OpaquePaintEvent)  # every pixel is painted
+        self.setFocusPolicy(Qt.WheelFocus)
+
+    @property
+    def _closed(self) -> bool:
+        return bool(self._canvas._closed)
+
+    def request_draw(self) -> None:
+        self._dirty = True
+        self.update()
+
+    def draw_now(self):
+        """Draw the canvas now and keep its frame (a QImage) for the next paints."""
+        if self._closed:
+            raise RuntimeError("the canvas is closed")
+        self._dirty = False
+        self._image = self._gl.grabFramebuffer()
+        return self._image
+
+    def resizeEvent(self, event) -> None:
+        old = self._gl.size() if not self._closed else self.size()
+        if old != self.size():
+            self._gl.resize(self.size())
+            # A hidden widget gets no resize event of its own: the canvas' framebuffer, its
+            # viewport and the camera's aspect follow this one.
+            QCoreApplication.sendEvent(self._gl, QResizeEvent(self.size(), old))
+        self._dirty = True
+        super().resizeEvent(event)
+
+    def paintEvent(self, event) -> None:
+        img = self._image
+        if self._closed:
+            img = None
+        elif self._dirty or img is None or img.isNull():
+            img = self.draw_now()
+        p = QPainter(self)
+        if img is None or img.isNull():
+            p.fillRect(self.rect(), QColor(BACKGROUND))
+        else:
+            p.drawImage(0, 0, img)
+        p.end()
+
+    # Mouse and wheel: vispy's handlers of the hidden widget, with these events (same size,
+    # same coordinates).
+    def _forward(self, handler: str, ev) -> None:
+        if self._closed:
+            ev.ignore()
+        else:
+            getattr(self._gl, handler)(ev)
+
+    def mousePressEvent(self, ev) -> None:
+        self._forward("mousePressEvent", ev)
+
+    def mouseReleaseEvent(self, ev) -> None:
+        self._forward("mouseReleaseEvent", ev)
+
+    def mouseDoubleClickEvent(self, ev) -> None:
+        self._forward("mouseDoubleClickEvent", ev)
+
+    def mouseMoveEvent(self, ev) -> None:
+        self._forward("mouseMoveEvent", ev)
+
+    def wheelEvent(self, ev) -> None:
+        self._forward("wheelEvent", ev)
+
+
 class _Layout:
     """Per-clip arrays fixed for one ``set_clips``: offsets and slices into the shared visuals."""
 
@@ -129,12 +281,28 @@ class SkeletonCanvas:
         Distance along X between the starting points of neighbouring skeletons, leg lengths.
     parent : QWidget | None
         Parent of the native widget.
+    mode : str | None
+        "gl" (vispy's OpenGL widget is the one to embed) or "image" (a plain widget painting
+        the frames of a hidden canvas); None: :func:`player_view_mode`.
     """
 
-    def __init__(self, spacing: float = SPACING, parent=None):
+    def __init__(self, spacing: float = SPACING, parent=None, mode: str | None = None):
+        self.mode = mode or player_view_mode()
+        if self.mode not in VIEW_MODES:
+            raise ValueError(f"unknown player view mode {self.mode!r} (one of {VIEW_MODES})")
         # keys=None: the window's Qt shortcuts handle the keyboard, not vispy's defaults.
-        self._canvas = scene.SceneCanvas(keys=None, bgcolor=BACKGROUND, show=False, parent=parent)
-        self._canvas.native.setMinimumSize(320, 200)
+        if self.mode == "gl":
+            self._canvas = scene.SceneCanvas(keys=None, bgcolor=BACKGROUND, show=False, parent=parent)
+            self._native = self._canvas.native
+        else:
+            # A hidden top-level canvas: its GL widget is in no window, so no window is
+            # composed through OpenGL.
+            self._canvas = _OffscreenSceneCanvas(keys=None, bgcolor=BACKGROUND, show=False, parent=None)
+            self._native = _CanvasImage(self._canvas, parent)
+            self._canvas.unfreeze()
+            self._canvas._on_update = self._native.request_draw
+            self._canvas.freeze()
+        self._native.setMinimumSize(320, 200)
         self.view = self._canvas.central_widget.add_view()
         self.camera = scene.cameras.TurntableCamera(fov=35.0, elevation=16.0, azimuth=-22.0, up="+z")
         self.view.camera = self.camera
@@ -173,8 +341,8 @@ class SkeletonCanvas:
     # -- Qt ------------------------------------------------------------------------------
     @property
     def native(self) -> QWidget:
-        """The Qt widget to embed."""
-        return self._canvas.native
+        """The Qt widget to embed (vispy's GL widget, or the widget painting its frames)."""
+        return self._native
 
     @property
     def scene_canvas(self) -> scene.SceneCanvas:
@@ -190,6 +358,17 @@ class SkeletonCanvas:
         self._canvas.update()
 
     def close(self) -> None:
+        if self.mode == "image":
+            self._canvas.unfreeze()
+            self._canvas._on_update = None
+            self._canvas.freeze()
+            gl_widget = self._canvas.native
+            self._canvas.close()
+            # The hidden GL widget belongs to no window: deleted at the next pass of the event
+            # loop, not whenever Python collects the canvas (its destructor makes its own
+            # context current, which must not happen inside another canvas' draw).
+            gl_widget.deleteLater()
+            return
         self._canvas.close()
 
     @property
@@ -301,6 +480,8 @@ class SkeletonCanvas:
 
     def render_image(self) -> np.ndarray:
         """The scene drawn off-screen at the canvas size: (H, W, 4) uint8."""
+        if self.mode == "image" and not self._canvas.native.isValid():
+            self._native.draw_now()  # the hidden widget's context is made on its first draw
         return self._canvas.render()
 
     # -- internals -----------------------------------------------------------------------
@@ -376,6 +557,9 @@ class QtPlayer(QWidget):
     playback : Playback | None
         The clock to show and drive; a new one if None.
     parent : QWidget | None
+    view_mode : str | None
+        How the canvas is shown, "gl" or "image" (see :class:`SkeletonCanvas`); None: the
+        default of :func:`player_view_mode`.
 
     Signals
     -------
@@ -389,10 +573,11 @@ class QtPlayer(QWidget):
     #: A draw that has not happened after this long (hidden canvas) no longer holds the clock.
     STALE_DRAW_S = 0.5
 
-    def __init__(self, playback: Playback | None = None, parent: QWidget | None = None):
+    def __init__(self, playback: Playback | None = None, parent: QWidget | None = None,
+                 view_mode: str | None = None):
         super().__init__(parent)
         self.playback = playback if playback is not None else Playback()
-        self.canvas = SkeletonCanvas(parent=self)
+        self.canvas = SkeletonCanvas(parent=self, mode=view_mode)
         self._shut_down = False
         self._draw_pending = False
         self._pending_since = 0.0

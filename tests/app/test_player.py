@@ -7,10 +7,15 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from PySide6.QtCore import QTimer, Qt
+from PySide6.QtCore import QPoint, QPointF, QTimer, Qt
+from PySide6.QtGui import QImage, QWheelEvent
+from PySide6.QtOpenGLWidgets import QOpenGLWidget
+from PySide6.QtTest import QTest
+from PySide6.QtWidgets import QApplication
 from vispy.color import Color
 
-from mocapsearch.app.qt_player import BACKGROUND, QtPlayer, skeleton_color
+from mocapsearch.app import qt_player
+from mocapsearch.app.qt_player import BACKGROUND, VIEW_MODE_ENV, QtPlayer, player_view_mode, skeleton_color
 from mocapsearch.core.features import compute_features
 from mocapsearch.core.loading import load_clip
 from mocapsearch.core.playback import Playback, display_clip
@@ -47,8 +52,8 @@ def make_player(qtbot):
     """Shown players; each is shut down at the end and must leave no timer running."""
     made = []
 
-    def make(clips=None, playback=None, start_time=0.0):
-        p = QtPlayer(playback=playback)
+    def make(clips=None, playback=None, start_time=0.0, view_mode=None):
+        p = QtPlayer(playback=playback, view_mode=view_mode)
         qtbot.addWidget(p)
         p.resize(960, 540)
         p.show()
@@ -289,3 +294,103 @@ def test_clips_set_on_a_shared_playback_reach_the_canvas(make_player, wave, walk
     assert p.slider.maximum() == round(pb.duration * 1000) and p.slider.value() == 300
     pb.set_clips([])
     assert p.canvas.clips == [] and not p.play_button.isEnabled()
+
+
+# -- how the canvas is shown: vispy's GL widget in the window, or its frames painted ----------
+
+def grabbed(widget) -> np.ndarray:
+    """What the widget shows on screen, as (H, W, 4) uint8 RGBA (its own paint, via grab())."""
+    img = widget.grab().toImage().convertToFormat(QImage.Format_RGBA8888)
+    h, w = img.height(), img.width()
+    return np.frombuffer(img.constBits(), np.uint8).reshape(h, img.bytesPerLine() // 4, 4)[:, :w].copy()
+
+
+def drag(widget, start: QPoint, end: QPoint, steps: int = 8) -> None:
+    QTest.mousePress(widget, Qt.LeftButton, Qt.NoModifier, start)
+    for k in range(1, steps + 1):
+        QTest.mouseMove(widget, start + (end - start) * k / steps)
+    QTest.mouseRelease(widget, Qt.LeftButton, Qt.NoModifier, end)
+
+
+def wheel(widget, at: QPoint, notches: int) -> None:
+    pos = QPointF(at)
+    ev = QWheelEvent(pos, QPointF(widget.mapToGlobal(at)), QPoint(0, 0), QPoint(0, 120 * notches),
+                     Qt.NoButton, Qt.NoModifier, Qt.NoScrollPhase, False)
+    QApplication.sendEvent(widget, ev)
+
+
+@pytest.mark.parametrize("mode", ["gl", "image"])
+def test_the_player_shows_the_skeletons_on_screen(make_player, wave, walk, qtbot, mode):
+    p = make_player([wave, walk], view_mode=mode)
+    assert p.canvas.mode == mode
+    qtbot.waitUntil(lambda: grabbed(p.canvas.native).shape[0] > 100, timeout=3000)
+    img = grabbed(p.canvas.native)
+    stats = [drawn_skeleton(img, skeleton_color(i)) for i in range(2)]
+    for count, tall, _ in stats:
+        assert count > 300 and tall > 0.2 * img.shape[0]
+    assert stats[0][2] < stats[1][2]
+    # The widget shows what the canvas draws: the same picture as an off-screen render.
+    ref = p.canvas.render_image()
+    assert ref.shape[:2] == img.shape[:2]
+    for i in range(2):
+        a, b = drawn_skeleton(ref, skeleton_color(i))[0], drawn_skeleton(img, skeleton_color(i))[0]
+        assert abs(a - b) < 0.1 * a
+
+
+@pytest.mark.filterwarnings("ignore:.*QMouseEvent.pos:DeprecationWarning")  # vispy's own handlers
+@pytest.mark.parametrize("mode", ["gl", "image"])
+def test_a_drag_orbits_and_the_wheel_zooms_the_view(make_player, four, qtbot, mode):
+    p = make_player(four, view_mode=mode)
+    w = p.canvas.native
+    cam = p.canvas.camera
+    qtbot.wait(100)
+    before = grabbed(w)
+    az, sf = cam.azimuth, cam.scale_factor
+    mid = QPoint(w.width() // 2, w.height() // 2)
+    drag(w, mid, mid + QPoint(w.width() // 4, 0))
+    assert abs(cam.azimuth - az) > 10  # orbited
+    qtbot.waitUntil(lambda: (np.abs(grabbed(w).astype(int) - before.astype(int)).max(-1) > 30).sum() > 500,
+                    timeout=3000)
+    wheel(w, mid, 3)
+    assert cam.scale_factor < 0.9 * sf  # zoomed in
+    # The user's camera stays: a resize no longer re-frames.
+    p.resize(p.width() - 100, p.height())
+    qtbot.wait(50)
+    assert cam.scale_factor < 0.9 * sf
+
+
+def test_resizing_the_image_view_redraws_at_the_new_size(make_player, wave, walk, qtbot):
+    p = make_player([wave, walk], view_mode="image")
+    p.resize(700, 480)
+    qtbot.waitUntil(lambda: tuple(p.canvas.scene_canvas.size) == (p.canvas.native.width(), p.canvas.native.height()),
+                    timeout=3000)
+    img = grabbed(p.canvas.native)
+    assert img.shape[:2] == (p.canvas.native.height(), p.canvas.native.width())
+    assert all(drawn_skeleton(img, skeleton_color(i))[0] > 300 for i in range(2))
+    # No stale strip of an older, larger frame: the background reaches the right edge.
+    assert colour_mask(img[:, -20:], BACKGROUND, tol=6).mean() > 0.8
+
+
+def test_image_mode_keeps_opengl_widgets_out_of_the_window(make_player, wave, qtbot):
+    p = make_player([wave], view_mode="image")
+    assert not p.findChildren(QOpenGLWidget)  # the window is composed as a raster window
+    g = make_player([wave], view_mode="gl")
+    assert g.findChildren(QOpenGLWidget)
+
+
+def test_the_view_mode_follows_the_setting_and_the_renderer(monkeypatch):
+    monkeypatch.delenv(VIEW_MODE_ENV, raising=False)
+    monkeypatch.setattr(qt_player, "gl_renderer", lambda: "llvmpipe (LLVM 15.0.6, 256 bits)")
+    assert player_view_mode() == "image"
+    monkeypatch.setattr(qt_player, "gl_renderer", lambda: "NVIDIA GeForce RTX 3060/PCIe/SSE2")
+    assert player_view_mode() == "gl"
+    monkeypatch.setattr(qt_player, "gl_renderer", lambda: "")
+    assert player_view_mode() == "gl"
+    monkeypatch.setenv(VIEW_MODE_ENV, "image")
+    assert player_view_mode() == "image"
+    monkeypatch.setenv(VIEW_MODE_ENV, "GL")
+    assert player_view_mode() == "gl"
+    monkeypatch.setenv(VIEW_MODE_ENV, "auto")
+    assert player_view_mode() == "gl"
+    with pytest.raises(ValueError):
+        QtPlayer(view_mode="vulkan")
