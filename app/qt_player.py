@@ -14,6 +14,11 @@ The canvas is shown one of two ways (:func:`player_view_mode`):
   object, and a plain widget paints the frame read back from it (``grabFramebuffer``). The
   window has no OpenGL widget and is composed as a raster window; each drawn frame costs a
   read-back of the canvas' pixels. The default under a software renderer.
+* ``"native"``: vispy's widget made a native child window (``WA_NativeWindow``): only that
+  window is composed through OpenGL, the rest of the window stays raster, with no read-back.
+  Not a default: under llvmpipe its frames cost more than in "gl" mode, and a native child
+  makes its ancestors and siblings native too, which Qt widget apps meet with trouble
+  (docking, stacking); offered to measure on other machines (``bench/bench_gui.py``).
 """
 
 from __future__ import annotations
@@ -57,9 +62,10 @@ __all__ = [
     "VIEW_MODE_ENV",
 ]
 
-#: Environment variable choosing how the player is shown: "gl", "image" or "auto" (default).
+#: Environment variable choosing how the player is shown: "gl", "image", "native" or "auto"
+#: (the default: "image" under a software renderer, else "gl").
 VIEW_MODE_ENV = "MOCAPSEARCH_PLAYER_VIEW"
-VIEW_MODES = ("gl", "image")
+VIEW_MODES = ("gl", "image", "native")
 #: Substrings of GL_RENDERER naming a renderer that runs on the CPU.
 _SOFTWARE_RENDERERS = ("llvmpipe", "softpipe", "swrast", "software", "swiftshader", "gdi generic",
                        "basic render driver")
@@ -141,8 +147,8 @@ def gl_renderer() -> str:
 
 
 def player_view_mode() -> str:
-    """How the player is shown: ``$MOCAPSEARCH_PLAYER_VIEW`` if it is "gl" or "image", else
-    "image" under a software OpenGL renderer (llvmpipe, ...) and "gl" on a GPU."""
+    """How the player is shown: ``$MOCAPSEARCH_PLAYER_VIEW`` if it is one of :data:`VIEW_MODES`,
+    else "image" under a software OpenGL renderer (llvmpipe, ...) and "gl" on a GPU."""
     mode = os.environ.get(VIEW_MODE_ENV, "auto").strip().lower()
     if mode in VIEW_MODES:
         return mode
@@ -212,9 +218,9 @@ class _CanvasImage(QWidget):
         elif self._dirty or img is None or img.isNull():
             img = self.draw_now()
         p = QPainter(self)
-        if img is None or img.isNull():
-            p.fillRect(self.rect(), QColor(BACKGROUND))
-        else:
+        if img is None or img.isNull() or img.deviceIndependentSize().toSize() != self.size():
+            p.fillRect(self.rect(), QColor(BACKGROUND))  # nothing, or not all, to show
+        if img is not None and not img.isNull():
             p.drawImage(0, 0, img)
         p.end()
 
@@ -282,8 +288,9 @@ class SkeletonCanvas:
     parent : QWidget | None
         Parent of the native widget.
     mode : str | None
-        "gl" (vispy's OpenGL widget is the one to embed) or "image" (a plain widget painting
-        the frames of a hidden canvas); None: :func:`player_view_mode`.
+        "gl" (vispy's OpenGL widget is the one to embed), "image" (a plain widget painting
+        the frames of a hidden canvas) or "native" (vispy's widget as a native child window);
+        None: :func:`player_view_mode`.
     """
 
     def __init__(self, spacing: float = SPACING, parent=None, mode: str | None = None):
@@ -291,9 +298,11 @@ class SkeletonCanvas:
         if self.mode not in VIEW_MODES:
             raise ValueError(f"unknown player view mode {self.mode!r} (one of {VIEW_MODES})")
         # keys=None: the window's Qt shortcuts handle the keyboard, not vispy's defaults.
-        if self.mode == "gl":
+        if self.mode in ("gl", "native"):
             self._canvas = scene.SceneCanvas(keys=None, bgcolor=BACKGROUND, show=False, parent=parent)
             self._native = self._canvas.native
+            if self.mode == "native":
+                self._native.setAttribute(Qt.WA_NativeWindow)
         else:
             # A hidden top-level canvas: its GL widget is in no window, so no window is
             # composed through OpenGL.
@@ -558,8 +567,8 @@ class QtPlayer(QWidget):
         The clock to show and drive; a new one if None.
     parent : QWidget | None
     view_mode : str | None
-        How the canvas is shown, "gl" or "image" (see :class:`SkeletonCanvas`); None: the
-        default of :func:`player_view_mode`.
+        How the canvas is shown, "gl", "image" or "native" (see the module's docstring); None:
+        the default of :func:`player_view_mode`.
 
     Signals
     -------

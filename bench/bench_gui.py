@@ -1,16 +1,27 @@
 """Benchmark of the window: slider move to repainted results, player frame time, start-up.
 
+The window figures are measured for two ways of showing the player (``qt_player``'s view
+modes): "gl", vispy's QOpenGLWidget in the window (Qt then composes the whole window through
+OpenGL), and "image", the canvas drawn into its framebuffer object by a hidden widget and its
+pixels read back and painted by a plain widget (the window stays a raster window);
+``BENCH_MODES=gl,image,native`` adds "native", vispy's widget as a native child window. The
+default this machine gets is printed first.
+
 Each figure is printed beside a floor measured in the same run:
 
 * slider move -> re-ranked list painted (the event loop left to do it, nothing forced), at
   3k and 30k clips, with the player shown, hidden, and with a result selected (the explain
   panel follows), against the core's re-rank alone (``QueryScores.rank``) and against the
   same window's floor: one label changed and painted, i.e. one composition of the window;
-* that composition alone in a bare 1560x940 window: raster, and with a QOpenGLWidget (a
-  vispy canvas) shown or hidden in it (Qt then composes the whole window through OpenGL;
-  under Mesa's software renderer that is most of a slider move's time);
+* that composition alone in a bare 1560x940 window: raster, with a QOpenGLWidget (a vispy
+  canvas) shown or hidden in it (Qt then composes the whole window through OpenGL; under
+  Mesa's software renderer that is most of a slider move's time), and with the "image" mode's
+  player view in it;
 * the player's frame time with four skeletons playing, against an empty canvas's, and the
-  same four playing inside the main window (each frame also composes the window);
+  same four playing inside the main window (each frame also composes the window): at the
+  player's 16 ms ticks, and with the ticks unthrottled (a frame as soon as the last one is
+  drawn: the frame's whole cost); in "image" mode, one frame's draw with and without the
+  read-back of its pixels;
 * start-up of the window to the first drawn player frame on the demo library, against a
   bare QMainWindow shown.
 
@@ -21,6 +32,7 @@ Run under a display or a virtual one:
 
 from __future__ import annotations
 
+import contextlib
 import os
 import statistics
 import sys
@@ -37,6 +49,26 @@ def _app():
     from PySide6.QtWidgets import QApplication
 
     return QApplication.instance() or QApplication(sys.argv[:1])
+
+
+#: The player's view modes measured (``BENCH_MODES=gl,image,native`` adds the native child).
+MODES = tuple(os.environ.get("BENCH_MODES", "gl,image").split(","))
+
+
+@contextlib.contextmanager
+def view_mode(mode: str):
+    """Players made inside show their canvas this way (``qt_player.VIEW_MODE_ENV``)."""
+    from mocapsearch.app.qt_player import VIEW_MODE_ENV
+
+    old = os.environ.get(VIEW_MODE_ENV)
+    os.environ[VIEW_MODE_ENV] = mode
+    try:
+        yield
+    finally:
+        if old is None:
+            del os.environ[VIEW_MODE_ENV]
+        else:
+            os.environ[VIEW_MODE_ENV] = old
 
 
 def _pump(app, until, timeout=60.0):
@@ -160,22 +192,33 @@ def bench_slider(app, n: int, moves: int = 30, player_visible: bool = True, sele
 
 
 def bench_gl_floor(app):
-    """One small widget changed and painted in a 1560x940 window: raster only, and with a
-    QOpenGLWidget (a vispy canvas) in the window, shown and hidden."""
+    """One small widget changed and painted in a 1560x940 window: raster only, with a
+    QOpenGLWidget (a vispy canvas) in the window, shown, hidden and made a native child
+    window, and with the "image" mode's player view (a plain widget painting a hidden
+    canvas' frames)."""
+    from PySide6.QtCore import Qt
     from PySide6.QtWidgets import QLabel, QMainWindow, QVBoxLayout, QWidget
     from vispy import scene
 
+    from mocapsearch.app.qt_player import SkeletonCanvas
+
     out = {}
     for label, gl, hidden in (("raster window", False, False), ("GL widget shown", True, False),
-                              ("GL widget hidden", True, True)):
+                              ("GL widget hidden", True, True), ("GL widget native", "native", False),
+                              ("image view shown", "image", False)):
         w = QMainWindow()
         c = QWidget()
         lay = QVBoxLayout(c)
         lab = QLabel("x")
         lay.addWidget(lab)
         canvas = None
-        if gl:
+        if gl == "image":
+            canvas = SkeletonCanvas(parent=c, mode="image")
+            lay.addWidget(canvas.native, 1)
+        elif gl:
             canvas = scene.SceneCanvas(show=False, parent=c)
+            if gl == "native":
+                canvas.native.setAttribute(Qt.WA_NativeWindow)
             lay.addWidget(canvas.native, 1)
         w.setCentralWidget(c)
         w.resize(1560, 940)
@@ -218,47 +261,95 @@ def _four_demo_clips():
     return out
 
 
-def bench_player(app, seconds: float = 3.0):
+def _frame_intervals(app, p, seconds: float, unthrottled: bool):
+    """Median interval between drawn frames of ``p`` playing for ``seconds``, and draws/s.
+
+    unthrottled: the animation timer fires as often as the event loop lets it (the player
+    still waits for the last frame to be drawn), so the interval is a frame's whole cost."""
+    draws = []
+
+    def on_draw(ev):
+        draws.append(time.perf_counter())
+
+    p.canvas.events.draw.connect(on_draw, position="last")
+    p.timer.setInterval(1 if unthrottled else p.TICK_MS)
+    p.playback.play()
+    end = time.perf_counter() + seconds
+    _pump(app, lambda: time.perf_counter() > end)
+    p.playback.pause()
+    p.timer.setInterval(p.TICK_MS)
+    p.canvas.events.draw.disconnect(on_draw)
+    _drain(app)
+    gaps = np.diff(draws)
+    return (float(np.median(gaps)) if len(gaps) else float("nan")), len(draws) / seconds
+
+
+def _draw_split(app, p, repeat: int = 20):
+    """In "image" mode: one frame drawn into the hidden canvas' framebuffer (finished), and
+    the same frame drawn and read back into a QImage (what each shown frame costs)."""
+    from vispy.gloo import gl
+
+    sc = p.canvas.scene_canvas
+    native = sc.native
+    draw, grab = [], []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        native.makeCurrent()
+        sc.events.draw(region=None)
+        sc.context.flush_commands()
+        gl.glFinish()
+        native.doneCurrent()
+        draw.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        p.canvas.native.draw_now()
+        grab.append(time.perf_counter() - t0)
+    return statistics.median(draw), statistics.median(grab)
+
+
+def bench_player(app, mode: str, seconds: float = 3.0):
     from mocapsearch.app.qt_player import QtPlayer
 
     clips = _four_demo_clips()
     results = {}
     for label, shown in (("empty canvas", []), ("4 skeletons, trails", clips)):
-        p = QtPlayer()
+        p = QtPlayer(view_mode=mode)
         p.resize(900, 600)
         p.show()
         p.set_clips(shown)
         p.trails_box.setChecked(bool(shown))
-        draws = []
-        p.canvas.events.draw.connect(lambda ev: draws.append(time.perf_counter()), position="last")
+        end = time.perf_counter() + 0.3
+        _pump(app, lambda: time.perf_counter() > end)
         if shown:
-            p.playback.play()
-            end = time.perf_counter() + seconds
-            _pump(app, lambda: time.perf_counter() > end)
-            frames = p.playback.frame
+            gap, rate = _frame_intervals(app, p, seconds, unthrottled=False)
+            free, _ = _frame_intervals(app, p, seconds, unthrottled=True)
         else:
             # An empty canvas does not animate: force redraws as fast as they come.
+            draws = []
+            p.canvas.events.draw.connect(lambda ev: draws.append(time.perf_counter()), position="last")
             end = time.perf_counter() + seconds
             while time.perf_counter() < end:
                 p.canvas.scene_canvas.update()
                 app.processEvents()
-            frames = 0
-        p.playback.pause()
-        gaps = np.diff(draws)
+            gaps = np.diff(draws)
+            gap = free = float(np.median(gaps)) if len(gaps) else float("nan")
+            rate = len(draws) / seconds
         # Time of one draw itself: render offscreen-to-array for a clean measure.
         t0 = time.perf_counter()
         for _ in range(10):
             p.canvas.render_image()
         render = (time.perf_counter() - t0) / 10
-        results[label] = (float(np.median(gaps)) if len(gaps) else float("nan"), len(draws) / seconds, render, frames)
+        split = _draw_split(app, p) if mode == "image" else None
+        results[label] = (gap, rate, free, render, split)
         p.shutdown()
         p.close()
+        _drain(app)
     return results
 
 
 def bench_player_in_window(app, seconds: float = 3.0):
     """Four skeletons with trails playing in the main window's player: each frame also
-    composes the whole window. Returns (median frame interval, draws/s, canvas size)."""
+    composes the whole window. Returns (median frame interval at 16 ms ticks, draws/s, the
+    interval unthrottled, canvas size)."""
     from PySide6.QtCore import QSettings
 
     from mocapsearch.app.qt_main_window import QtMainWindow
@@ -272,16 +363,12 @@ def bench_player_in_window(app, seconds: float = 3.0):
     p = w.player
     p.set_clips(clips)
     p.trails_box.setChecked(True)
-    draws = []
-    p.canvas.events.draw.connect(lambda ev: draws.append(time.perf_counter()), position="last")
-    p.playback.play()
-    end = time.perf_counter() + seconds
-    _pump(app, lambda: time.perf_counter() > end)
-    p.playback.pause()
+    gap, rate = _frame_intervals(app, p, seconds, unthrottled=False)
+    free, _ = _frame_intervals(app, p, seconds, unthrottled=True)
     size = tuple(p.canvas.scene_canvas.size)
     w.close()
     _drain(app)
-    return float(np.median(np.diff(draws))), len(draws) / seconds, size
+    return gap, rate, free, size
 
 
 def bench_startup(app):
@@ -319,34 +406,52 @@ def main():
     app = _app()
     from PySide6 import __version__ as pyside_version
 
+    from mocapsearch.app.qt_player import gl_renderer, player_view_mode
+
     print(f"machine: {os.cpu_count()} cores, PySide6 {pyside_version}, numpy {np.__version__}")
+    print(f"OpenGL renderer: {gl_renderer() or '?'}; the player's default view mode here: "
+          f"{player_view_mode()}")
     print("\nSlider move -> re-ranked list painted and flushed (top 100 shown; nothing forced)")
-    print(f"{'clips':>8}{'player':>9}{'selected':>10}{'median ms':>11}{'max ms':>9}{'floor ms':>10}"
+    print(f"{'mode':>6}{'clips':>8}{'player':>9}{'selected':>10}{'median ms':>11}{'max ms':>9}{'floor ms':>10}"
           f"{'core re-rank ms':>17}")
     for n, visible, selected in ((3000, True, False), (3000, False, False), (3000, True, True),
                                  (30000, True, False), (30000, False, False)):
-        med, worst, floor, core = bench_slider(app, n, player_visible=visible, selected=selected)
-        print(f"{n:>8}{'shown' if visible else 'hidden':>9}{'a row' if selected else '-':>10}{med * 1e3:11.2f}"
-              f"{worst * 1e3:9.2f}{floor * 1e3:10.2f}{core * 1e3:17.2f}")
+        for mode in MODES:  # in turn: a busy machine slows both alike
+            with view_mode(mode):
+                med, worst, floor, core = bench_slider(app, n, player_visible=visible, selected=selected)
+            print(f"{mode:>6}{n:>8}{'shown' if visible else 'hidden':>9}{'a row' if selected else '-':>10}"
+                  f"{med * 1e3:11.2f}{worst * 1e3:9.2f}{floor * 1e3:10.2f}{core * 1e3:17.2f}")
     print("(floor: a label of the same window changed and painted: one composition of the whole\n"
-          " window, through OpenGL because the player's QOpenGLWidget is in it)")
+          " window; through OpenGL in \"gl\" mode, where the player's QOpenGLWidget is in it)")
     print("\nOne small widget repainted in a 1560x940 window (Qt's composition floor)")
     for label, v in bench_gl_floor(app).items():
         print(f"  {label:<20}{v * 1e3:8.2f} ms")
-    print("\nPlayer (900x600 canvas, Mesa llvmpipe software GL here)")
-    print(f"{'what':<22}{'frame interval ms':>19}{'draws/s':>9}{'one render ms':>15}")
-    res = bench_player(app)
-    for label, (gap, rate, render, _) in res.items():
-        print(f"{label:<22}{gap * 1e3:19.2f}{rate:9.1f}{render * 1e3:15.2f}")
-    e, s = res["empty canvas"], res["4 skeletons, trails"]
-    print(f"4 skeletons cost {s[2] / e[2]:.2f}x an empty canvas's render")
-    gap, rate, size = bench_player_in_window(app)
-    print(f"4 skeletons, trails, in the main window ({size[0]}x{size[1]} canvas): frame interval "
-          f"{gap * 1e3:.2f} ms, {rate:.1f} draws/s (each frame composes the whole window)")
-    floor, first = bench_startup(app)
+    print("\nPlayer alone (900x600 widget)")
+    print(f"{'mode':>6}  {'what':<22}{'frame interval ms':>19}{'draws/s':>9}{'unthrottled ms':>16}"
+          f"{'one render ms':>15}")
+    for mode in MODES:
+        res = bench_player(app, mode)
+        for label, (gap, rate, free, render, split) in res.items():
+            print(f"{mode:>6}  {label:<22}{gap * 1e3:19.2f}{rate:9.1f}{free * 1e3:16.2f}{render * 1e3:15.2f}")
+        e, s = res["empty canvas"], res["4 skeletons, trails"]
+        print(f"{'':>8}4 skeletons cost {s[3] / e[3]:.2f}x an empty canvas's render")
+        if s[4] is not None:
+            draw, grab = s[4]
+            print(f"{'':>8}one frame of 4 skeletons drawn into the framebuffer: {draw * 1e3:.2f} ms; drawn and "
+                  f"read back into a QImage: {grab * 1e3:.2f} ms (read-back {(grab - draw) * 1e3:.2f} ms)")
+    print("\n4 skeletons, trails, in the main window (each frame also composes the window)")
+    for mode in MODES:
+        with view_mode(mode):
+            gap, rate, free, size = bench_player_in_window(app)
+        print(f"{mode:>6}  {size[0]}x{size[1]} canvas: frame interval {gap * 1e3:.2f} ms at 16 ms ticks "
+              f"({rate:.1f} draws/s); unthrottled {free * 1e3:.2f} ms")
     print("\nStart-up")
-    print(f"bare QMainWindow shown: {floor * 1e3:.0f} ms; MocapSearch window to first drawn player frame on the "
-          f"demo library (index, query, player): {first * 1e3:.0f} ms ({first / floor:.1f}x)")
+    for mode in MODES:
+        with view_mode(mode):
+            floor, first = bench_startup(app)
+        print(f"{mode:>6}  bare QMainWindow shown: {floor * 1e3:.0f} ms; MocapSearch window to first drawn "
+              f"player frame on the demo library (index, query, player): {first * 1e3:.0f} ms "
+              f"({first / floor:.1f}x)")
 
 
 if __name__ == "__main__":

@@ -319,7 +319,7 @@ def wheel(widget, at: QPoint, notches: int) -> None:
     QApplication.sendEvent(widget, ev)
 
 
-@pytest.mark.parametrize("mode", ["gl", "image"])
+@pytest.mark.parametrize("mode", ["gl", "image", "native"])
 def test_the_player_shows_the_skeletons_on_screen(make_player, wave, walk, qtbot, mode):
     p = make_player([wave, walk], view_mode=mode)
     assert p.canvas.mode == mode
@@ -338,7 +338,7 @@ def test_the_player_shows_the_skeletons_on_screen(make_player, wave, walk, qtbot
 
 
 @pytest.mark.filterwarnings("ignore:.*QMouseEvent.pos:DeprecationWarning")  # vispy's own handlers
-@pytest.mark.parametrize("mode", ["gl", "image"])
+@pytest.mark.parametrize("mode", ["gl", "image", "native"])
 def test_a_drag_orbits_and_the_wheel_zooms_the_view(make_player, four, qtbot, mode):
     p = make_player(four, view_mode=mode)
     w = p.canvas.native
@@ -390,6 +390,8 @@ def test_the_view_mode_follows_the_setting_and_the_renderer(monkeypatch):
     assert player_view_mode() == "image"
     monkeypatch.setenv(VIEW_MODE_ENV, "GL")
     assert player_view_mode() == "gl"
+    monkeypatch.setenv(VIEW_MODE_ENV, "native")
+    assert player_view_mode() == "native"
     monkeypatch.setenv(VIEW_MODE_ENV, "auto")
     assert player_view_mode() == "gl"
     with pytest.raises(ValueError):
