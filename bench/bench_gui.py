@@ -23,7 +23,7 @@ Each figure is printed beside a floor measured in the same run:
   drawn: the frame's whole cost); in "image" mode, one frame's draw with and without the
   read-back of its pixels;
 * start-up of the window to the first drawn player frame on the demo library, against a
-  bare QMainWindow shown.
+  bare QMainWindow shown (each view mode in a process of its own).
 
 Run under a display or a virtual one:
 
@@ -445,14 +445,28 @@ def main():
             gap, rate, free, size = bench_player_in_window(app)
         print(f"{mode:>6}  {size[0]}x{size[1]} canvas: frame interval {gap * 1e3:.2f} ms at 16 ms ticks "
               f"({rate:.1f} draws/s); unthrottled {free * 1e3:.2f} ms")
-    print("\nStart-up")
+    print("\nStart-up (each in a new process: in one already warmed up the second mode would gain)")
+    import subprocess
+
     for mode in MODES:
-        with view_mode(mode):
-            floor, first = bench_startup(app)
+        out = subprocess.run([sys.executable, os.path.abspath(__file__), "--startup", mode],
+                             capture_output=True, text=True, check=True).stdout.split()
+        floor, first = float(out[-2]), float(out[-1])
         print(f"{mode:>6}  bare QMainWindow shown: {floor * 1e3:.0f} ms; MocapSearch window to first drawn "
               f"player frame on the demo library (index, query, player): {first * 1e3:.0f} ms "
               f"({first / floor:.1f}x)")
 
 
+def startup_only(mode: str) -> None:
+    """Start-up in this (new) process, printed as "floor first" in seconds."""
+    app = _app()
+    with view_mode(mode):
+        floor, first = bench_startup(app)
+    print(floor, first)
+
+
 if __name__ == "__main__":
-    main()
+    if len(sys.argv) == 3 and sys.argv[1] == "--startup":
+        startup_only(sys.argv[2])
+    else:
+        main()
