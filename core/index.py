@@ -1121,10 +1121,19 @@ def _index_in_pool(root, todo, todo_hash, options, jobs, handle, should_cancel, 
     """Index ``todo`` on a process pool. False if the pool broke before any result came back."""
     total = len(todo)
     received = 0
-    # Guided batches: up to 16 files while there is plenty left, smaller towards the end so
-    # that no worker is left with a long batch while the others wait.
+    # The largest files first (long takes, with their windows, cost the most): the last
+    # batches are then short ones, and no worker is left with a big file while the other waits.
+    sizes = np.array([e.size for e in todo], dtype=np.int64)
+    big = sizes > 2 * np.median(sizes) if total else sizes.astype(bool)
+    order = np.concatenate([np.flatnonzero(big)[np.argsort(-sizes[big], kind="stable")], np.flatnonzero(~big)])
+    todo = [todo[i] for i in order]
+    todo_hash = [todo_hash[i] for i in order]
+    # Guided batches: 16 files while there is plenty left, fewer towards the end so that no
+    # worker is left with a long batch while the others wait, but never under 8 (the features
+    # of a batch's clips are computed together: smaller batches cost more per file). The big
+    # files went first, so the last batches are of short clips.
     def batch_size(left: int) -> int:
-        return max(1, min(16, left // (jobs * 4)))
+        return min(left, max(8, min(16, left // (jobs * 4))))
     try:
         with cf.ProcessPoolExecutor(max_workers=jobs, mp_context=_pool_context()) as pool:
             futures = set()
