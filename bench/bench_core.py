@@ -66,7 +66,7 @@ def bench_index(data_dir, tmp):
                 os.unlink(cache)
             # Index both datasets as one library: their common parent folder.
             return index_library(data_dir, index_path=cache, jobs=jobs)
-        t, rep = best_of(run, repeat=2)
+        t, rep = best_of(run, repeat=5)  # a shared machine: the 2-process figure varies most
         assert rep.frames == frames, (rep.frames, frames)
         rows.append((jobs, t))
     print(f"\nIndexing {len(files)} files, {frames} frames, {size / 1e6:.1f} MB (page cache warm)")
