@@ -479,8 +479,12 @@ def compute_features_many(clips: list[Clip], roles: list[RoleMap], up: str | Non
         groups.setdefault((id(clip.skeleton), tuple(r.joints.items())), []).append(i)
     for members in groups.values():
         for part in _split_by_frames(members, clips):
-            if len(part) > 1 and _features_joined(part, clips, roles, up, out):
-                continue
+            if len(part) > 1:
+                try:
+                    if _features_joined(part, clips, roles, up, out):
+                        continue
+                except Exception:  # noqa: BLE001 - e.g. MemoryError joining: one clip at a time
+                    pass
             for i in part:
                 try:
                     out[i] = compute_features(clips[i], roles=roles[i], up=up)

@@ -248,3 +248,21 @@ def test_a_clip_that_fails_among_joined_ones_gets_its_own_error_and_the_others_t
     assert isinstance(got[1], MotionFileError) and str(got[1]) == str(alone.value)
     for clip, r, g in zip(clips, roles, (got[0], got[2], got[3])):
         _same_features(g, compute_features(clip, roles=r))
+
+
+def test_a_failure_of_the_joined_pass_itself_falls_back_to_one_clip_at_a_time(monkeypatch):
+    from mocapsearch.core import features
+
+    clips, roles = _bn2_clips("dataset-2_walk_*_001.bvh", 3)
+    real = features.cell_moments
+
+    def failing(local, segments=None, fine=None):
+        if segments is not None:
+            raise MemoryError("joined frames too many for this machine")
+        return real(local, segments, fine)
+
+    monkeypatch.setattr(features, "cell_moments", failing)
+    got = features.compute_features_many(clips, roles)
+    monkeypatch.setattr(features, "cell_moments", real)
+    for clip, r, g in zip(clips, roles, got):
+        _same_features(g, compute_features(clip, roles=r))
