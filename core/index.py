@@ -978,30 +978,41 @@ _JOIN_MAX_FRAMES = 5_000
 _SERIAL_BATCH = 8
 
 
-def _index_batch(root, entries, options, old_hashes):
-    """:func:`index_file` of each of ``entries``; short clips' features are computed together."""
-    out: list = [None] * len(entries)
+def _index_batch(root, entries, options, old_hashes, emit=None, should_cancel=None):
+    """:func:`index_file` of each of ``entries``; short clips' features are computed together.
+
+    Returns the results (a file indexed alone first, the joined ones at the end), or with
+    ``emit`` passes each to it as soon as it is ready and returns how many entries were done.
+    ``should_cancel`` is polled before each file after the first: when it is true no more
+    files are read (the short clips already read are still finished, which costs little).
+    """
+    results = []
+    put = results.append if emit is None else emit
+    done = 0
     joined = []  # (k, file row, clip, roles)
     for k, (entry, old_hash) in enumerate(zip(entries, old_hashes)):
+        if k and should_cancel is not None and should_cancel():
+            break
+        done += 1
         got = _read_entry(root, entry, options, old_hash)
         if got[0] != "clip":
-            out[k] = got
+            put(got)
             continue
         _, file_row, clip = got
         if clip.n_frames > _JOIN_MAX_FRAMES or is_long_take(clip.n_frames, clip.frame_time):
-            out[k] = _clip_row(root, entry, file_row, clip, options)
+            put(_clip_row(root, entry, file_row, clip, options))
             continue
         try:
             roles = map_roles(clip, options.get("roles"))
         except Exception as exc:  # noqa: BLE001 - reported as the file's error
-            out[k] = _error_row(root, entry, file_row["hash"], exc)
+            put(_error_row(root, entry, file_row["hash"], exc))
             continue
         joined.append((k, file_row, clip, roles))
     if joined:
         feats = compute_features_many([j[2] for j in joined], [j[3] for j in joined], options.get("up"))
         for (k, file_row, clip, _), f in zip(joined, feats):
-            out[k] = _clip_row(root, entries[k], file_row, clip, options, f)
-    return out
+            put(_clip_row(root, entries[k], file_row, clip, options, f))
+    return results if emit is None else done
 
 
 def _read_entry(root: str, entry: ScanEntry, options: dict, old_hash: bytes | None):
@@ -1188,10 +1199,12 @@ def index_library(root, index_path: str | None = None, jobs: int | None = None,
     Parameters
     ----------
     progress : callable, optional
-        Called with a :class:`Progress` after each file.
+        Called with a :class:`Progress` after each file (short clips, whose features a batch
+        computes together, are reported together when their batch is done).
     cancel : callable, optional
-        Polled between files; when it returns True the run stops, keeps what it has done
-        (written as a complete index) and returns with ``cancelled=True``.
+        Polled between files (on a process pool: between batches); when it returns True the
+        run stops, keeps what it has done (written as a complete index; short clips already
+        read are finished first) and returns with ``cancelled=True``.
     """
     t0 = time.perf_counter()
     root = os.path.abspath(os.fspath(root))
@@ -1301,10 +1314,13 @@ def index_library(root, index_path: str | None = None, jobs: int | None = None,
                 if should_cancel():
                     report.cancelled = True
                     break
-                for result in _index_batch(root, todo[pos:pos + _SERIAL_BATCH], options,
-                                           todo_hash[pos:pos + _SERIAL_BATCH]):
-                    handle(result)
+                batch = todo[pos:pos + _SERIAL_BATCH]
+                done = _index_batch(root, batch, options, todo_hash[pos:pos + _SERIAL_BATCH],
+                                    emit=handle, should_cancel=should_cancel)
                 maybe_checkpoint()
+                if done < len(batch):  # the cancel was seen within the batch
+                    report.cancelled = True
+                    break
         else:
             if not _index_in_pool(root, todo, todo_hash, options, jobs, handle, should_cancel,
                                   maybe_checkpoint, report):

@@ -498,3 +498,24 @@ def test_a_column_left_on_disk_keeps_reading_its_own_file_after_a_reindex(small_
     index_library(small_library, jobs=1)
     np.testing.assert_array_equal(lib.table["sd"][0], before)
     assert len(read_index(lib.index_path)[0]) == len(lib) - 1
+
+
+def test_cancel_is_seen_between_files_that_are_not_joined(small_library, monkeypatch):
+    # Files indexed one at a time (long takes, long clips: here every file) cost the most;
+    # a cancel must not wait for a whole batch of them, nor for a library under 8 files.
+    monkeypatch.setattr(index_module, "_JOIN_MAX_FRAMES", 0)
+    seen = []
+    rep = index_library(small_library, jobs=1, progress=seen.append,
+                        cancel=lambda: sum(e.phase == "index" for e in seen) >= 3)
+    assert rep.cancelled and rep.clips == 3
+    rep2 = index_library(small_library, jobs=1)
+    assert rep2.reused == 3 and not rep2.cancelled
+
+
+def test_a_cancel_within_the_last_batch_is_reported(small_library, monkeypatch):
+    monkeypatch.setattr(index_module, "_JOIN_MAX_FRAMES", 0)
+    monkeypatch.setattr(index_module, "_SERIAL_BATCH", 1000)  # one batch: the loop checks no more
+    seen = []
+    rep = index_library(small_library, jobs=1, progress=seen.append,
+                        cancel=lambda: sum(e.phase == "index" for e in seen) >= 2)
+    assert rep.cancelled and rep.clips == 2
