@@ -974,6 +974,10 @@ def index_file(root: str, entry: ScanEntry, options: dict, old_hash: bytes | Non
 _JOIN_MAX_FRAMES = 5_000
 
 
+#: The least bytes of files a pool's batch holds (unless a file alone is bigger): about ten
+#: typical clips, whose features are computed together.
+_MIN_BATCH_BYTES = 2 << 20
+
 #: Files indexed together by one process between cancel checks.
 _SERIAL_BATCH = 8
 
@@ -1128,23 +1132,45 @@ def _pool_context():
     return mp.get_context("forkserver" if "forkserver" in methods else "spawn")
 
 
+def _plan_batches(sizes, jobs: int) -> tuple[np.ndarray, list[int]]:
+    """The order in which a pool indexes files of ``sizes`` (bytes), and its batches: the
+    ``[bounds[i], bounds[i + 1])`` of that order.
+
+    Files over twice the median size first, largest first (long takes, with their windows,
+    cost the most), so that the last batches are short ones. Batches are guided by bytes:
+    about a quarter of a worker's share of what is left (no worker is left with a long batch
+    at the end while the other waits), at most 16 files, and at least ``_MIN_BATCH_BYTES`` of
+    them (a batch's short clips are featured together: smaller batches cost more per file);
+    a file bigger than that is a batch of its own.
+    """
+    sizes = np.asarray(sizes, dtype=np.int64)
+    total = len(sizes)
+    if not total:
+        return np.zeros(0, dtype=np.int64), [0]
+    big = sizes > 2 * np.median(sizes)
+    order = np.concatenate([np.flatnonzero(big)[np.argsort(-sizes[big], kind="stable")], np.flatnonzero(~big)])
+    s = sizes[order].tolist()
+    left = np.cumsum(sizes[order][::-1])[::-1].tolist()
+    bounds, pos = [0], 0
+    while pos < total:
+        target = max(left[pos] / (jobs * 4), _MIN_BATCH_BYTES)
+        k, got = pos, 0
+        while k < total and k - pos < 16 and (k == pos or got + s[k] <= target):
+            got += s[k]
+            k += 1
+        bounds.append(k)
+        pos = k
+    return order, bounds
+
+
 def _index_in_pool(root, todo, todo_hash, options, jobs, handle, should_cancel, maybe_checkpoint, report) -> bool:
     """Index ``todo`` on a process pool. False if the pool broke before any result came back."""
     total = len(todo)
     received = 0
-    # The largest files first (long takes, with their windows, cost the most): the last
-    # batches are then short ones, and no worker is left with a big file while the other waits.
-    sizes = np.array([e.size for e in todo], dtype=np.int64)
-    big = sizes > 2 * np.median(sizes) if total else sizes.astype(bool)
-    order = np.concatenate([np.flatnonzero(big)[np.argsort(-sizes[big], kind="stable")], np.flatnonzero(~big)])
+    order, bounds = _plan_batches([e.size for e in todo], jobs)
     todo = [todo[i] for i in order]
     todo_hash = [todo_hash[i] for i in order]
-    # Guided batches: 16 files while there is plenty left, fewer towards the end so that no
-    # worker is left with a long batch while the others wait, but never under 8 (the features
-    # of a batch's clips are computed together: smaller batches cost more per file). The big
-    # files went first, so the last batches are of short clips.
-    def batch_size(left: int) -> int:
-        return min(left, max(8, min(16, left // (jobs * 4))))
+    batches = iter(zip(bounds[:-1], bounds[1:]))
     try:
         with cf.ProcessPoolExecutor(max_workers=jobs, mp_context=_pool_context()) as pool:
             futures = set()
@@ -1153,10 +1179,9 @@ def _index_in_pool(root, todo, todo_hash, options, jobs, handle, should_cancel, 
             def submit_more():
                 nonlocal pos
                 while pos < total and len(futures) < jobs * 4:
-                    batch = batch_size(total - pos)
-                    futures.add(pool.submit(_index_batch, root, todo[pos:pos + batch], options,
-                                            todo_hash[pos:pos + batch]))
-                    pos += batch
+                    a, b = next(batches)
+                    futures.add(pool.submit(_index_batch, root, todo[a:b], options, todo_hash[a:b]))
+                    pos = b
 
             submit_more()
             while futures:

@@ -519,3 +519,26 @@ def test_a_cancel_within_the_last_batch_is_reported(small_library, monkeypatch):
     rep = index_library(small_library, jobs=1, progress=seen.append,
                         cancel=lambda: sum(e.phase == "index" for e in seen) >= 2)
     assert rep.cancelled and rep.clips == 2
+
+
+def test_pool_batches_put_big_files_first_alone_and_keep_short_clips_together():
+    from mocapsearch.core.index import _MIN_BATCH_BYTES, _plan_batches
+
+    def plan(sizes, jobs=2):
+        order, bounds = _plan_batches(sizes, jobs)
+        assert sorted(order.tolist()) == list(range(len(sizes)))  # every file once
+        assert bounds[0] == 0 and bounds[-1] == len(sizes) and all(np.diff(bounds) > 0)
+        return [[sizes[i] for i in order[a:b]] for a, b in zip(bounds[:-1], bounds[1:])]
+
+    # Ten takes of 50 MB: one a batch, so both workers share them (not 8 + 2).
+    assert [len(b) for b in plan([50 << 20] * 10)] == [1] * 10
+    # A library of short clips with a few long takes: the takes first, largest first; no
+    # batch over 16 files; every batch but the last holds at least the minimum of bytes.
+    sizes = [150 << 10] * 600 + [3 << 20, 900 << 10, 2 << 20]
+    batches = plan(sizes)
+    assert [b[0] for b in batches[:1]] == [3 << 20] and batches[0][:3] == [3 << 20, 2 << 20, 900 << 10]
+    assert all(len(b) <= 16 for b in batches)
+    assert all(sum(b) + (150 << 10) > _MIN_BATCH_BYTES for b in batches[:-1])
+    # Towards the end, batches get smaller (a quarter of a worker's share of what is left).
+    assert len(batches[-2]) < len(batches[1])
+    assert plan([]) == []
