@@ -580,6 +580,7 @@ class PaperStore:
             return
         m_rows = stop - start
         flat = acc.reshape(len(plans), -1)       # (images, 7·m): entry of row r at level k: k·m + r
+        assert np.shares_memory(flat, acc)       # a view (acc is made C-contiguous): adds land in acc
         work = _Work(self.dtype, STORE_CHUNK, len(plans))
         ids_buf = np.empty(STORE_CHUNK, dtype=np.intp)
         w64_buf = np.empty(STORE_CHUNK)
