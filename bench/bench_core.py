@@ -104,6 +104,28 @@ def _one_then_two(halves, repeat=3):
     return t_one, t_two
 
 
+def pool_part(data_dir, entries, repeat=3):
+    """Best wall time of the indexer's pool over ``entries``: its batches (``_plan_batches``) on
+    two forked workers, results sent back, without the scan and the HDF5 write."""
+    import concurrent.futures as cf
+    import multiprocessing as mp
+
+    from mocapsearch.core.index import _index_batch, _plan_batches
+
+    order, bounds = _plan_batches([e.size for e in entries], 2)
+    todo = [entries[i] for i in order]
+    best = float("inf")
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        with cf.ProcessPoolExecutor(2, mp_context=mp.get_context("fork")) as pool:
+            futures = [pool.submit(_index_batch, data_dir, todo[a:b], {}, [None] * (b - a))
+                       for a, b in zip(bounds[:-1], bounds[1:])]
+            for f in futures:
+                f.result()
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
 def machine_scaling(data_dir, blocks):
     """How much two processes gain on this machine for the same work split in two halves with
     no coordination at all: the floor (loadtxt), and the indexer's per-file work."""
@@ -125,6 +147,8 @@ def machine_scaling(data_dir, blocks):
                          ("read + features of each file (no HDF5)", [index_half(0), index_half(1)])):
         one, two = _one_then_two(halves)
         print(f"{name:<44}{one:12.3f}{two:12.3f}{one / two:9.2f}x")
+    label = "read + features through the indexer's pool"
+    print(f"{label:<44}{'':>12}{pool_part(data_dir, entries):12.3f}   (its batches, results sent back)")
 
 
 def bench_peers(files, ours_fps, n_files=24):
