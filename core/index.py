@@ -1117,6 +1117,17 @@ def _short(exc: MotionFileError, root: str) -> str:
     return msg if len(msg) <= _MAX_MESSAGE else msg[:_MAX_MESSAGE] + "… (cut)"
 
 
+#: Below this many bytes to read, starting worker processes costs more than they save: about
+#: 20 ms by fork, 0.3 s by forkserver or spawn (a fresh interpreter importing numpy and h5py),
+#: against about 55 MB/s of indexing per process. Measured break-even on this project's
+#: machine: 4-6 MB by fork, about 40 MB by forkserver (the window indexes on a thread).
+_POOL_MIN_BYTES = {"fork": 4 << 20, "forkserver": 40 << 20, "spawn": 40 << 20}
+
+
+def _pool_min_bytes() -> int:
+    return _POOL_MIN_BYTES.get(_pool_context().get_start_method(), 0)
+
+
 def _pool_context():
     """Fork when it is safe (one thread, no GUI loaded): fastest, and works from any script.
 
@@ -1219,7 +1230,8 @@ def index_library(root, index_path: str | None = None, jobs: int | None = None,
 
     Only new or changed files are read (same size and mtime, or same content hash, reuse
     the stored row); deleted files drop out; an index of another feature version or of
-    other options is rebuilt. Work is spread over ``jobs`` processes (default: all cores).
+    other options is rebuilt. Work is spread over ``jobs`` processes (default: all cores),
+    unless there is too little of it to gain from them (``_POOL_MIN_BYTES``).
 
     Parameters
     ----------
@@ -1334,7 +1346,7 @@ def index_library(root, index_path: str | None = None, jobs: int | None = None,
 
     jobs = jobs or os.cpu_count() or 1
     try:
-        if jobs <= 1 or total < 8:
+        if jobs <= 1 or total < 8 or sum(e.size for e in todo) < _pool_min_bytes():
             for pos in range(0, total, _SERIAL_BATCH):
                 if should_cancel():
                     report.cancelled = True

@@ -111,13 +111,35 @@ def test_failures_are_listed_and_good_files_indexed(small_library):
     assert all(lib.paths[i] not in failed for i in scores.rank())
 
 
-def test_process_pool_gives_the_same_index(small_library, tmp_path):
+@pytest.fixture
+def force_pool(monkeypatch):
+    """A small test library through the process pool all the same (it would be indexed in
+    this process: too little work to gain from workers)."""
+    monkeypatch.setattr(index_module, "_POOL_MIN_BYTES", {})
+
+
+def test_process_pool_gives_the_same_index(small_library, tmp_path, force_pool, monkeypatch):
+    pools = []
+    real = index_module.cf.ProcessPoolExecutor
+    monkeypatch.setattr(index_module.cf, "ProcessPoolExecutor", lambda *a, **k: pools.append(1) or real(*a, **k))
     a = index_library(small_library, index_path=tmp_path / "one.h5", jobs=1)
     b = index_library(small_library, index_path=tmp_path / "two.h5", jobs=2)
     assert a.clips == b.clips
+    assert pools == [1]  # the second run went through the pool
     ta, tb = read_index(tmp_path / "one.h5")[0], read_index(tmp_path / "two.h5")[0]
     assert list(ta["path"]) == list(tb["path"])
     np.testing.assert_array_equal(ta["ap"], tb["ap"])
+
+
+def test_a_library_too_small_to_gain_from_processes_is_indexed_in_this_one(small_library, monkeypatch):
+    def no_pool(*a, **k):
+        raise AssertionError("a pool was started for a small library")
+
+    monkeypatch.setattr(index_module.cf, "ProcessPoolExecutor", no_pool)
+    size = sum(p.stat().st_size for p in (small_library / "data").glob("*.bvh"))
+    assert size < index_module._pool_min_bytes()
+    rep = index_library(small_library, jobs=2)
+    assert rep.clips == len(list((small_library / "data").glob("*.bvh"))) and not rep.cancelled
 
 
 def test_progress_and_cancel(small_library):
@@ -259,7 +281,7 @@ def test_an_unwritable_index_location_names_the_index(small_library, tmp_path):
     assert str(target) in str(err.value) and "cannot write" in str(err.value)
 
 
-def test_a_pool_that_cannot_start_falls_back_to_indexing_here(small_library, monkeypatch):
+def test_a_pool_that_cannot_start_falls_back_to_indexing_here(small_library, monkeypatch, force_pool):
     import concurrent.futures as cf
 
     import mocapsearch.core.index as index_mod

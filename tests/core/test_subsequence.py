@@ -203,7 +203,10 @@ def test_windows_are_stored_with_their_take_and_read_back(take_library):
     assert not np.isin([paths.index(p) for p in paths if not p.startswith("takes/")], w["parent"]).any()
 
 
-def test_process_pool_gives_the_same_windows(take_library, tmp_path):
+def test_process_pool_gives_the_same_windows(take_library, tmp_path, monkeypatch):
+    from mocapsearch.core import index as index_module
+
+    monkeypatch.setattr(index_module, "_POOL_MIN_BYTES", {})  # a small library: the pool all the same
     for n in sorted(os.listdir(need(BN2) / "data"))[:12]:  # enough files for the pool
         if n.endswith(".bvh"):
             shutil.copy2(need(BN2) / "data" / n, take_library / n)
