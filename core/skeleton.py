@@ -203,8 +203,8 @@ class _FKPlan:
         self.levels = [np.flatnonzero(depth == d) for d in range(int(depth.max()) + 1)] if K else []
         # Position channels replace the OFFSET component they name.
         pos_joint, pos_axis, pos_col = [], [], []
-        # Rotation channels of joints whose children are needed, grouped by channel order.
-        groups: dict[str, tuple[list[int], list[list[int]]]] = {}
+        # Rotation channels (their order and columns) of the joints whose children are needed.
+        rotations: dict[int, tuple[str, list[int]]] = {}
         for k, j in enumerate(order):
             start = sk.channel_slice(j).start
             rot_axes, rot_cols = [], []
@@ -217,28 +217,25 @@ class _FKPlan:
                     rot_axes.append(name[0])
                     rot_cols.append(start + c)
             if has_child[k] and rot_axes:
-                key = "".join(rot_axes)
-                ks, cols = groups.setdefault(key, ([], []))
-                ks.append(k)
-                cols.append(rot_cols)
+                rotations[k] = ("".join(rot_axes), rot_cols)
         self.pos = (np.array(pos_joint, dtype=np.int64), np.array(pos_axis, dtype=np.int64),
                     np.array(pos_col, dtype=np.int64))
-        self.rot_groups = [(key, np.array(ks), np.array(cols)) for key, (ks, cols) in groups.items()]
-        self.rotated = has_child
-        # Per depth level: the joints whose world rotation is needed, their parents, and
-        # their rotation channels grouped by order (positions within the level's joints).
+        # Per depth level: the joints whose world rotation is needed, their parents, and their
+        # rotation channels grouped by order: (positions among the level's joints or None for
+        # all of them, the order, the channels' columns (k, len(order))).
         self.rot_levels = []
         for idx in self.levels:
             ks = idx[has_child[idx]]
             if not ks.size:
                 self.rot_levels.append(None)
                 continue
-            level_groups = []
-            for key, gks, cols in self.rot_groups:
-                sel = np.flatnonzero(np.isin(ks, gks))
-                if sel.size:
-                    order_in = [int(np.flatnonzero(gks == k)[0]) for k in ks[sel]]
-                    level_groups.append((None if sel.size == ks.size else sel, key, cols[order_in]))
+            by_order: dict[str, list[int]] = {}
+            for i, k in enumerate(ks.tolist()):
+                if k in rotations:
+                    by_order.setdefault(rotations[k][0], []).append(i)
+            level_groups = [(None if len(sel) == ks.size else np.array(sel), key,
+                             np.array([rotations[int(ks[i])][1] for i in sel]))
+                            for key, sel in by_order.items()]
             self.rot_levels.append((ks, self.parent[ks], level_groups))
         self.pre = self.post = None
         if sk.pre is not None:
@@ -256,23 +253,6 @@ def _plan(sk: Skeleton, wanted: list[int]) -> _FKPlan:
             cache.clear()
         plan = cache[key] = _FKPlan(sk, tuple(wanted))
     return plan
-
-
-def _euler(order: str, radians: np.ndarray) -> np.ndarray:
-    """Rotation matrices R = R_a(α)·R_b(β)·... for channel ``order``; radians (..., n) -> (..., 3, 3)."""
-    c, s = np.cos(radians), np.sin(radians)
-    out = None
-    for i, axis in enumerate(order):
-        a = _AXIS[axis]
-        m = np.zeros(radians.shape[:-1] + (3, 3))
-        u, v = [(1, 2), (2, 0), (0, 1)][a]
-        m[..., a, a] = 1.0
-        m[..., u, u] = c[..., i]
-        m[..., v, v] = c[..., i]
-        m[..., u, v] = -s[..., i]
-        m[..., v, u] = s[..., i]
-        out = m if out is None else out @ m
-    return out
 
 
 def _mix_columns(M: np.ndarray, axis: int, c: np.ndarray, s: np.ndarray) -> None:
@@ -297,8 +277,6 @@ def _forward_kinematics(sk: Skeleton, motion: np.ndarray, wanted: list[int]) -> 
     operation runs over rows of contiguous frames rather than over 3×3 matrices.
     """
     plan = _plan(sk, wanted)
-    if plan.pre is not None:
-        return _forward_kinematics_axes(plan, motion)
     n = motion.shape[0]
     K = plan.K
     m = np.ascontiguousarray(motion.T)  # (C, n)
@@ -327,6 +305,8 @@ def _forward_kinematics(sk: Skeleton, motion: np.ndarray, wanted: list[int]) -> 
             Wk[:, [0, 1, 2], [0, 1, 2]] = 1.0
         else:
             Wk = W[parents]
+        if plan.pre is not None:  # an ASF bone's axis: the local rotation is pre · R · post
+            Wk = np.einsum("kimn,kmj->kijn", Wk, plan.pre[ks])
         for sel, order, cols in groups:
             a = np.radians(m[cols])  # (k, len(order), n)
             c, s = np.cos(a), np.sin(a)
@@ -335,34 +315,7 @@ def _forward_kinematics(sk: Skeleton, motion: np.ndarray, wanted: list[int]) -> 
                 _mix_columns(G, _AXIS[axis], c[:, i], s[:, i])
             if sel is not None:
                 Wk[sel] = G
+        if plan.post is not None:
+            Wk = np.einsum("kimn,kmj->kijn", Wk, plan.post[ks])
         W[ks] = Wk
     return P[plan.wanted].transpose(2, 0, 1)
-
-
-def _forward_kinematics_axes(plan, motion):
-    """FK with an ASF bone's fixed axis matrices: local rotation ``pre · R · post``."""
-    n, K = motion.shape[0], plan.K
-    t = np.broadcast_to(plan.offsets, (n, K, 3)).copy()
-    pj, pa, pc = plan.pos
-    if pj.size:
-        t[:, pj, pa] = motion[:, pc]
-    # Local rotations of the joints whose children are needed; identity elsewhere.
-    R = np.zeros((n, K, 3, 3))
-    R[:, :, [0, 1, 2], [0, 1, 2]] = 1.0
-    for order, ks, cols in plan.rot_groups:
-        R[:, ks] = _euler(order, np.radians(motion[:, cols]))
-    R = plan.pre @ R @ plan.post
-    P = np.empty((n, K, 3))
-    W = np.empty((n, K, 3, 3))
-    for d, idx in enumerate(plan.levels):
-        if d == 0:
-            P[:, idx] = t[:, idx]
-            W[:, idx] = R[:, idx]
-            continue
-        par = plan.parent[idx]
-        Wp = W[:, par]
-        P[:, idx] = P[:, par] + np.einsum("fkij,fkj->fki", Wp, t[:, idx])
-        rot = idx[plan.rotated[idx]]
-        if rot.size:
-            W[:, rot] = W[:, plan.parent[rot]] @ R[:, rot]
-    return P[:, plan.wanted]
