@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import MotionFileError
-from .motion import heading_angles, mirror_descriptor, motion_descriptor, motion_descriptors
+from .motion import along, heading_angles, mirror_descriptor, motion_descriptor, motion_descriptors
 from .roles import RoleMap, map_roles
 from .skeleton import Clip
 
@@ -353,13 +353,9 @@ def axis_vector(up_axis: str) -> np.ndarray:
 def global_frame(U: np.ndarray, forward) -> tuple[np.ndarray, np.ndarray]:
     """Heading ``h`` and right ``e`` (§4) from the up axis and the upper-body forward of the
     first frame not parallel to it (None if there is none)."""
-    if forward is not None:
-        h = forward - (forward @ U) * U
-    else:
-        a_vec = np.array([0.0, 0.0, 1.0]) if abs(U[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
-        h = a_vec - (a_vec @ U) * U
-    h = h / np.linalg.norm(h)
-    return h, np.cross(h, U)
+    has = forward is not None
+    h, e = global_frames(U, np.asarray(forward if has else np.zeros(3), dtype=np.float64)[None], np.array([has]))
+    return h[0], e[0]
 
 
 def global_frames(U: np.ndarray, forward: np.ndarray, has: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -372,11 +368,23 @@ def global_frames(U: np.ndarray, forward: np.ndarray, has: np.ndarray) -> tuple[
     return h, cross(h, np.broadcast_to(U, h.shape))
 
 
-def first_not_along(f_up: np.ndarray, U: np.ndarray):
-    """The first row of ``f_up`` (F, 3) whose projection normal to ``U`` is longer than 1e-9."""
+def off_axis(f_up: np.ndarray, U: np.ndarray) -> np.ndarray:
+    """(F,) whether each row of ``f_up`` (F, 3) has a projection normal to ``U`` longer than 1e-9
+    (a heading can be taken from it)."""
     proj = f_up - (f_up @ U)[:, None] * U
-    ok = np.flatnonzero(np.linalg.norm(proj, axis=-1) > 1e-9)
+    return np.linalg.norm(proj, axis=-1) > 1e-9
+
+
+def first_not_along(f_up: np.ndarray, U: np.ndarray):
+    """The first row of ``f_up`` (F, 3) off the axis ``U`` (:func:`off_axis`), None if none is."""
+    ok = np.flatnonzero(off_axis(f_up, U))
     return f_up[ok[0]] if ok.size else None
+
+
+def ground_track(pelvis: np.ndarray, U: np.ndarray, h: np.ndarray, e: np.ndarray, scale: float) -> np.ndarray:
+    """The pelvis (..., F, 3) in a clip's ground frame (right ``e``, up ``U``, heading ``h``;
+    (..., 3) or (3,) each), in leg lengths ``scale``: the ``g`` of §4, (..., F, 3)."""
+    return np.stack([along(pelvis, e), along(pelvis, U), along(pelvis, h)], axis=-1) / scale
 
 
 def check_finite(gsd, local, path) -> None:
@@ -450,7 +458,7 @@ def _clip_features(clip, roles, up, P, frames, radii, local, path, stats=None) -
     fwd = cross(u_up, r_up)
     h, e = global_frame(U, first_not_along(fwd, U))
     scale = float((radii[3] + radii[4]) / 2)
-    g = np.stack([P["pelvis"] @ e, P["pelvis"] @ U, P["pelvis"] @ h], axis=-1) / scale
+    g = ground_track(P["pelvis"], U, h, e, scale)
     with np.errstate(over="ignore", invalid="ignore"):
         gsd = g.std(axis=0)
     check_finite(gsd, local, path)
@@ -568,8 +576,7 @@ def window_features(take: Clip, feats: ClipFeatures, ranges: np.ndarray) -> dict
     U = axis_vector(feats.up)
     (u_up, r_up), _ = frames
     fwd = cross(u_up, r_up)
-    proj = fwd - (fwd @ U)[:, None] * U
-    ok = np.linalg.norm(proj, axis=-1) > 1e-9
+    ok = off_axis(fwd, U)
     F = take.n_frames
     # First frame at or after each frame whose forward is not along the up axis (F if none).
     next_ok = np.minimum.accumulate(np.where(ok, np.arange(F), F)[::-1])[::-1]
@@ -591,12 +598,10 @@ def window_features(take: Clip, feats: ClipFeatures, ranges: np.ndarray) -> dict
             has = first < S + n
             # Each window's ground frame from its first usable forward, as for a clip of its own.
             h, e = global_frames(U, fwd[np.minimum(first, F - 1)], has)
-            pw = pelvis[idx]  # (B, n, 3)
-            g = np.stack([np.einsum("bnk,bk->bn", pw, e), pw @ U, np.einsum("bnk,bk->bn", pw, h)], axis=-1) / scale
+            g = ground_track(pelvis[idx], U, h, e, scale)  # (B, n, 3)
             with np.errstate(over="ignore", invalid="ignore"):
                 gsd = g.std(axis=1)
-            fw = fwd[idx]
-            yaw = np.unwrap(np.arctan2(np.einsum("bnk,bk->bn", fw, e), np.einsum("bnk,bk->bn", fw, h)), axis=1)
+            yaw = heading_angles(fwd[idx], e, h)
             loc = local[idx]  # (B, n, 5, 3)
             count, _, m2 = cell_moments(loc, fine=fine[idx])
             B = len(sel)

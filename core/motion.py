@@ -44,7 +44,7 @@ import numpy as np
 
 __all__ = [
     "RATE", "BLOCKS", "BLOCK_TITLES", "DESCRIPTOR_DIM", "LOCAL_DIM", "MIRROR_INDEX", "MIRROR_SIGN",
-    "motion_descriptor", "motion_descriptors", "mirror_descriptor", "resample", "heading_angles",
+    "motion_descriptor", "motion_descriptors", "mirror_descriptor", "resample", "heading_angles", "along",
 ]
 
 #: Frames per second the signals are resampled to before any statistic.
@@ -127,11 +127,16 @@ def resample(x: np.ndarray, frame_time: float, rate: float = RATE) -> np.ndarray
     return x[i0] * (1.0 - w) + x[i0 + 1] * w
 
 
+def along(x: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """The component of each row of ``x`` (..., F, 3) along ``v`` ((..., 3) or (3,)): (..., F)."""
+    return np.einsum("...nk,...k->...n", x, v)
+
+
 def heading_angles(forward: np.ndarray, e: np.ndarray, h: np.ndarray) -> np.ndarray:
     """Per-frame heading (rad, unwrapped) of the upper-body forward ``forward`` (F, 3) in the
     clip's ground frame (right ``e``, initial heading ``h``): 0 = the initial heading, positive
-    towards the right."""
-    return np.unwrap(np.arctan2(forward @ e, forward @ h))
+    towards the right. Batched: ``forward`` (B, F, 3) with ``e``, ``h`` (B, 3) gives (B, F)."""
+    return np.unwrap(np.arctan2(along(forward, e), along(forward, h)), axis=-1)
 
 
 def _percentiles(x: np.ndarray, qs) -> list[np.ndarray]:

@@ -31,8 +31,8 @@ from .errors import MotionFileError
 from .motion import RATE, heading_angles, motion_descriptor
 from .features import (
     N_REGIONS, ClipFeatures, _body_frames, _normalise, axis_of, axis_vector, cell_moments,
-    check_finite, first_not_along, global_frame, merge_moments, outward_positions, region_features,
-    static_radii,
+    check_finite, first_not_along, global_frame, ground_track, merge_moments, outward_positions,
+    region_features, static_radii,
 )
 from .roles import map_roles
 from .skeleton import Clip
@@ -245,7 +245,7 @@ class _Accumulator:
         empty = np.zeros((0, 5, 3))  # the per-frame positions are exactly what is not kept
         check_finite(gsd, empty, self.path)
         local, pelvis, fwd = (np.concatenate([k[i] for k in self.kept]).astype(np.float64) for i in range(3))
-        g = np.stack([pelvis @ e, pelvis @ U, pelvis @ h], axis=-1) / scale
+        g = ground_track(pelvis, U, h, e, scale)
         ft = self.frame_time * self.step
         rate = min(RATE, 1.0 / ft) if ft > 0 else RATE
         motion = motion_descriptor(local, g, heading_angles(fwd, e, h), ft, gsd, rate)
