@@ -429,7 +429,9 @@ def compute_features(clip: Clip, roles: RoleMap | None = None, up: str | None = 
 
 def _frame_features(clip: Clip, roles: RoleMap, path: str):
     """The per-frame part of the features: role joints' positions ``P``, body frames, part
-    radii and outward positions, and whether every frame had its own body frame."""
+    radii and outward positions, and whether they come from each frame alone (no frame
+    borrowed a body frame, no radius came from the motion): then so do those of any run of
+    frames."""
     names = list(roles.joints)
     pos = clip.positions([roles.joints[r] for r in names])  # (F, 11, 3)
     if not np.isfinite(pos).all():
@@ -437,12 +439,13 @@ def _frame_features(clip: Clip, roles: RoleMap, path: str):
     P = {r: pos[:, k] for k, r in enumerate(names)}
     frames, all_valid = _body_frames(P, path, return_valid=True)
     radii = static_radii(clip, roles, path)
-    for k in np.flatnonzero(np.isnan(radii)):
+    from_motion = np.isnan(radii)
+    for k in np.flatnonzero(from_motion):
         eff, base = EFFECTORS[k], BASES[k]
         radii[k] = float(np.linalg.norm(P[eff] - P[base], axis=-1).max())
         if radii[k] == 0:
             raise MotionFileError(path, f"the {eff} never leaves its base: the part has no length")
-    return P, frames, radii, outward_positions(P, frames, radii), all_valid
+    return P, frames, radii, outward_positions(P, frames, radii), all_valid and not from_motion.any()
 
 
 def _clip_features(clip, roles, up, P, frames, radii, local, path, stats=None) -> ClipFeatures:
@@ -491,8 +494,8 @@ def compute_features_many(clips: list[Clip], roles: list[RoleMap], up: str | Non
                 try:
                     if _features_joined(part, clips, roles, up, out):
                         continue
-                except Exception:  # noqa: BLE001 - e.g. MemoryError joining: one clip at a time
-                    pass
+                except Exception:  # noqa: BLE001 - an error joining them (a clip's, or MemoryError):
+                    pass  # one clip at a time, each with its own error
             for i in part:
                 try:
                     out[i] = compute_features(clips[i], roles=roles[i], up=up)
@@ -521,13 +524,9 @@ def _features_joined(part, clips, roles, up, out) -> bool:
     if (lengths == 0).any():
         return False
     joined = Clip(sk, np.concatenate([clips[i].motion for i in part]), first.frame_time, first.path)
-    try:
-        with np.errstate(all="ignore"):
-            P, frames, radii, local, all_valid = _frame_features(joined, r, first.path or "<memory>")
-    except Exception:  # noqa: BLE001 - each clip then meets its own error on its own
-        return False
-    if not all_valid or np.isnan(static_radii(first, r, first.path or "<memory>")).any() \
-            or not np.isfinite(local).all():
+    with np.errstate(all="ignore"):  # an error here: each clip meets its own on its own
+        P, frames, radii, local, own = _frame_features(joined, r, first.path or "<memory>")
+    if not own or not np.isfinite(local).all():
         return False
     ends = np.cumsum(lengths)
     starts = ends - lengths
