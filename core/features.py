@@ -561,16 +561,9 @@ def window_features(take: Clip, feats: ClipFeatures, ranges: np.ndarray) -> dict
     without a usable body frame, whose fill depends on the window, or a part radius from the
     motion): the caller then computes each window on its own.
     """
-    path = take.path or "<memory>"
-    roles = feats.roles
-    names = list(roles.joints)
-    pos = take.positions([roles.joints[r] for r in names])
-    P = {r: pos[:, k] for k, r in enumerate(names)}
-    frames, all_valid = _body_frames(P, path, return_valid=True)
-    radii = static_radii(take, roles, path)
-    if not all_valid or np.isnan(radii).any() or len(feats.local_positions) != take.n_frames:
+    P, frames, radii, local, own = _frame_features(take, feats.roles, take.path or "<memory>")
+    if not own:
         return None
-    local = feats.local_positions
     fine = fine_regions(local)  # (F, 5): a window's points are some of the take's
     U = axis_vector(feats.up)
     (u_up, r_up), _ = frames
