@@ -27,7 +27,11 @@ import sys
 import tempfile
 import time
 
-import numpy as np
+# One BLAS thread, so that every figure is of one core as its floor is: the enhanced query's
+# products are BLAS calls, which a second thread makes about 10 % faster here.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
@@ -301,7 +305,8 @@ def bench_float16(data, tmp):
 
 def bench_enhanced_query(index_path, n_rows_synthetic):
     """The enhanced method: a query is the query's projection plus one pass over the library's
-    projection (N x 334 float32); its floor is one numpy pass over those arrays."""
+    projection (N x 474 float32) and its squared norms (N x 24); its floor is one numpy pass
+    over those arrays."""
     from mocapsearch.core.enhanced import default_params, embed, mirror_inputs, score_embedding
 
     params = default_params()
@@ -322,7 +327,7 @@ def bench_enhanced_query(index_path, n_rows_synthetic):
         t_embed, lib_e = best_of(lambda: embed(params, motion, ap), repeat=1)
 
         def floor():
-            return float(lib_e.local.sum()) + float(lib_e.glob.sum())
+            return float(lib_e.local.sum()) + float(lib_e.glob.sum()) + float(lib_e.sq.sum())
 
         def query(mirror):
             q = embed(params, motion[0], ap[0])
@@ -333,7 +338,7 @@ def bench_enhanced_query(index_path, n_rows_synthetic):
         t_query, scores = best_of(lambda: query(False))
         t_mirror, scores_m = best_of(lambda: query(True))
         t_rerank, _ = best_of(lambda: scores_m.rank(0.37, 3, mirror=True, top=100), repeat=5)
-        mb = (lib_e.local.nbytes + lib_e.glob.nbytes) / 1e6
+        mb = (lib_e.local.nbytes + lib_e.glob.nbytes + lib_e.sq.nbytes) / 1e6
         print(f"{n:>8}{t_embed:11.2f}{t_floor * 1e3:15.2f}{t_query * 1e3:10.2f}{t_query / t_floor:7.2f}"
               f"{t_mirror * 1e3:12.2f}{t_rerank * 1e3:12.2f}{t_rerank / t_mirror:15.3f}{mb:7.0f}")
 

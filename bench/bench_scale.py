@@ -3,7 +3,7 @@
 Rows are real clips of ../shared/data (indexed first) repeated with noise. Both methods:
 
 * enhanced (the default): the query's projection against the library's projection;
-  floor = one numpy pass (a sum) over that projection;
+  floor = one numpy pass (a sum) over that projection and its squared norms;
 * paper: the query's level sums against the library's PaperStore (core/similarity.py: per
   (effector, region) cell only the rows occupying it, built in memory from the index's dense
   features, in blocks, so no second dense copy is ever held); floor = one numpy pass (a sum)
@@ -26,7 +26,11 @@ import resource
 import sys
 import tempfile
 
-import numpy as np
+# One BLAS thread, so that every figure is of one core as its floor is: the enhanced query's
+# products are BLAS calls, which a second thread makes about 10 % faster here.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
@@ -89,14 +93,14 @@ def main(argv=None):
                     qm = embed(params, *mirror_inputs(motion[0], ap[0]))
                     return score_embedding(q, qm, e, params.tau, tiebreak, valid)
 
-                t_floor_e, _ = best_of(lambda: float(e.local.sum()) + float(e.glob.sum()))
+                t_floor_e, _ = best_of(lambda: float(e.local.sum()) + float(e.glob.sum()) + float(e.sq.sum()))
                 t_q_e, sc = best_of(enhanced_query)
                 # A new L (each call another level: the scores keep the sums of the last two
                 # levels), then a drag of t at the last L.
                 levels, ts = iter([3, 4, 5, 6, 0]), iter([0.31, 0.42, 0.53, 0.64, 0.75])
                 t_rr, _ = best_of(lambda: sc.rank(0.37, next(levels), mirror=True, top=100), repeat=5)
                 t_rt, _ = best_of(lambda: sc.rank(next(ts), 0, mirror=True, top=100), repeat=5)
-                e_mb = (e.local.nbytes + e.glob.nbytes) / 1e6
+                e_mb = (e.local.nbytes + e.glob.nbytes + e.sq.nbytes) / 1e6
                 print(f"| {n:,} | {e_mb:.0f} | {t_q_e * 1e3:.1f} | {t_floor_e * 1e3:.2f} | {t_q_e / t_floor_e:.1f} | "
                       f"{t_rr * 1e3:.2f} | {t_rr / t_q_e:.3f} | {t_rt * 1e3:.2f} |", flush=True)
                 del e, motion, sc

@@ -148,17 +148,24 @@ def default_params() -> EnhancedParams:
 @dataclass
 class Embedding:
     """Projections of many clips: ``local``/``glob`` (N, P) with the parts' columns in
-    ``bounds`` (part p is columns bounds[p]:bounds[p+1]; part 0 Mahalanobis, 1 + L the LDA of L)."""
+    ``bounds`` (part p is columns bounds[p]:bounds[p+1]; part 0 Mahalanobis, 1 + L the LDA of L).
+
+    ``sq`` (3, 8, N), of the projection's dtype: per clip and part, ``‖y_local‖²``, ``‖y_global‖²`` and
+    ``y_local·y_global`` (the projection is centred on the training mean, :func:`embed`),
+    which a query's pass combines with its products (:func:`part_terms_many`); None until
+    :func:`squared_norms` is first asked for it."""
 
     local: np.ndarray
     glob: np.ndarray
     bounds: np.ndarray
+    sq: np.ndarray | None = None
 
     def take(self, rows) -> "Embedding":
         local, glob = self.local[rows], self.glob[rows]
         if local.ndim == 2:  # column-major, as embed() writes them (see part_terms_many)
             local, glob = np.asfortranarray(local), np.asfortranarray(glob)
-        return Embedding(local, glob, self.bounds)
+        sq = None if self.sq is None else np.ascontiguousarray(self.sq[:, :, rows])
+        return Embedding(local, glob, self.bounds, sq)
 
 
 _EMBED_CHUNK = 16384
@@ -167,8 +174,10 @@ _EMBED_CHUNK = 16384
 def _fused(params: EnhancedParams):
     """Projection matrices of all parts side by side (cached on ``params``): local inputs
     (89 descriptor numbers) -> (89, P), global (15) -> (15, P), and the AP of each level ->
-    its own columns. Standardisation is folded in: only differences of projections count,
-    so the means drop out and the scales divide the rows."""
+    its own columns, with the training means of AP (the descriptor's are subtracted from it
+    first). Standardisation is folded in: the scales divide the rows, and the training mean
+    projects to 0, so that the projection is centred (only differences of projections
+    count; centring keeps the squared norms of :func:`part_terms_many` small)."""
     f = params.__dict__.get("_fused")
     if f is None:
         mats = [params.white] + list(params.lda)
@@ -176,7 +185,7 @@ def _fused(params: EnhancedParams):
         bounds = np.concatenate([[0], np.cumsum([m.shape[1] for m in mats])])
         ap_w = [(params.lda[L][DESCRIPTOR_DIM:] / params.ap_sd[L][:, None]) for L in range(N_LEVELS)]
         f = (W[:LOCAL_DIM].astype(np.float32), W[LOCAL_DIM:].astype(np.float32),
-             [w.astype(np.float32) for w in ap_w], bounds)
+             [w.astype(np.float32) for w in ap_w], [np.asarray(m, np.float32) for m in params.ap_mu], bounds)
         params.__dict__["_fused"] = f
     return f
 
@@ -186,16 +195,18 @@ def embed(params: EnhancedParams, motion: np.ndarray, ap: np.ndarray, dtype=np.f
 
     float32 in chunks of rows: a library of 100k clips projects in about a second. The
     arrays are column-major (Fortran order): a column of all clips is contiguous, which is
-    what a query's pass reads (:func:`part_terms_many`)."""
+    what a query's pass reads (:func:`part_terms_many`). Each clip's squared norms
+    (:attr:`Embedding.sq`) are taken on the chunk while it is in the cache."""
     motion = np.asarray(motion)
     single = motion.ndim == 1
     motion = np.atleast_2d(motion)
     n = len(motion)
     ap = np.asarray(ap).reshape(n, 5, -1)
-    Wl, Wg, ap_w, bounds = _fused(params)
+    Wl, Wg, ap_w, ap_mu, bounds = _fused(params)
     P = int(bounds[-1])
     local = np.empty((n, P), dtype=dtype, order="F")
     glob = np.empty((n, P), dtype=dtype, order="F")
+    sq = np.empty((3, len(bounds) - 1, n), dtype=dtype)
     mu = params.mu.astype(np.float32)
     for a in range(0, n, _EMBED_CHUNK):
         b = min(n, a + _EMBED_CHUNK)
@@ -203,18 +214,42 @@ def embed(params: EnhancedParams, motion: np.ndarray, ap: np.ndarray, dtype=np.f
         lc = m[:, :LOCAL_DIM] @ Wl
         for L in range(N_LEVELS):
             c0, c1 = bounds[1 + L], bounds[2 + L]
-            lc[:, c0:c1] += _level_ap(ap[a:b], L).astype(np.float32) @ ap_w[L]
+            lc[:, c0:c1] += (_level_ap(ap[a:b], L).astype(np.float32) - ap_mu[L]) @ ap_w[L]
         local[a:b] = lc
         glob[a:b] = m[:, LOCAL_DIM:] @ Wg
-    e = Embedding(local, glob, bounds)
+        sq[:, :, a:b] = _squared_norms(local[a:b].T, glob[a:b].T, bounds)
+    e = Embedding(local, glob, bounds, sq)
     return e.take(0) if single else e
+
+
+def _squared_norms(LT: np.ndarray, GT: np.ndarray, bounds) -> np.ndarray:
+    """(3, 8, m) float64: ``‖l_p‖², ‖g_p‖², l_p·g_p`` per part of projections (P, m)."""
+    out = np.empty((3, len(bounds) - 1, LT.shape[1]))
+    L, G = LT.astype(np.float64), GT.astype(np.float64)
+    for p in range(len(bounds) - 1):
+        lp, gp = L[bounds[p]:bounds[p + 1]], G[bounds[p]:bounds[p + 1]]
+        np.einsum("ij,ij->j", lp, lp, out=out[0, p])
+        np.einsum("ij,ij->j", gp, gp, out=out[1, p])
+        np.einsum("ij,ij->j", lp, gp, out=out[2, p])
+    return out
+
+
+def squared_norms(e: Embedding) -> np.ndarray:
+    """:attr:`Embedding.sq` of ``e``, computed (and kept on it) on first use."""
+    if e.sq is None:
+        LT, GT = np.atleast_2d(e.local).T, np.atleast_2d(e.glob).T
+        sq = np.empty((3, len(e.bounds) - 1, LT.shape[1]), dtype=LT.dtype)
+        for a in range(0, LT.shape[1], _EMBED_CHUNK):
+            sq[:, :, a:a + _EMBED_CHUNK] = _squared_norms(LT[:, a:a + _EMBED_CHUNK], GT[:, a:a + _EMBED_CHUNK], e.bounds)
+        e.sq = sq if np.ndim(e.local) == 2 else sq[:, :, 0]
+    return e.sq
 
 
 def mirror_inputs(motion: np.ndarray, ap: np.ndarray):
     return mirror_descriptor(np.asarray(motion)), _mirror_ap(ap)
 
 
-_TERM_BLOCK = 4096  # clips per block of a query's pass (512: 51 ms at 100k, 4096: 40 ms; bench_core)
+_TERM_BLOCK = 4096  # clips per block of a query's pass (every block one BLAS product shape)
 
 
 def part_terms(q: Embedding, lib: Embedding) -> np.ndarray:
@@ -236,9 +271,9 @@ def _part_groups(bounds) -> list:
     return groups
 
 
-def part_terms_many(queries: list, lib: Embedding) -> list:
-    """:func:`part_terms` of several queries (a query and its mirror image) in one pass over
-    the library's projection.
+def _exact_terms(queries: list, lib: Embedding) -> list:
+    """:func:`part_terms` of several queries from the differences of the projections: the
+    reference :func:`part_terms_many` meets, and what it computes near-duplicates with.
 
     The projection is column-major (:func:`embed`): a block of clips is, per column, a
     contiguous run, so the differences and the sums over each part's columns run along
@@ -286,6 +321,110 @@ def part_terms_many(queries: list, lib: Embedding) -> list:
     return [out.transpose(2, 1, 0) for out in outs]
 
 
+#: A clip whose local Mahalanobis-part distance to a query is below this share of the squared
+#: norms that distance is the difference of (a near-duplicate of the query's effectors: float32
+#: products would leave it a relative error of 1e-4 or more) has all its terms recomputed
+#: from exact differences. (The global part's norms are small, 7 against 24 on the real
+#: data: its products' error stays below 1e-6 of Sim at t = 0.)
+REFINE_SHARE = 1e-3
+
+
+def _padded_tail(lib: Embedding, LT, GT, a: int, B: int):
+    """The last block of ``lib``'s projection (clips a..N) padded with zeros to ``B`` clips
+    (kept on ``lib``): every block of a query's pass is then a product of one shape, so the
+    BLAS kernel, and the order it sums in, is the same for every clip."""
+    key = (a, B)
+    got = lib.__dict__.get("_tail")
+    if got is None or got[0] != key:
+        pad_l, pad_g = np.zeros((LT.shape[0], B), LT.dtype), np.zeros((GT.shape[0], B), GT.dtype)
+        pad_l[:, :LT.shape[1] - a], pad_g[:, :GT.shape[1] - a] = LT[:, a:], GT[:, a:]
+        got = lib.__dict__["_tail"] = (key, pad_l, pad_g)
+    return got[1], got[2]
+
+
+def part_terms_many(queries: list, lib: Embedding) -> list:
+    """:func:`part_terms` of several queries (a query and its mirror image) in one pass over
+    the library's projection.
+
+    Each term is expanded: with ``y`` a clip's projection and ``q`` the query's (both
+    centred, :func:`embed`), ``‖y − q‖² = ‖y‖² − 2 q·y + ‖q‖²`` and ``(y_l − q_l)·(y_g − q_g)
+    = y_l·y_g − q_g·y_l − q_l·y_g + q_l·q_g``. The clips' squared norms are kept with the
+    projection (:attr:`Embedding.sq`), so a query reads the projection once, for
+    the products of each part's columns with the query's two vectors (one BLAS product per
+    part group and block), and adds the norms. Sim then agrees with that of the exact
+    differences to 1.4e-5 on bandai-namco-2 and 6e-6 on -1 (every t and L, with the mirror
+    image; 2.4e-5 on the benchmark's synthetic rows; tests/core/test_enhanced.py checks 1e-4);
+    a clip so near the query that the expansion would cancel most digits
+    (:data:`REFINE_SHARE`) gets its terms from the differences (:func:`_exact_terms`), in
+    the block's pass while it is in the cache, so a clip equal to the query still has terms
+    of exactly 0. The last block is padded to the size of the others (:func:`_padded_tail`):
+    BLAS sums in an order that depends on the product's shape, and one shape for every
+    block keeps it the same for every clip.
+
+    The terms are of the projection's dtype; the (N, 8, 3) arrays returned are views of
+    (3, 8, N) ones."""
+    dtype = lib.local.dtype
+    LT, GT = lib.local.T, lib.glob.T  # (P, N): C-contiguous for a column-major projection
+    if LT.strides[-1] != dtype.itemsize or GT.strides[-1] != dtype.itemsize:
+        LT, GT = np.ascontiguousarray(LT), np.ascontiguousarray(GT)
+    n = LT.shape[1]
+    bounds = lib.bounds
+    sq = squared_norms(lib)
+    groups = _part_groups(bounds)
+    k = len(queries)
+    terms = np.empty((k, 3, len(bounds) - 1, n), dtype=dtype)
+    vecs = [(np.asarray(q.local, np.float64).reshape(-1), np.asarray(q.glob, np.float64).reshape(-1)) for q in queries]
+    # Per part group, the rows each block's columns are multiplied with: the local columns
+    # by -2 q_l and -q_g of every query (for ‖Δ_l‖² and Δ_l·Δ_g), the global ones by -2 q_g
+    # and -q_l (scaling by 2 is exact).
+    mats = []
+    for p0, p1, w in groups:
+        r0, r1 = bounds[p0], bounds[p1]
+        QL = np.empty((p1 - p0, k, 2, w), dtype=dtype)
+        QG = np.empty((p1 - p0, k, 2, w), dtype=dtype)
+        for i, (ql, qg) in enumerate(vecs):
+            ql, qg = ql[r0:r1].reshape(p1 - p0, w), qg[r0:r1].reshape(p1 - p0, w)
+            QL[:, i, 0], QL[:, i, 1] = -2.0 * ql, -qg
+            QG[:, i, 0], QG[:, i, 1] = -2.0 * qg, -ql
+        mats.append((QL.reshape(p1 - p0, 2 * k, w), QG.reshape(p1 - p0, 2 * k, w)))
+    # The queries' own squared norms (one number per query, term and part).
+    q_sq = np.array([_squared_norms(ql[:, None], qg[:, None], bounds)[:, :, 0] for ql, qg in vecs], dtype=dtype)
+    B = _TERM_BLOCK
+    size = max(p1 - p0 for p0, p1, _ in groups) * k * 2 * B
+    xl_buf, xg_buf = np.empty(size, dtype=dtype), np.empty(size, dtype=dtype)
+    for a in range(0, n, B):
+        b = min(n, a + B)
+        src_l, src_g = LT[:, a:b], GT[:, a:b]
+        if b - a < B:
+            src_l, src_g = _padded_tail(lib, LT, GT, a, B)
+        for (p0, p1, w), (QL, QG) in zip(groups, mats):
+            r0, r1 = bounds[p0], bounds[p1]
+            shape = (p1 - p0, 2 * k, B)
+            XL = np.matmul(QL, src_l[r0:r1].reshape(p1 - p0, w, B), out=xl_buf[:np.prod(shape)].reshape(shape))
+            XG = np.matmul(QG, src_g[r0:r1].reshape(p1 - p0, w, B), out=xg_buf[:np.prod(shape)].reshape(shape))
+            XL = XL.reshape(p1 - p0, k, 2, B)[..., :b - a].transpose(1, 2, 0, 3)
+            XG = XG.reshape(p1 - p0, k, 2, B)[..., :b - a].transpose(1, 2, 0, 3)
+            o = terms[:, :, p0:p1, a:b]     # (k, 3, parts, clips), XL and XG (k, 2, parts, clips)
+            s_ = sq[:, p0:p1, a:b]
+            np.add(XL[:, 0], s_[0], out=o[:, 0])
+            np.add(XG[:, 0], s_[1], out=o[:, 1])
+            np.add(XL[:, 1], XG[:, 1], out=o[:, 2])
+            o[:, 2] += s_[2]
+        o = terms[:, :, :, a:b]
+        o += q_sq[..., None]
+        # Near clips of the block, while it is in the cache: their terms from the differences.
+        near = np.zeros(b - a, dtype=bool)
+        for i in range(k):
+            near |= o[i, 0, 0] < REFINE_SHARE * (sq[0, 0, a:b] + q_sq[i, 0, 0])
+        rows = np.flatnonzero(near)
+        if rows.size:
+            sub = Embedding(np.asfortranarray(src_l[:, rows].T), np.asfortranarray(src_g[:, rows].T), bounds)
+            for i, exact in enumerate(_exact_terms(queries, sub)):
+                o[i][:, :, rows] = exact.transpose(2, 1, 0)
+    outs = list(terms)
+    return [out.transpose(2, 1, 0) for out in outs]
+
+
 def distance(terms: np.ndarray, t, level: int) -> np.ndarray:
     """``d(t, L)`` from :func:`part_terms` (..., 8, 3)."""
     a = np.add(terms[..., 0, :], terms[..., 1 + level, :], dtype=np.float64)  # as _level_terms
@@ -318,38 +457,61 @@ class EnhancedWindowScores:
 
 
 def _level_terms(terms, level: int):
-    """The three terms of d(t, L) at level L, (N, 3): the Mahalanobis part's plus level L's."""
+    """The three terms of d(t, L) at level L, (3, N) float64: the Mahalanobis part's plus
+    level L's."""
     if terms is None:
         return None
-    # Summed in float64 into a C-ordered (N, 3) array, whatever the terms' dtype and layout
-    # (part_terms_many gives float32 views of (3, 8, N) arrays): a re-rank's a @ w then
-    # reads contiguous rows.
-    out = np.empty((len(terms), 3))
-    np.add(terms[:, 0, :], terms[:, 1 + level, :], out=out, dtype=np.float64)
+    # Rows of one term contiguous, whatever the terms' dtype and layout (part_terms_many
+    # gives float32 views of (3, 8, N) arrays, whose rows are then read in order): a
+    # re-rank's passes run along the clips.
+    T = np.asarray(terms).transpose(2, 1, 0)
+    out = np.empty((3, T.shape[2]))
+    np.add(T[:, 0], T[:, 1 + level], out=out, dtype=np.float64)
     return out
+
+
+def _distance_of(a, w) -> np.ndarray:
+    """``d = a · w`` of summed terms (3, N): a new array."""
+    d = np.multiply(a[0], w[0])
+    tmp = np.multiply(a[1], w[1])
+    d += tmp
+    np.multiply(a[2], w[2], out=tmp)
+    d += tmp
+    return d
+
+
+def _sim_of(x, scale: float, tau_l: float) -> np.ndarray:
+    """``1 / (1 + scale · x / τ)``, x >= 0, in a new array."""
+    out = np.multiply(x, scale)
+    out /= tau_l
+    out += 1.0
+    return np.reciprocal(out, out=out)
 
 
 def _rows_at(summed, tau, t, level, mirror):
     """(Sim, local-only Sim, global-only Sim, mirror won) of rows at (t, L), from ``summed``:
     ``(_level_terms(terms, L), _level_terms(terms_mirror, L))`` (a drag of t at one L then
-    reads (N, 3) numbers, not the (N, 8, 3) terms)."""
+    reads (3, N) numbers, not the (N, 8, 3) terms). Every pass runs along the clips, with
+    no temporary beyond the results."""
     if not 0.0 <= t <= 1.0:
         raise ValueError(f"t must lie in [0, 1], not {t}")
     level = int(level)
     w = _weights(t)
     a, am = summed
-    d = a @ w
-    won = np.zeros(len(d), dtype=bool)
+    d = _distance_of(a, w)
+    local, glob = a[0], a[1]
     if mirror:
         if am is None:
             raise ValueError("these scores were computed without the mirror image")
-        dm = am @ w
+        dm = _distance_of(am, w)
         won = dm < d  # the smaller distance is the greater Sim
-        d = np.where(won, dm, d)
-        a = np.where(won[:, None], am, a)
-    tau_l = tau[level]
-    s = 1.0 / (1.0 + np.maximum(d, 0.0) / tau_l)
-    return s, 1.0 / (1.0 + 4 * a[:, 0] / tau_l), 1.0 / (1.0 + 4 * a[:, 1] / tau_l), won
+        np.minimum(d, dm, out=d)
+        local, glob = np.where(won, am[0], local), np.where(won, am[1], glob)
+    else:
+        won = np.zeros(len(d), dtype=bool)
+    tau_l = float(tau[level])
+    np.maximum(d, 0.0, out=d)
+    return _sim_of(d, 1.0, tau_l), _sim_of(local, 4.0, tau_l), _sim_of(glob, 4.0, tau_l), won
 
 
 @dataclass

@@ -272,18 +272,31 @@ class RankedScores:
         ``best`` is :meth:`best` at the same (t, L, mirror), when the caller has it already.
         """
         s = (best or self.best(t, level, mirror)).sim
-        keep = self.valid.copy()
+        keep = self.valid
         if exclude is not None:
+            keep = keep.copy()
             keep[exclude] = False
-        idx = np.flatnonzero(keep)
-        # Round away float noise below the spec's tolerance so exact ties fall back to the path.
-        key = -np.round(s[idx], 12)
-        if top is not None and top < idx.size // 4:
-            # Only the top matters: partition first (O(N)), then sort the few that can be in it,
-            # every clip tied with the last place included so the path decides between them.
-            kth = np.partition(key, top - 1)[top - 1]
-            cand = key <= kth
-            idx, key = idx[cand], key[cand]
+        every = bool(keep.all())
+        idx = None if every else np.flatnonzero(keep)
+        n = len(s) if every else idx.size
+        # The key: Sim rounded to 1e-12, so that float noise below the spec's tolerance leaves
+        # exact ties to the path.
+        if top is not None and top < n // 4:
+            # Only the top matters: partition the unrounded Sims first (O(N)); the place
+            # of the last one rounded is the last key. Rounding moves a key by at most 5e-13,
+            # so every clip whose key can reach it is within 1e-12 of it: only those are
+            # rounded and sorted, every clip tied with the last place included so the path
+            # decides between them.
+            neg = np.negative(s if every else s[idx])
+            kth = np.round(np.partition(neg, top - 1)[top - 1], 12)
+            cand = np.flatnonzero(neg <= kth + 1e-12)
+            idx = cand if every else idx[cand]
+            key = -np.round(s[idx], 12)
+            near = key <= kth
+            idx, key = idx[near], key[near]
+        else:
+            idx = np.arange(n) if every else idx
+            key = -np.round(s[idx], 12)
         order = idx[np.lexsort((self.tiebreak[idx], key))]
         return order if top is None else order[:top]
 

@@ -42,19 +42,53 @@ def test_similarity_of_a_clip_with_itself_is_one_and_all_lie_in_0_1(bn2):
                     assert np.all(v > 0) and np.all(v <= 1.0 + 1e-12)
 
 
-def test_a_query_scores_each_clip_the_same_whatever_block_of_the_pass_it_falls_in(bn2, monkeypatch):
-    # The library's pass goes in blocks of clips: blocks of 7, and blocks that end with a
-    # block of one clip (which einsum would sum in another order if it were not doubled).
-    whole = bn2.score_row(57, mirror=True, method="enhanced")
-    n = len(whole.scores(0.5, 3)[0])
-    for size in (7, n - 1):
-        monkeypatch.setattr(enhanced, "_TERM_BLOCK", size)
-        blocks = bn2.score_row(57, mirror=True, method="enhanced")
-        for t in T_VALUES:
-            for level in (0, 3, 6):
-                for mirror in (False, True):
-                    np.testing.assert_array_equal(whole.scores(t, level, mirror=mirror)[0],
-                                                  blocks.scores(t, level, mirror=mirror)[0])
+def test_a_clip_scores_the_same_wherever_it_lies_in_the_library(bn2, monkeypatch):
+    # The library's pass goes in blocks of clips, the last one padded. A clip copied into
+    # the first block, the middle of another and the padded last one gets the same terms
+    # to the bit in every copy (equal clips tie, and then the path decides), at the
+    # product's block size and at small ones.
+    e = bn2.embedding()
+    n = len(bn2.table)
+    for clip in (57, 200):
+        where = [0, 5, n // 2, n + 3]
+        rows = np.arange(n + 5)
+        rows[rows >= n] = rows[rows >= n] % n
+        rows[where] = clip
+        lib = e.take(rows)
+        q = e.take(3)
+        qm = enhanced.embed(bn2.params, *mirror_inputs(bn2.table["motion"][3], bn2.table["ap"][3]))
+        for size in (enhanced._TERM_BLOCK, 64, 7):
+            monkeypatch.setattr(enhanced, "_TERM_BLOCK", size)
+            for terms in enhanced.part_terms_many([q, qm], lib):
+                for i in where[1:]:
+                    np.testing.assert_array_equal(terms[i], terms[where[0]])
+
+
+def test_the_expanded_terms_agree_with_the_exact_differences(bn2):
+    """part_terms_many expands the squares; _exact_terms takes the differences. Every clip's
+    Sim agrees to 1e-4 at every t and L; clips equal or nearly equal to the query take the
+    exact path and agree to the bit."""
+    e = bn2.embedding()
+    p = bn2.params
+    worst = 0.0
+    for i in (0, 57, 200, 239):
+        q = e.take(i)
+        qm = enhanced.embed(p, *mirror_inputs(bn2.table["motion"][i], bn2.table["ap"][i]))
+        fast = enhanced.part_terms_many([q, qm], e)
+        exact = enhanced._exact_terms([q, qm], e)
+        np.testing.assert_array_equal(fast[0][i], exact[0][i])
+        assert np.all(fast[0][i] == 0)
+        for a, b in zip(fast, exact):
+            for t in T_VALUES:
+                for level in range(7):
+                    worst = max(worst, np.abs(similarity(a, p.tau, t, level) - similarity(b, p.tau, t, level)).max())
+    assert worst < 1e-4
+    # A clip nearly equal to the query (one part in 1e5 of its descriptor changed) is
+    # refined: its terms are those of the differences.
+    near = bn2.table["motion"][57] * np.float32(1 + 1e-5)
+    lib = enhanced.embed(p, np.vstack([bn2.table["motion"][:50], near]), np.vstack([bn2.table["ap"][:50], bn2.table["ap"][57][None]]))
+    q = e.take(57)
+    np.testing.assert_array_equal(enhanced.part_terms_many([q], lib)[0][50], enhanced._exact_terms([q], lib)[0][50])
 
 
 def test_mirror_symmetry_sim_of_the_mirror_images_is_the_same(bn2):

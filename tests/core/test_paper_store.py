@@ -191,3 +191,35 @@ def test_library_windows_go_through_the_store(tmp_path):
     # score_row: a clip against the library, itself included (Sim = 1 with itself).
     own = lib.score_row(1, mirror=False)
     assert own.scores(0.5, 4)[0][1] == pytest.approx(1.0, abs=1e-6)
+
+
+def test_a_top_k_rank_equals_the_full_sort_with_near_ties():
+    """rank(top=k) partitions on the unrounded Sims and rounds only the clips near the last
+    place: the same clips, in the same order, as sorting every clip by (rounded Sim, path),
+    with ties and differences below the rounding (1e-13 .. 6e-13), failed clips and an
+    excluded one."""
+    from mocapsearch.core.similarity import Best, RankedScores
+
+    class Fixed(RankedScores):
+        def __init__(self, sim, valid, tiebreak):
+            self.sim, self.valid, self.tiebreak = sim, valid, tiebreak
+
+        def best(self, t, level, mirror=False):
+            z = np.zeros(len(self.sim))
+            return Best(self.sim, z, z, np.full(len(z), -1), np.zeros(len(z), bool))
+
+    rng = np.random.default_rng(0)
+    for trial in range(100):
+        n = int(rng.integers(10, 2000))
+        sim = np.round(rng.random(n), int(rng.integers(1, 4))) + rng.choice([0, 1e-13, 3e-13, 6e-13], n)
+        valid = rng.random(n) > rng.choice([0.0, 0.3])
+        scores = Fixed(sim, valid, rng.permutation(n))
+        exclude = int(rng.integers(0, n)) if trial % 2 else None
+        keep = valid.copy()
+        if exclude is not None:
+            keep[exclude] = False
+        idx = np.flatnonzero(keep)
+        full = idx[np.lexsort((scores.tiebreak[idx], -np.round(sim[idx], 12)))]
+        for top in (1, 3, 10, None):
+            got = scores.rank(top=top, exclude=exclude)
+            np.testing.assert_array_equal(got, full if top is None else full[:top])
