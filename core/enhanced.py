@@ -152,8 +152,8 @@ class Embedding:
 
     ``sq`` (3, 8, N), of the projection's dtype: per clip and part, ``‖y_local‖²``, ``‖y_global‖²`` and
     ``y_local·y_global`` (the projection is centred on the training mean, :func:`embed`),
-    which a query's pass combines with its products (:func:`part_terms_many`); None until
-    :func:`squared_norms` is first asked for it."""
+    which a query's pass combines with its products (:func:`part_terms_many`); :func:`embed`
+    computes them, and :func:`squared_norms` on first use for an Embedding made otherwise."""
 
     local: np.ndarray
     glob: np.ndarray
@@ -195,8 +195,8 @@ def embed(params: EnhancedParams, motion: np.ndarray, ap: np.ndarray, dtype=np.f
 
     float32 in chunks of rows: a library of 100k clips projects in about a second. The
     arrays are column-major (Fortran order): a column of all clips is contiguous, which is
-    what a query's pass reads (:func:`part_terms_many`). Each clip's squared norms
-    (:attr:`Embedding.sq`) are taken on the chunk while it is in the cache."""
+    what a query's pass reads (:func:`part_terms_many`), with each clip's squared norms
+    (:attr:`Embedding.sq`)."""
     motion = np.asarray(motion)
     single = motion.ndim == 1
     motion = np.atleast_2d(motion)
@@ -206,7 +206,6 @@ def embed(params: EnhancedParams, motion: np.ndarray, ap: np.ndarray, dtype=np.f
     P = int(bounds[-1])
     local = np.empty((n, P), dtype=dtype, order="F")
     glob = np.empty((n, P), dtype=dtype, order="F")
-    sq = np.empty((3, len(bounds) - 1, n), dtype=dtype)
     mu = params.mu.astype(np.float32)
     for a in range(0, n, _EMBED_CHUNK):
         b = min(n, a + _EMBED_CHUNK)
@@ -217,8 +216,8 @@ def embed(params: EnhancedParams, motion: np.ndarray, ap: np.ndarray, dtype=np.f
             lc[:, c0:c1] += (_level_ap(ap[a:b], L).astype(np.float32) - ap_mu[L]) @ ap_w[L]
         local[a:b] = lc
         glob[a:b] = m[:, LOCAL_DIM:] @ Wg
-        sq[:, :, a:b] = _squared_norms(local[a:b].T, glob[a:b].T, bounds)
-    e = Embedding(local, glob, bounds, sq)
+    e = Embedding(local, glob, bounds)
+    squared_norms(e)
     return e.take(0) if single else e
 
 
@@ -388,7 +387,7 @@ def part_terms_many(queries: list, lib: Embedding) -> list:
             QG[:, i, 0], QG[:, i, 1] = -2.0 * qg, -ql
         mats.append((QL.reshape(p1 - p0, 2 * k, w), QG.reshape(p1 - p0, 2 * k, w)))
     # The queries' own squared norms (one number per query, term and part).
-    q_sq = np.array([_squared_norms(ql[:, None], qg[:, None], bounds)[:, :, 0] for ql, qg in vecs], dtype=dtype)
+    q_sq = np.array([np.reshape(squared_norms(q), (3, -1)) for q in queries], dtype=dtype)
     B = _TERM_BLOCK
     size = max(p1 - p0 for p0, p1, _ in groups) * k * 2 * B
     xl_buf, xg_buf = np.empty(size, dtype=dtype), np.empty(size, dtype=dtype)
@@ -421,14 +420,18 @@ def part_terms_many(queries: list, lib: Embedding) -> list:
             sub = Embedding(np.asfortranarray(src_l[:, rows].T), np.asfortranarray(src_g[:, rows].T), bounds)
             for i, exact in enumerate(_exact_terms(queries, sub)):
                 o[i][:, :, rows] = exact.transpose(2, 1, 0)
-    outs = list(terms)
-    return [out.transpose(2, 1, 0) for out in outs]
+    return [out.transpose(2, 1, 0) for out in terms]
 
 
 def distance(terms: np.ndarray, t, level: int) -> np.ndarray:
-    """``d(t, L)`` from :func:`part_terms` (..., 8, 3)."""
-    a = np.add(terms[..., 0, :], terms[..., 1 + level, :], dtype=np.float64)  # as _level_terms
-    return np.maximum(a @ _weights(t), 0.0)
+    """``d(t, L)`` from :func:`part_terms` (..., 8, 3), with the re-rank's arithmetic
+    (:func:`_level_terms`, :func:`_distance_of`): an explanation's numbers are the ranking's
+    to the last digit."""
+    terms = np.asarray(terms)
+    one = terms.ndim == 2
+    d = _distance_of(_level_terms(terms[None] if one else terms, level), _weights(t))
+    np.maximum(d, 0.0, out=d)
+    return d[0] if one else d
 
 
 def _weights(t) -> np.ndarray:
@@ -457,16 +460,19 @@ class EnhancedWindowScores:
 
 
 def _level_terms(terms, level: int):
-    """The three terms of d(t, L) at level L, (3, N) float64: the Mahalanobis part's plus
-    level L's."""
+    """The three terms of d(t, L) at level L, (3, ...) float64 from terms (..., 8, 3): the
+    Mahalanobis part's plus level L's."""
     if terms is None:
         return None
     # Rows of one term contiguous, whatever the terms' dtype and layout (part_terms_many
     # gives float32 views of (3, 8, N) arrays, whose rows are then read in order): a
     # re-rank's passes run along the clips.
-    T = np.asarray(terms).transpose(2, 1, 0)
-    out = np.empty((3, T.shape[2]))
-    np.add(T[:, 0], T[:, 1 + level], out=out, dtype=np.float64)
+    T = np.moveaxis(np.asarray(terms), -1, 0)
+    out = np.empty(T.shape[:-1])
+    np.add(T[..., 0], T[..., 1 + level], out=out, dtype=np.float64)
+    # ‖Δ_l‖² and ‖Δ_g‖² are not negative; the expanded products can leave them a rounding
+    # below 0, which would put a local- or global-only Sim above 1.
+    np.maximum(out[:2], 0.0, out=out[:2])
     return out
 
 

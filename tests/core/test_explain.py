@@ -55,9 +55,8 @@ def test_the_numbers_are_the_ranking_s_and_the_shares_add_up(lib):
         for row in range(len(lib)):
             # The row the ranking used: the query's own projection, the window that won.
             e = explain_enhanced(lib, motion, ap, row, t, level, window=int(b.window[row]), query_row=q.library_row)
-            assert e.sim == pytest.approx(s[row], abs=1e-12)
-            assert e.local_sim == pytest.approx(local[row], abs=1e-12)
-            assert e.global_sim == pytest.approx(glob[row], abs=1e-12)
+            # The ranking's arithmetic, to the last digit.
+            assert (e.sim, e.local_sim, e.global_sim) == (s[row], local[row], glob[row])
             assert e.sim == pytest.approx(1 / (1 + e.distance / e.tau), abs=1e-12)
             assert 0 <= e.mahalanobis_share <= 1 and 0 <= e.lda_share <= 1
             if e.distance > 0:
