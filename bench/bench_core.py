@@ -27,16 +27,12 @@ import sys
 import tempfile
 import time
 
-# One BLAS thread, so that every figure is of one core as its floor is: the enhanced query's
-# products are BLAS calls, which a second thread makes about 10 % faster here.
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-
-import numpy as np  # noqa: E402
-
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 import timing  # noqa: E402
 from timing import best_of, paired  # noqa: E402
+
+import numpy as np  # noqa: E402
 
 from mocapsearch.core.index import index_library, read_index
 
@@ -215,8 +211,6 @@ def bench_open(index_path, n_rows, tmp, repeat=5):
     del full
     lazy["sd"].close()
     os.unlink(path)
-
-
 
 
 def bench_query(index_path, n_rows_synthetic, n_queries=5):

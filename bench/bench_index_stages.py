@@ -21,11 +21,11 @@ import sys
 import tempfile
 import time
 
-import numpy as np
-
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 from timing import best_of  # noqa: E402
+
+import numpy as np  # noqa: E402
 
 from mocapsearch.core import bvh, features as fe
 from mocapsearch.core.index import _take_windows, index_library

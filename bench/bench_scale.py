@@ -26,16 +26,13 @@ import resource
 import sys
 import tempfile
 
-# One BLAS thread, so that every figure is of one core as its floor is: the enhanced query's
-# products are BLAS calls, which a second thread makes about 10 % faster here.
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-
-import numpy as np  # noqa: E402
-
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 import timing  # noqa: E402
 from timing import best_of, paired  # noqa: E402
+
+import numpy as np  # noqa: E402
+
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 DEFAULT_DATA = os.path.join(HERE, "..", "..", "shared", "data")

@@ -4,11 +4,18 @@
 this thread's CPU time (on a machine shared with other jobs, the time they take the core from
 us is then not counted; the timed work must run on this thread only). :func:`best_of` takes
 its clock as an argument (wall time by default).
+
+Importing it (before numpy) pins BLAS to one thread, so that every figure is of one core, as
+its floor is: the enhanced query's products are BLAS calls, which a second thread makes about
+10 % faster here.
 """
 
 from __future__ import annotations
 
+import os
 import time
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 CLOCK = time.perf_counter
 
