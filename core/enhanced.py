@@ -411,6 +411,9 @@ def part_terms_many(queries: list, lib: Embedding) -> list:
             o[:, 2] += s_[2]
         o = terms[:, :, :, a:b]
         o += q_sq[..., None]
+        # ‖Δ_l‖² and ‖Δ_g‖² are not negative; the expanded products can leave them a rounding
+        # below 0, which would put a local- or global-only Sim above 1.
+        np.maximum(o[:, :2], 0.0, out=o[:, :2])
         # Near clips of the block, while it is in the cache: their terms from the differences.
         near = np.zeros(b - a, dtype=bool)
         for i in range(k):
@@ -467,12 +470,10 @@ def _level_terms(terms, level: int):
     # Rows of one term contiguous, whatever the terms' dtype and layout (part_terms_many
     # gives float32 views of (3, 8, N) arrays, whose rows are then read in order): a
     # re-rank's passes run along the clips.
-    T = np.moveaxis(np.asarray(terms), -1, 0)
+    terms = np.asarray(terms)
+    T = terms.transpose((terms.ndim - 1,) + tuple(range(terms.ndim - 1)))  # (3, ..., 8)
     out = np.empty(T.shape[:-1])
     np.add(T[..., 0], T[..., 1 + level], out=out, dtype=np.float64)
-    # ‖Δ_l‖² and ‖Δ_g‖² are not negative; the expanded products can leave them a rounding
-    # below 0, which would put a local- or global-only Sim above 1.
-    np.maximum(out[:2], 0.0, out=out[:2])
     return out
 
 
