@@ -489,36 +489,50 @@ def _distance_of(a, w) -> np.ndarray:
 
 def _sim_of(x, scale: float, tau_l: float) -> np.ndarray:
     """``1 / (1 + scale · x / τ)``, x >= 0, in a new array."""
-    out = np.multiply(x, scale)
-    out /= tau_l
+    if scale == 1.0:
+        out = np.divide(x, tau_l)  # x · 1 is x: the same numbers as with the multiplication
+    else:
+        out = np.multiply(x, scale)
+        out /= tau_l
     out += 1.0
     return np.reciprocal(out, out=out)
 
 
 def _rows_at(summed, tau, t, level, mirror):
-    """(Sim, local-only Sim, global-only Sim, mirror won) of rows at (t, L), from ``summed``:
-    ``(_level_terms(terms, L), _level_terms(terms_mirror, L))`` (a drag of t at one L then
-    reads (3, N) numbers, not the (N, 8, 3) terms). Every pass runs along the clips, with
-    no temporary beyond the results."""
+    """(Sim, parts) of rows at (t, L), from ``summed``: ``(_level_terms(terms, L),
+    _level_terms(terms_mirror, L))`` (a drag of t at one L then reads (3, N) numbers, not
+    the (N, 8, 3) terms). ``parts(rows)`` gives the local-only Sim, the global-only Sim and
+    whether the mirror image won, at ``rows`` (None: all): a ranking needs only Sim, and the
+    results list those of its top rows (:class:`~.similarity.Best`). Every pass runs along
+    the clips, with no temporary beyond the results."""
     if not 0.0 <= t <= 1.0:
         raise ValueError(f"t must lie in [0, 1], not {t}")
     level = int(level)
     w = _weights(t)
     a, am = summed
     d = _distance_of(a, w)
-    local, glob = a[0], a[1]
+    dm = None
     if mirror:
         if am is None:
             raise ValueError("these scores were computed without the mirror image")
         dm = _distance_of(am, w)
-        won = dm < d  # the smaller distance is the greater Sim
-        np.minimum(d, dm, out=d)
-        local, glob = np.where(won, am[0], local), np.where(won, am[1], glob)
+        s = np.minimum(d, dm)  # the smaller distance is the greater Sim
     else:
-        won = np.zeros(len(d), dtype=bool)
+        s = d
     tau_l = float(tau[level])
-    np.maximum(d, 0.0, out=d)
-    return _sim_of(d, 1.0, tau_l), _sim_of(local, 4.0, tau_l), _sim_of(glob, 4.0, tau_l), won
+    np.maximum(s, 0.0, out=s)
+
+    def parts(rows):
+        sel = slice(None) if rows is None else rows
+        local, glob = a[0][sel], a[1][sel]
+        if dm is None:
+            won = np.zeros(len(local), dtype=bool)
+        else:
+            won = dm[sel] < d[sel]
+            local, glob = np.where(won, am[0][sel], local), np.where(won, am[1][sel], glob)
+        return _sim_of(local, 4.0, tau_l), _sim_of(glob, 4.0, tau_l), won
+
+    return _sim_of(s, 1.0, tau_l), parts
 
 
 @dataclass
@@ -550,12 +564,12 @@ class EnhancedScores(RankedScores):
         return got
 
     def best(self, t: float = 0.5, level: int = 2, mirror: bool = False) -> Best:
-        s, ls, cs, won = _rows_at(self._summed(self.terms, self.terms_mirror, level), self.tau, t, level, mirror)
+        s, parts = _rows_at(self._summed(self.terms, self.terms_mirror, level), self.tau, t, level, mirror)
         w = self.windows
         if w is None or not len(w.parent):
-            return Best(s, ls, cs, np.full(len(s), -1, dtype=np.int64), won)
-        ws, wls, wcs, wwon = _rows_at(self._summed(w.terms, w.terms_mirror, level), self.tau, t, level, mirror)
-        return combine_windows(s, ls, cs, won, w.parent, w.index, w._starts, w._counts, ws, wls, wcs, wwon)
+            return Best(s, parts)
+        ws, wparts = _rows_at(self._summed(w.terms, w.terms_mirror, level), self.tau, t, level, mirror)
+        return combine_windows(s, *parts(None), w.parent, w.index, w._starts, w._counts, ws, *wparts(None))
 
 
 def score_embedding(q: Embedding, q_mirror: Embedding | None, lib: Embedding, tau, tiebreak, valid,

@@ -235,14 +235,15 @@ def top_results(lib: Library, scores: QueryScores | EnhancedScores, t: float, le
     b = scores.best(t, level, mirror)
     order = scores.rank(t, level, mirror, top=top, exclude=exclude, best=b)
     labels = lib.table["label"]
+    lsim, csim, mirrored, window = b.at(order)  # computed for these rows only
     out = []
     for k, i in enumerate(order):
-        w = int(b.window[i])
+        w = int(window[k])
         start = end = None
         if w >= 0:
             ft = float(lib.table["frame_time"][i])
             a, z = lib.window_frames(w)
             start, end = a * ft, z * ft
-        out.append(ResultRow(k + 1, int(i), lib.paths[i], float(b.sim[i]), float(b.lsim[i]), float(b.csim[i]),
-                             labels[i], bool(b.mirrored[i]), start, end, w))
+        out.append(ResultRow(k + 1, int(i), lib.paths[i], float(b.sim[i]), float(lsim[k]), float(csim[k]),
+                             labels[i], bool(mirrored[k]), start, end, w))
     return out

@@ -161,7 +161,6 @@ class WindowScores(_LsimTables):
         self._starts, self._counts = window_groups(self.parent)
 
 
-@dataclass
 class Best:
     """Per clip, the row that scores best at one (t, L, mirror): the whole clip or a window.
 
@@ -170,13 +169,56 @@ class Best:
     sim, lsim, csim : (N,) ndarrays, of the winning row.
     window : (N,) int ndarray, the winning window's row in the library's windows; -1: the whole clip.
     mirrored : (N,) bool ndarray, the query's mirror image scored that (with a mirror query).
+
+    A ranking reads only ``sim``; the results list shows the other numbers of its top rows
+    (:meth:`at`). So ``lsim``, ``csim`` and ``mirrored`` may be given as one function instead,
+    ``rows -> (lsim, csim, mirrored)`` at those rows (``None``: every row), which is called
+    for the rows asked for, or for all of them (once) when an attribute is read; ``window``
+    None means no window won (every entry -1).
     """
 
-    sim: np.ndarray
-    lsim: np.ndarray
-    csim: np.ndarray
-    window: np.ndarray
-    mirrored: np.ndarray
+    __slots__ = ("sim", "_window", "_parts", "_all")
+
+    def __init__(self, sim, lsim, csim=None, window=None, mirrored=None):
+        self.sim = sim
+        self._window = window
+        if callable(lsim):
+            self._parts, self._all = lsim, None
+        else:
+            self._parts, self._all = None, (lsim, csim, mirrored)
+
+    def _every(self):
+        if self._all is None:
+            self._all = self._parts(None)
+        return self._all
+
+    @property
+    def lsim(self) -> np.ndarray:
+        return self._every()[0]
+
+    @property
+    def csim(self) -> np.ndarray:
+        return self._every()[1]
+
+    @property
+    def mirrored(self) -> np.ndarray:
+        return self._every()[2]
+
+    @property
+    def window(self) -> np.ndarray:
+        if self._window is None:
+            self._window = np.full(len(self.sim), -1, dtype=np.int64)
+        return self._window
+
+    def at(self, rows) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(lsim, csim, mirrored, window) of ``rows`` (an int array), computing no other row."""
+        rows = np.asarray(rows, dtype=np.int64)
+        if self._all is None:
+            lsim, csim, mirrored = self._parts(rows)
+        else:
+            lsim, csim, mirrored = (v[rows] for v in self._all)
+        window = np.full(len(rows), -1, dtype=np.int64) if self._window is None else self._window[rows]
+        return lsim, csim, mirrored, window
 
 
 def lsim_table(ls: np.ndarray) -> np.ndarray:
@@ -330,7 +372,7 @@ class QueryScores(RankedScores, _LsimTables):
         s, ls_used, won = _rows_at(self.ls, self.ls_mirror, self.cs, t, level, mirror, self._tables)
         w = self.windows
         if w is None or not len(w.parent):
-            return Best(s, ls_used, self.cs, np.full(len(s), -1, dtype=np.int64), won)
+            return Best(s, ls_used, self.cs, None, won)
         ws, wls, wwon = _rows_at(w.ls, w.ls_mirror, w.cs, t, level, mirror, w._tables)
         return combine_windows(s, ls_used, self.cs, won, w.parent, w.index, w._starts, w._counts,
                                ws, wls, w.cs, wwon)

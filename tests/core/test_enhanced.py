@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import subprocess
 import sys
 
@@ -344,3 +345,30 @@ def test_a_re_rank_from_kept_level_sums_equals_one_from_the_terms():
             want = np.maximum(want, similarity(tm, kept.tau, t, level))
         whole = a.window < 0
         np.testing.assert_allclose(a.sim[whole], want[whole], rtol=1e-12, atol=0)
+
+
+def test_the_results_list_gets_the_numbers_of_every_clips_scores(bn2):
+    """A ranking computes only Sim; the results list's local-only and global-only Sim, mirror
+    flag and window are computed for its rows alone (Best.at). They are those of the full
+    arrays, with and without the mirror image."""
+    from mocapsearch.core.library import top_results
+
+    with_windows = bn2.score_row(57, mirror=True, method="enhanced")
+    assert with_windows.windows is not None and len(with_windows.windows.parent)
+    e, p = bn2.embedding(), bn2.params
+    qm = embed(p, *mirror_inputs(bn2.table["motion"][57], bn2.table["ap"][57]))
+    clips_only = enhanced.score_embedding(e.take(57), qm, e, p.tau, bn2.tiebreak, bn2.valid)
+    flipped = 0
+    for q, (t, level, mirror) in itertools.product(
+            (with_windows, clips_only), ((0.37, 3, True), (0.8, 0, False), (0.0, 6, True), (1.0, 2, True))):
+        order = q.rank(t, level, mirror, top=40)
+        full = q.best(t, level, mirror)
+        ls, cs, mirrored, window = q.best(t, level, mirror).at(order)
+        for got, every in ((ls, full.lsim), (cs, full.csim), (mirrored, full.mirrored), (window, full.window)):
+            np.testing.assert_array_equal(got, every[order])
+        rows = top_results(bn2, q, t, level, mirror, top=40)
+        assert [r.row for r in rows] == order.tolist()
+        assert [(r.sim, r.lsim, r.csim, r.mirrored) for r in rows] == list(
+            zip(full.sim[order].tolist(), full.lsim[order].tolist(), full.csim[order].tolist(), full.mirrored[order].tolist()))
+        flipped += int(full.mirrored[order].sum())
+    assert flipped > 0  # some of the rows were the mirror image's
