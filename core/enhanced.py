@@ -248,7 +248,10 @@ def mirror_inputs(motion: np.ndarray, ap: np.ndarray):
     return mirror_descriptor(np.asarray(motion)), _mirror_ap(ap)
 
 
-_TERM_BLOCK = 4096  # clips per block of a query's pass (every block one BLAS product shape)
+#: Clips per block of a query's pass (every block one BLAS product shape). A multiple of 16:
+#: BLAS sums a remainder of columns that its kernels do not cover in another order (measured:
+#: with blocks of 7 clips, a query alone's terms of one clip differ in the last bit by position).
+_TERM_BLOCK = 4096
 
 
 def part_terms(q: Embedding, lib: Embedding) -> np.ndarray:
@@ -376,16 +379,25 @@ def part_terms_many(queries: list, lib: Embedding) -> list:
     # Per part group, the rows each block's columns are multiplied with: the local columns
     # by -2 q_l and -q_g of every query (for ‖Δ_l‖² and Δ_l·Δ_g), the global ones by -2 q_g
     # and -q_l (scaling by 2 is exact).
+    # With a mirror image (2k >= 4 products a column) BLAS is fastest with the clips as its
+    # long dimension, (clips, columns) @ (columns, 2k): 396 against 478 ms at 1M clips;
+    # for a query alone, (2, columns) @ (columns, clips) is (278 against 296 ms). Both give
+    # the same numbers to the bit on this project's machine; the block-position test holds
+    # for either.
+    clips_long = k > 1
     mats = []
     for p0, p1, w in groups:
         r0, r1 = bounds[p0], bounds[p1]
-        QL = np.empty((p1 - p0, k, 2, w), dtype=dtype)
-        QG = np.empty((p1 - p0, k, 2, w), dtype=dtype)
+        QL = np.empty((p1 - p0, w, k, 2), dtype=dtype)
+        QG = np.empty((p1 - p0, w, k, 2), dtype=dtype)
         for i, (ql, qg) in enumerate(vecs):
             ql, qg = ql[r0:r1].reshape(p1 - p0, w), qg[r0:r1].reshape(p1 - p0, w)
-            QL[:, i, 0], QL[:, i, 1] = -2.0 * ql, -qg
-            QG[:, i, 0], QG[:, i, 1] = -2.0 * qg, -ql
-        mats.append((QL.reshape(p1 - p0, 2 * k, w), QG.reshape(p1 - p0, 2 * k, w)))
+            QL[:, :, i, 0], QL[:, :, i, 1] = -2.0 * ql, -qg
+            QG[:, :, i, 0], QG[:, :, i, 1] = -2.0 * qg, -ql
+        QL, QG = QL.reshape(p1 - p0, w, 2 * k), QG.reshape(p1 - p0, w, 2 * k)
+        if not clips_long:
+            QL, QG = np.ascontiguousarray(QL.transpose(0, 2, 1)), np.ascontiguousarray(QG.transpose(0, 2, 1))
+        mats.append((QL, QG))
     # The queries' own squared norms (one number per query, term and part).
     q_sq = np.array([np.reshape(squared_norms(q), (3, -1)) for q in queries], dtype=dtype)
     B = _TERM_BLOCK
@@ -398,11 +410,19 @@ def part_terms_many(queries: list, lib: Embedding) -> list:
             src_l, src_g = _padded_tail(lib, LT, GT, a, B)
         for (p0, p1, w), (QL, QG) in zip(groups, mats):
             r0, r1 = bounds[p0], bounds[p1]
-            shape = (p1 - p0, 2 * k, B)
-            XL = np.matmul(QL, src_l[r0:r1].reshape(p1 - p0, w, B), out=xl_buf[:np.prod(shape)].reshape(shape))
-            XG = np.matmul(QG, src_g[r0:r1].reshape(p1 - p0, w, B), out=xg_buf[:np.prod(shape)].reshape(shape))
-            XL = XL.reshape(p1 - p0, k, 2, B)[..., :b - a].transpose(1, 2, 0, 3)
-            XG = XG.reshape(p1 - p0, k, 2, B)[..., :b - a].transpose(1, 2, 0, 3)
+            YL, YG = src_l[r0:r1].reshape(p1 - p0, w, B), src_g[r0:r1].reshape(p1 - p0, w, B)
+            if clips_long:
+                shape = (p1 - p0, B, 2 * k)
+                XL = np.matmul(YL.transpose(0, 2, 1), QL, out=xl_buf[:np.prod(shape)].reshape(shape))
+                XG = np.matmul(YG.transpose(0, 2, 1), QG, out=xg_buf[:np.prod(shape)].reshape(shape))
+                XL = XL[:, :b - a].reshape(p1 - p0, b - a, k, 2).transpose(2, 3, 0, 1)
+                XG = XG[:, :b - a].reshape(p1 - p0, b - a, k, 2).transpose(2, 3, 0, 1)
+            else:
+                shape = (p1 - p0, 2 * k, B)
+                XL = np.matmul(QL, YL, out=xl_buf[:np.prod(shape)].reshape(shape))
+                XG = np.matmul(QG, YG, out=xg_buf[:np.prod(shape)].reshape(shape))
+                XL = XL.reshape(p1 - p0, k, 2, B)[..., :b - a].transpose(1, 2, 0, 3)
+                XG = XG.reshape(p1 - p0, k, 2, B)[..., :b - a].transpose(1, 2, 0, 3)
             o = terms[:, :, p0:p1, a:b]     # (k, 3, parts, clips), XL and XG (k, 2, parts, clips)
             s_ = sq[:, p0:p1, a:b]
             np.add(XL[:, 0], s_[0], out=o[:, 0])
