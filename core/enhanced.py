@@ -222,14 +222,16 @@ def embed(params: EnhancedParams, motion: np.ndarray, ap: np.ndarray, dtype=np.f
 
 
 def _squared_norms(LT: np.ndarray, GT: np.ndarray, bounds) -> np.ndarray:
-    """(3, 8, m) float64: ``‖l_p‖², ‖g_p‖², l_p·g_p`` per part of projections (P, m)."""
+    """(3, 8, m) float64: ``‖l_p‖², ‖g_p‖², l_p·g_p`` per part of projections (P, m); the parts
+    of one width (the LDA parts) summed by one call each."""
     out = np.empty((3, len(bounds) - 1, LT.shape[1]))
     L, G = LT.astype(np.float64), GT.astype(np.float64)
-    for p in range(len(bounds) - 1):
-        lp, gp = L[bounds[p]:bounds[p + 1]], G[bounds[p]:bounds[p + 1]]
-        np.einsum("ij,ij->j", lp, lp, out=out[0, p])
-        np.einsum("ij,ij->j", gp, gp, out=out[1, p])
-        np.einsum("ij,ij->j", lp, gp, out=out[2, p])
+    for p0, p1, w in _part_groups(bounds):
+        r0, r1 = bounds[p0], bounds[p1]
+        lp, gp = L[r0:r1].reshape(p1 - p0, w, -1), G[r0:r1].reshape(p1 - p0, w, -1)
+        np.einsum("pij,pij->pj", lp, lp, out=out[0, p0:p1])
+        np.einsum("pij,pij->pj", gp, gp, out=out[1, p0:p1])
+        np.einsum("pij,pij->pj", lp, gp, out=out[2, p0:p1])
     return out
 
 
@@ -338,7 +340,10 @@ def _padded_tail(lib: Embedding, LT, GT, a: int, B: int):
     key = (a, B)
     got = lib.__dict__.get("_tail")
     if got is None or got[0] != key:
-        pad_l, pad_g = np.zeros((LT.shape[0], B), LT.dtype), np.zeros((GT.shape[0], B), GT.dtype)
+        # Rows B + 16 apart, not B: a power-of-two stride maps every row's start to the same
+        # cache sets (the product of a 3k library, all in this block, took 0.96 against 0.80 ms).
+        pad_l = np.zeros((LT.shape[0], B + 16), LT.dtype)[:, :B]
+        pad_g = np.zeros((GT.shape[0], B + 16), GT.dtype)[:, :B]
         pad_l[:, :LT.shape[1] - a], pad_g[:, :GT.shape[1] - a] = LT[:, a:], GT[:, a:]
         got = lib.__dict__["_tail"] = (key, pad_l, pad_g)
     return got[1], got[2]
@@ -400,7 +405,10 @@ def part_terms_many(queries: list, lib: Embedding) -> list:
         mats.append((QL, QG))
     # The queries' own squared norms (one number per query, term and part).
     q_sq = np.array([np.reshape(squared_norms(q), (3, -1)) for q in queries], dtype=dtype)
-    B = _TERM_BLOCK
+    # A library smaller than a block is one block of its own size (rounded up to 16): the
+    # numbers are the same at every block size (tests/core/test_enhanced.py), and a 3k library
+    # then multiplies 3008 clips, not 4096.
+    B = min(_TERM_BLOCK, max(16, -(-n // 16) * 16))
     size = max(p1 - p0 for p0, p1, _ in groups) * k * 2 * B
     xl_buf, xg_buf = np.empty(size, dtype=dtype), np.empty(size, dtype=dtype)
     for a in range(0, n, B):

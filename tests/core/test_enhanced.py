@@ -59,15 +59,18 @@ def test_a_clip_scores_the_same_wherever_it_lies_in_the_library(bn2, monkeypatch
         q = e.take(3)
         qm = enhanced.embed(bn2.params, *mirror_inputs(bn2.table["motion"][3], bn2.table["ap"][3]))
         # Block sizes are multiples of 16 (see _TERM_BLOCK): with 7, a query alone's products
-        # sum one column of a block in another order.
+        # sum one column of a block in another order. The terms are also the same at every
+        # block size (a library smaller than a block is one block of its own size).
+        first = {}
         for size in (enhanced._TERM_BLOCK, 64, 16):
             monkeypatch.setattr(enhanced, "_TERM_BLOCK", size)
             # With the mirror image the products run with the clips as BLAS's long
             # dimension; a query alone the other way round: both are checked.
             for qs in ([q, qm], [q]):
-                for terms in enhanced.part_terms_many(qs, lib):
+                for k, terms in enumerate(enhanced.part_terms_many(qs, lib)):
                     for i in where[1:]:
                         np.testing.assert_array_equal(terms[i], terms[where[0]])
+                    np.testing.assert_array_equal(terms, first.setdefault((len(qs), k), terms))
 
 
 def test_the_expanded_terms_agree_with_the_exact_differences(bn2):
