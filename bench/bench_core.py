@@ -301,7 +301,7 @@ def bench_enhanced_query(index_path, n_rows_synthetic):
     """The enhanced method: a query is the query's projection plus one pass over the library's
     projection (N x 474 float32) and its squared norms (N x 24); its floor is one numpy pass
     over those arrays."""
-    from mocapsearch.core.enhanced import default_params, embed, mirror_inputs, score_embedding
+    from mocapsearch.core.enhanced import default_params, embed, embed_query, score_embedding
 
     params = default_params()
     table, _ = read_index(index_path)
@@ -324,8 +324,8 @@ def bench_enhanced_query(index_path, n_rows_synthetic):
             return float(lib_e.local.sum()) + float(lib_e.glob.sum()) + float(lib_e.sq.sum())
 
         def query(mirror):
-            q = embed(params, motion[0], ap[0])
-            qm = embed(params, *mirror_inputs(motion[0], ap[0])) if mirror else None
+            q, qm = embed_query(params, motion[0], ap[0])  # as Library does
+            qm = qm if mirror else None
             return score_embedding(q, qm, lib_e, params.tau, tiebreak, valid)
 
         t_floor, _ = best_of(floor)

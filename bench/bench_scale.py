@@ -43,7 +43,7 @@ def rss_mb() -> float:
 
 
 def main(argv=None):
-    from mocapsearch.core.enhanced import default_params, embed, mirror_inputs, score_embedding
+    from mocapsearch.core.enhanced import default_params, embed, embed_query, score_embedding
     from mocapsearch.core.index import IndexTable, index_library, read_index, write_index
     from mocapsearch.core.similarity import PaperStore, score_store
 
@@ -86,19 +86,22 @@ def main(argv=None):
                 tiebreak, valid = np.arange(n), np.ones(n, bool)
 
                 def enhanced_query():
-                    q = embed(params, motion[0], ap[0])
-                    qm = embed(params, *mirror_inputs(motion[0], ap[0]))
+                    q, qm = embed_query(params, motion[0], ap[0])  # as Library does
                     return score_embedding(q, qm, e, params.tau, tiebreak, valid)
 
-                t_floor_e, _ = best_of(lambda: float(e.local.sum()) + float(e.glob.sum()) + float(e.sq.sum()))
-                t_q_e, sc = best_of(enhanced_query)
+                # The floor and the query in turn, more rounds for a small library (a
+                # millisecond is what a busy neighbour disturbs most).
+                rounds = max(3, min(30, 3_000_000 // n))
+                (t_floor_e, t_q_e), (_, sc) = paired(
+                    [lambda: float(e.local.sum()) + float(e.glob.sum()) + float(e.sq.sum()), enhanced_query], rounds)
                 # A new L (each call another level: the scores keep the sums of the last two
                 # levels), then a drag of t at the last L.
-                levels, ts = iter([3, 4, 5, 6, 0]), iter([0.31, 0.42, 0.53, 0.64, 0.75])
-                t_rr, _ = best_of(lambda: sc.rank(0.37, next(levels), mirror=True, top=100), repeat=5)
-                t_rt, _ = best_of(lambda: sc.rank(next(ts), 0, mirror=True, top=100), repeat=5)
+                levels = iter([3, 4, 5, 6, 0, 1, 2] * (1 + 2 * rounds // 7))
+                ts = iter(np.linspace(0.3, 0.8, 2 * rounds + 5))
+                t_rr, _ = best_of(lambda: sc.rank(0.37, next(levels), mirror=True, top=100), repeat=max(5, 2 * rounds))
+                t_rt, _ = best_of(lambda: sc.rank(next(ts), 0, mirror=True, top=100), repeat=max(5, 2 * rounds))
                 e_mb = (e.local.nbytes + e.glob.nbytes + e.sq.nbytes) / 1e6
-                print(f"| {n:,} | {e_mb:.0f} | {t_q_e * 1e3:.1f} | {t_floor_e * 1e3:.2f} | {t_q_e / t_floor_e:.1f} | "
+                print(f"| {n:,} | {e_mb:.0f} | {t_q_e * 1e3:.1f} | {t_floor_e * 1e3:.2f} | {t_q_e / t_floor_e:.2f} | "
                       f"{t_rr * 1e3:.2f} | {t_rr / t_q_e:.3f} | {t_rt * 1e3:.2f} |", flush=True)
                 del e, motion, sc
             if args.only != "enhanced":

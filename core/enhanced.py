@@ -250,6 +250,17 @@ def mirror_inputs(motion: np.ndarray, ap: np.ndarray):
     return mirror_descriptor(np.asarray(motion)), _mirror_ap(ap)
 
 
+def embed_query(params: EnhancedParams, motion: np.ndarray, ap: np.ndarray) -> tuple[Embedding, Embedding]:
+    """The projections of one query and of its mirror image: one call of two rows, which
+    costs about what one row does (0.06 ms). The ranking and the explanation of a query both
+    take its projections from here, so that their numbers agree to the last digit."""
+    mm, am = mirror_inputs(motion, ap)
+    motion, ap = np.asarray(motion), np.asarray(ap)
+    two = embed(params, np.stack([motion, mm.astype(motion.dtype, copy=False)]),
+                np.stack([ap.reshape(5, -1), np.asarray(am).reshape(5, -1)]))
+    return two.take(0), two.take(1)
+
+
 #: Clips per block of a query's pass (every block one BLAS product shape). A multiple of 16:
 #: BLAS sums a remainder of columns that its kernels do not cover in another order (measured:
 #: with blocks of 7 clips, a query alone's terms of one clip differ in the last bit by position).
@@ -296,8 +307,8 @@ def _exact_terms(queries: list, lib: Embedding) -> list:
     outs = [np.empty((3, len(lib.bounds) - 1, n), dtype=dtype) for _ in queries]
     qs = [(np.asarray(q.local, dtype=dtype)[:, None], np.asarray(q.glob, dtype=dtype)[:, None]) for q in queries]
     rows = max(w * (p1 - p0) for p0, p1, w in groups)
-    dl_buf = np.empty(rows * _TERM_BLOCK, dtype=dtype)
-    dg_buf = np.empty(rows * _TERM_BLOCK, dtype=dtype)
+    dl_buf = np.empty(rows * max(2, min(n, _TERM_BLOCK)), dtype=dtype)  # (a block of 1 clip is doubled)
+    dg_buf = np.empty(rows * max(2, min(n, _TERM_BLOCK)), dtype=dtype)
     for a in range(0, n, _TERM_BLOCK):
         b = min(n, a + _TERM_BLOCK)
         m = b - a

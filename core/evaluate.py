@@ -158,7 +158,7 @@ def evaluate_enhanced_loso(lib, labels, styles, mirror: bool = False, progress=N
 
 
 def _enhanced_metrics(lib, labels, params, t, level, queries, mirror=False) -> Metrics:
-    from .enhanced import embed, mirror_inputs, part_terms, similarity
+    from .enhanced import embed, embed_query, part_terms, similarity
 
     motion, ap = lib.table["motion"], lib.table["ap"]
     e = embed(params, motion, ap)
@@ -166,7 +166,7 @@ def _enhanced_metrics(lib, labels, params, t, level, queries, mirror=False) -> M
     for q in queries:
         s = similarity(part_terms(e.take(q), e), params.tau, t, level)
         if mirror:
-            qm = embed(params, *mirror_inputs(motion[q], ap[q]))
+            qm = embed_query(params, motion[q], ap[q])[1]
             s = np.maximum(s, similarity(part_terms(qm, e), params.tau, t, level))
         sims.append(s)
     return metrics_of_sim(np.array(sims), labels, lib.valid, np.asarray(queries))

@@ -150,7 +150,7 @@ def explain_enhanced(lib, query_motion, query_ap, row: int, t: float, level: int
         The query's own library row when it is a library clip: its projection is then the
         library's, as in the ranking (so the numbers agree to the last digit).
     """
-    from .enhanced import distance, embed, mirror_inputs, part_terms
+    from .enhanced import distance, embed_query, mirror_inputs, part_terms
 
     if not 0.0 <= t <= 1.0:
         raise ValueError(f"t must lie in [0, 1], not {t}")
@@ -158,11 +158,15 @@ def explain_enhanced(lib, query_motion, query_ap, row: int, t: float, level: int
     p = lib.params
     motion = np.asarray(query_motion, dtype=np.float64)
     ap = np.asarray(query_ap, dtype=np.float64)
+    # The ranking's own arithmetic (its projections of the query and of its mirror image,
+    # float32, part_terms), so the numbers agree.
+    if query_row is not None and not mirrored:
+        q = lib.embedding(p).take(query_row)
+    else:
+        q = embed_query(p, motion, ap)[1 if mirrored else 0]
     if mirrored:
         motion, ap = mirror_inputs(motion, ap)
-    # The ranking's own arithmetic (float32 projections, part_terms), so the numbers agree.
     other = lib.embedding(p).take([row]) if window < 0 else lib.window_embedding(p).take([window])
-    q = lib.embedding(p).take(query_row) if (query_row is not None and not mirrored) else embed(p, motion, ap)
     terms = part_terms(q, other)[0]  # (8, 3)
     tau = float(p.tau[level])
 

@@ -16,7 +16,7 @@ from .index import IndexTable, default_index_path, index_library, read_index
 #: POSIX only: there a re-index can rename a new file over one that is open; Windows refuses.
 ON_DISK = ("sd",) if os.name == "posix" else ()
 from .similarity import PaperStore, QueryScores, score_store
-from .enhanced import EnhancedParams, EnhancedScores, Embedding, default_params, embed, mirror_inputs, score_embedding
+from .enhanced import EnhancedParams, EnhancedScores, Embedding, default_params, embed, embed_query, score_embedding
 from .methods import check_method
 from .subsequence import eligible_windows
 
@@ -170,8 +170,11 @@ class Library:
 
     def _score_enhanced(self, motion, ap, mirror: bool, duration=None, q=None) -> EnhancedScores:
         p = self.params
-        q = embed(p, motion, ap) if q is None else q
-        qm = embed(p, *mirror_inputs(motion, ap)) if mirror else None
+        qm = None
+        if q is None or mirror:
+            q_own, qm = embed_query(p, motion, ap)  # a library row's own projection is ``q``
+            q = q_own if q is None else q
+        qm = qm if mirror else None
         index = self._eligible(duration)
         windows = None
         if index is not None:

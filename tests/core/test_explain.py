@@ -102,8 +102,9 @@ def test_mirrored_explains_the_mirror_image_of_the_query(lib):
         assert e.sim == pytest.approx(direct.sim, abs=1e-12)
         np.testing.assert_allclose(e.block_difference, direct.block_difference)
         plain = explain_enhanced(lib, motion, ap, row, 0.5, 2, window=w, query_row=q.library_row)
-        # The ranking with Mirror takes the better image: one of the two explanations is its Sim.
-        assert max(e.sim, plain.sim) == pytest.approx(s_mirror_query[row], abs=1e-12)
+        # The ranking with Mirror takes the better image: one of the two explanations is its
+        # Sim, to the last digit (both take the ranking's projections of the two images).
+        assert max(e.sim, plain.sim) == s_mirror_query[row]
     # A right-hand wave's mirror image is a left-hand wave: it explains differently.
     assert any(not np.allclose(explain_enhanced(lib, motion, ap, r, 0.5, 2, mirrored=True).block_difference,
                                explain_enhanced(lib, motion, ap, r, 0.5, 2).block_difference)
@@ -128,4 +129,4 @@ def test_a_query_from_outside_the_library_explains_with_its_own_features(lib, tm
     b = q.scores.best(0.5, 2)
     for row in range(len(lib)):
         e = explain_enhanced(lib, motion, ap, row, 0.5, 2, window=int(b.window[row]))
-        assert e.sim == pytest.approx(b.sim[row], abs=1e-12)
+        assert e.sim == b.sim[row]  # the ranking's projection of the query: the same digits
