@@ -310,8 +310,8 @@ def bench_enhanced_query(index_path, n_rows_synthetic):
     rng = np.random.default_rng(0)
     print(f"\nEnhanced method: query and re-rank (rows as above; the projection of the library is "
           "computed once, when it is opened)")
-    print(f"{'clips':>8}{'project s':>11}{'floor pass ms':>15}{'query ms':>10}{'ratio':>7}{'+mirror ms':>12}"
-          f"{'re-rank ms':>12}{'re-rank/query':>15}{'MB':>7}")
+    print(f"{'clips':>8}{'project s':>11}{'floor pass ms':>15}{'query ms':>10}{'ratio':>7}{'+mirror ms':>12}{'ratio':>7}"
+          f"{'re-rank ms':>12}{'re-rank/query':>15}{'MB':>7}   (re-rank: a new L, with the mirror image; /query: of the mirror query)")
     for n in (3000, n_rows_synthetic):
         idx = rng.integers(0, len(m_r), n)
         motion = (m_r[idx] * rng.uniform(0.9, 1.1, (n, m_r.shape[1]))).astype(np.float32)
@@ -328,13 +328,16 @@ def bench_enhanced_query(index_path, n_rows_synthetic):
             qm = qm if mirror else None
             return score_embedding(q, qm, lib_e, params.tau, tiebreak, valid)
 
-        t_floor, _ = best_of(floor)
-        t_query, scores = best_of(lambda: query(False))
-        t_mirror, scores_m = best_of(lambda: query(True))
-        t_rerank, _ = best_of(lambda: scores_m.rank(0.37, 3, mirror=True, top=100), repeat=5)
+        # The floor and both queries in turn, more rounds for a small library.
+        rounds = max(3, min(30, 3_000_000 // n))
+        (t_floor, t_query, t_mirror), (_, scores, scores_m) = paired(
+            [floor, lambda: query(False), lambda: query(True)], rounds)
+        # A re-rank at a new L each call (the scores keep the sums of the last two levels asked for).
+        levels = iter([3, 4, 5, 6, 0, 1, 2] * (1 + 2 * rounds // 7))
+        t_rerank, _ = best_of(lambda: scores_m.rank(0.37, next(levels), mirror=True, top=100), repeat=max(5, 2 * rounds))
         mb = (lib_e.local.nbytes + lib_e.glob.nbytes + lib_e.sq.nbytes) / 1e6
         print(f"{n:>8}{t_embed:11.2f}{t_floor * 1e3:15.2f}{t_query * 1e3:10.2f}{t_query / t_floor:7.2f}"
-              f"{t_mirror * 1e3:12.2f}{t_rerank * 1e3:12.2f}{t_rerank / t_mirror:15.3f}{mb:7.0f}")
+              f"{t_mirror * 1e3:12.2f}{t_mirror / t_floor:7.2f}{t_rerank * 1e3:12.2f}{t_rerank / t_mirror:15.3f}{mb:7.0f}")
 
 
 def bench_windows(data, tmp, n_takes=60):
