@@ -916,7 +916,7 @@ class QtMainWindow(QMainWindow):
             # The image that won the row (⇋) is the one explained, as it is the one ranked.
             self.explain_panel.show_enhanced(name, explain_enhanced(lib, motion, ap, r.row, s.t, s.level,
                                                                     mirrored=r.mirrored, window=r.window,
-                                                                    query_row=q.library_row))
+                                                                    query_row=q.library_row, mirror=s.mirror))
             return
         e = explain_pair(q.features.ap, q.features.sd, q.features.gsd, *lib.features_of(r.row, r.window),
                          s.t, s.level, s.mirror)

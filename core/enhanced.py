@@ -254,10 +254,10 @@ def embed_query(params: EnhancedParams, motion: np.ndarray, ap: np.ndarray) -> t
     """The projections of one query and of its mirror image: one call of two rows, which
     costs about what one row does (0.06 ms). The ranking and the explanation of a query both
     take its projections from here, so that their numbers agree to the last digit."""
+    motion, ap = np.asarray(motion), np.asarray(ap).reshape(5, -1)  # (635,) or (5, 127)
     mm, am = mirror_inputs(motion, ap)
-    motion, ap = np.asarray(motion), np.asarray(ap)
     two = embed(params, np.stack([motion, mm.astype(motion.dtype, copy=False)]),
-                np.stack([ap.reshape(5, -1), np.asarray(am).reshape(5, -1)]))
+                np.stack([ap, np.asarray(am).reshape(5, -1)]))
     return two.take(0), two.take(1)
 
 
@@ -542,8 +542,8 @@ def _rows_at(summed, tau, t, level, mirror):
     _level_terms(terms_mirror, L))`` (a drag of t at one L then reads (3, N) numbers, not
     the (N, 8, 3) terms). ``parts(rows)`` gives the local-only Sim, the global-only Sim and
     whether the mirror image won, at ``rows`` (None: all): a ranking needs only Sim, and the
-    results list those of its top rows (:class:`~.similarity.Best`). Every pass runs along
-    the clips, with no temporary beyond the results."""
+    results list those of its top rows (:class:`~.similarity.Best`), from the two distances,
+    which ``parts`` keeps. Every pass runs along the clips."""
     if not 0.0 <= t <= 1.0:
         raise ValueError(f"t must lie in [0, 1], not {t}")
     level = int(level)

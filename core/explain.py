@@ -130,7 +130,8 @@ class EnhancedExplanation:
 
 
 def explain_enhanced(lib, query_motion, query_ap, row: int, t: float, level: int,
-                     mirrored: bool = False, window: int = -1, query_row: int | None = None) -> EnhancedExplanation:
+                     mirrored: bool = False, window: int = -1, query_row: int | None = None,
+                     mirror: bool = False) -> EnhancedExplanation:
     """Explain the enhanced method's ``Sim(t, L)`` of a query against library clip ``row``.
 
     Parameters
@@ -149,8 +150,12 @@ def explain_enhanced(lib, query_motion, query_ap, row: int, t: float, level: int
     query_row : int, optional
         The query's own library row when it is a library clip: its projection is then the
         library's, as in the ranking (so the numbers agree to the last digit).
+    mirror : bool
+        The ranking compared the mirror image too (the Mirror control; implied by
+        ``mirrored``): a clip nearly equal to either image then has both images' terms
+        from the exact differences, and so has the explanation.
     """
-    from .enhanced import distance, embed_query, mirror_inputs, part_terms
+    from .enhanced import distance, embed_query, mirror_inputs, part_terms_many
 
     if not 0.0 <= t <= 1.0:
         raise ValueError(f"t must lie in [0, 1], not {t}")
@@ -160,14 +165,15 @@ def explain_enhanced(lib, query_motion, query_ap, row: int, t: float, level: int
     ap = np.asarray(query_ap, dtype=np.float64)
     # The ranking's own arithmetic (its projections of the query and of its mirror image,
     # float32, part_terms), so the numbers agree.
-    if query_row is not None and not mirrored:
+    q, qm = embed_query(p, motion, ap)
+    if query_row is not None:
         q = lib.embedding(p).take(query_row)
-    else:
-        q = embed_query(p, motion, ap)[1 if mirrored else 0]
     if mirrored:
         motion, ap = mirror_inputs(motion, ap)
     other = lib.embedding(p).take([row]) if window < 0 else lib.window_embedding(p).take([window])
-    terms = part_terms(q, other)[0]  # (8, 3)
+    # The images the ranking compared, in one pass as it did; the one asked for explained.
+    images = [q, qm] if (mirror or mirrored) else [q]
+    terms = part_terms_many(images, other)[1 if mirrored else 0][0]  # (8, 3)
     tau = float(p.tau[level])
 
     def sim_at(tt):

@@ -374,9 +374,38 @@ def test_the_results_list_gets_the_numbers_of_every_clips_scores(bn2):
         ls, cs, mirrored, window = q.best(t, level, mirror).at(order)
         for got, every in ((ls, full.lsim), (cs, full.csim), (mirrored, full.mirrored), (window, full.window)):
             np.testing.assert_array_equal(got, every[order])
+        if q is clips_only:  # the numbers themselves, from the terms by similarity() and distance()
+            d, dm = enhanced.distance(q.terms, t, level), enhanced.distance(q.terms_mirror, t, level)
+            won = (dm < d) if mirror else np.zeros(len(d), bool)
+            for got, at in ((ls, 1.0), (cs, 0.0)):
+                want = np.where(won, enhanced.similarity(q.terms_mirror, p.tau, at, level),
+                                enhanced.similarity(q.terms, p.tau, at, level))
+                np.testing.assert_allclose(got, want[order], rtol=0, atol=1e-12)
+            np.testing.assert_array_equal(mirrored, won[order])
         rows = top_results(bn2, q, t, level, mirror, top=40)
         assert [r.row for r in rows] == order.tolist()
         assert [(r.sim, r.lsim, r.csim, r.mirrored) for r in rows] == list(
             zip(full.sim[order].tolist(), full.lsim[order].tolist(), full.csim[order].tolist(), full.mirrored[order].tolist()))
         flipped += int(full.mirrored[order].sum())
     assert flipped > 0  # some of the rows were the mirror image's
+
+
+def test_a_clip_near_one_image_scores_alike_in_the_ranking_and_alone(bn2):
+    """The explanation scores one clip with the images the ranking compared (explain_enhanced's
+    ``mirror``): a clip near the query (its terms then from the exact differences, for both
+    images) but won by the mirror image gets, alone, the ranking's terms to the bit."""
+    p, t_ = bn2.params, bn2.table
+    motion, ap = t_["motion"][57], t_["ap"][57]
+    q, qm = enhanced.embed_query(p, motion, ap)
+    m_motion, _ = mirror_inputs(motion, ap)
+    # The query's local descriptor with the mirror image's global one: near the query by the
+    # local Mahalanobis part (the refinement's test), won by the mirror image at t = 0.
+    clip = np.concatenate([motion[:LOCAL_DIM], m_motion[LOCAL_DIM:]])
+    lib = enhanced.embed(p, np.vstack([t_["motion"][:40], clip]), np.vstack([t_["ap"][:40], ap[None]]))
+    r = 40
+    ranked = enhanced.part_terms_many([q, qm], lib)
+    alone = enhanced.part_terms_many([q, qm], lib.take([r]))
+    assert enhanced.distance(ranked[1][r], 0.0, 2) < enhanced.distance(ranked[0][r], 0.0, 2)  # the mirror image wins
+    np.testing.assert_array_equal(ranked[1][r], enhanced._exact_terms([q, qm], lib)[1][r])  # refined
+    for img in (0, 1):
+        np.testing.assert_array_equal(alone[img][0], ranked[img][r])

@@ -97,11 +97,13 @@ def test_mirrored_explains_the_mirror_image_of_the_query(lib):
     for row in range(len(lib)):
         w = int(best_m.window[row])
         e = explain_enhanced(lib, motion, ap, row, 0.5, 2, mirrored=True, window=w)
-        direct = explain_enhanced(lib, m_motion, m_ap, row, 0.5, 2, window=w)
+        # The mirror image queried itself, with Mirror on as well (so the clips near either
+        # image take the exact differences, as in the ranking that explained row came from).
+        direct = explain_enhanced(lib, m_motion, m_ap, row, 0.5, 2, window=w, mirror=True)
         assert e.mirrored and not direct.mirrored
         assert e.sim == pytest.approx(direct.sim, abs=1e-12)
         np.testing.assert_allclose(e.block_difference, direct.block_difference)
-        plain = explain_enhanced(lib, motion, ap, row, 0.5, 2, window=w, query_row=q.library_row)
+        plain = explain_enhanced(lib, motion, ap, row, 0.5, 2, window=w, query_row=q.library_row, mirror=True)
         # The ranking with Mirror takes the better image: one of the two explanations is its
         # Sim, to the last digit (both take the ranking's projections of the two images).
         assert max(e.sim, plain.sim) == s_mirror_query[row]
