@@ -261,10 +261,23 @@ def embed_query(params: EnhancedParams, motion: np.ndarray, ap: np.ndarray) -> t
     return two.take(0), two.take(1)
 
 
-#: Clips per block of a query's pass (every block one BLAS product shape). A multiple of 16:
-#: BLAS sums a remainder of columns that its kernels do not cover in another order (measured:
-#: with blocks of 7 clips, a query alone's terms of one clip differ in the last bit by position).
+#: The most clips in a block of a query's pass, for a query alone and for one with its mirror
+#: image (every block one BLAS product shape). Multiples of 16: BLAS sums a remainder of
+#: columns that its kernels do not cover in another order (measured: with blocks of 7 clips, a
+#: query alone's terms of one clip differ in the last bit by position). With the mirror image
+#: the products run along the clips, and longer runs of each column stream faster from memory
+#: (1M clips: 360 ms with 16,384, 399 with 4,096); a query alone is fastest at 4,096.
 _TERM_BLOCK = 4096
+_TERM_BLOCK_MIRROR = 16384
+
+
+def _block_size(n: int, most: int) -> int:
+    """Clips per block for ``n`` clips, at most ``most``: the blocks as equal as multiples of 16
+    allow, so that padding the last one wastes little (100k clips in blocks of 16,384 would
+    pad the last 1,696 to 16,384; in seven of 14,288 the padding is 16 clips). The numbers do
+    not depend on the block size (tests/core/test_enhanced.py)."""
+    blocks = max(1, -(-n // most))
+    return max(16, -(-n // (16 * blocks)) * 16)
 
 
 def part_terms(q: Embedding, lib: Embedding) -> np.ndarray:
@@ -416,10 +429,8 @@ def part_terms_many(queries: list, lib: Embedding) -> list:
         mats.append((QL, QG))
     # The queries' own squared norms (one number per query, term and part).
     q_sq = np.array([np.reshape(squared_norms(q), (3, -1)) for q in queries], dtype=dtype)
-    # A library smaller than a block is one block of its own size (rounded up to 16): the
-    # numbers are the same at every block size (tests/core/test_enhanced.py), and a 3k library
-    # then multiplies 3008 clips, not 4096.
-    B = min(_TERM_BLOCK, max(16, -(-n // 16) * 16))
+    # Blocks of about equal size (a 3k library is one block of 3008 clips, not 4096).
+    B = _block_size(n, _TERM_BLOCK_MIRROR if clips_long else _TERM_BLOCK)
     size = max(p1 - p0 for p0, p1, _ in groups) * k * 2 * B
     xl_buf, xg_buf = np.empty(size, dtype=dtype), np.empty(size, dtype=dtype)
     for a in range(0, n, B):

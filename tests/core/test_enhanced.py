@@ -62,8 +62,9 @@ def test_a_clip_scores_the_same_wherever_it_lies_in_the_library(bn2, monkeypatch
         # sum one column of a block in another order. The terms are also the same at every
         # block size (a library smaller than a block is one block of its own size).
         first = {}
-        for size in (enhanced._TERM_BLOCK, 64, 16):
+        for size in (enhanced._TERM_BLOCK_MIRROR, enhanced._TERM_BLOCK, 64, 16, 48):
             monkeypatch.setattr(enhanced, "_TERM_BLOCK", size)
+            monkeypatch.setattr(enhanced, "_TERM_BLOCK_MIRROR", size)
             # With the mirror image the products run with the clips as BLAS's long
             # dimension; a query alone the other way round: both are checked.
             for qs in ([q, qm], [q]):
