@@ -305,48 +305,48 @@ def _exact_terms(queries: list, lib: Embedding) -> list:
 
     The projection is column-major (:func:`embed`): a block of clips is, per column, a
     contiguous run, so the differences and the sums over each part's columns run along
-    the clips (long vectors) and each part's three sums of products are one einsum call
-    each, with no product array written. Every query is scored against a block while it
-    is in the cache: the mirror image costs no second read of the projection. Each term
-    is a sum of products of exact per-column differences (no expansion of the squares):
-    a clip equal to the query has terms of exactly 0. The terms are of the projection's
-    dtype; the (N, 8, 3) arrays returned are views of (3, 8, N) ones."""
+    the clips (long vectors). Every query's differences from a block are taken by one call,
+    and each part group's three sums of products by one einsum call each, with no product
+    array written (a few clips near a query cost a dozen numpy calls). Each term is a sum of
+    products of exact per-column differences (no expansion of the squares): a clip equal to
+    the query has terms of exactly 0. The terms are of the projection's dtype; the
+    (N, 8, 3) arrays returned are views of (3, 8, N) ones."""
     dtype = lib.local.dtype
     LT, GT = lib.local.T, lib.glob.T  # (P, N): C-contiguous for a column-major projection
     if LT.strides[-1] != dtype.itemsize or GT.strides[-1] != dtype.itemsize:
         LT, GT = np.ascontiguousarray(LT), np.ascontiguousarray(GT)
-    n = LT.shape[1]
-    groups = _part_groups(lib.bounds)
-    outs = [np.empty((3, len(lib.bounds) - 1, n), dtype=dtype) for _ in queries]
-    qs = [(np.asarray(q.local, dtype=dtype)[:, None], np.asarray(q.glob, dtype=dtype)[:, None]) for q in queries]
-    rows = max(w * (p1 - p0) for p0, p1, w in groups)
-    dl_buf = np.empty(rows * max(2, min(n, _TERM_BLOCK)), dtype=dtype)  # (a block of 1 clip is doubled)
-    dg_buf = np.empty(rows * max(2, min(n, _TERM_BLOCK)), dtype=dtype)
+    P, n = LT.shape
+    k = len(queries)
+    bounds = lib.bounds
+    groups = _part_groups(bounds)
+    terms = np.empty((k, 3, len(bounds) - 1, n), dtype=dtype)
+    QL = np.stack([np.asarray(q.local, dtype=dtype).reshape(-1) for q in queries])[:, :, None]  # (k, P, 1)
+    QG = np.stack([np.asarray(q.glob, dtype=dtype).reshape(-1) for q in queries])[:, :, None]
+    size = k * P * max(2, min(n, _TERM_BLOCK))  # (a block of one clip is doubled)
+    dl_buf, dg_buf = np.empty(size, dtype=dtype), np.empty(size, dtype=dtype)
     for a in range(0, n, _TERM_BLOCK):
         b = min(n, a + _TERM_BLOCK)
         m = b - a
-        src_l, src_g, a_out = LT[:, a:b], GT[:, a:b], slice(a, b)
+        src_l, src_g = LT[:, a:b], GT[:, a:b]
         if m == 1:
             # A block of one clip: einsum would then sum along the columns in another order;
             # two copies keep the order (and the last bit) of every other block.
             src_l, src_g, m = np.repeat(src_l, 2, axis=1), np.repeat(src_g, 2, axis=1), 2
-            pair = [np.empty((3, len(lib.bounds) - 1, 2), dtype=dtype) for _ in queries]
+            o = np.empty((k, 3, len(bounds) - 1, 2), dtype=dtype)
+        else:
+            o = terms[:, :, :, a:b]
+        dl = np.subtract(src_l, QL, out=dl_buf[:k * P * m].reshape(k, P, m))
+        dg = np.subtract(src_g, QG, out=dg_buf[:k * P * m].reshape(k, P, m))
         for p0, p1, w in groups:
-            r0, r1 = lib.bounds[p0], lib.bounds[p1]
-            L, G = src_l[r0:r1], src_g[r0:r1]
-            dl = dl_buf[:(r1 - r0) * m].reshape(p1 - p0, w, m)
-            dg = dg_buf[:(r1 - r0) * m].reshape(p1 - p0, w, m)
-            for k, ((ql, qg), out) in enumerate(zip(qs, outs)):
-                np.subtract(L, ql[r0:r1], out=dl.reshape(r1 - r0, m))
-                np.subtract(G, qg[r0:r1], out=dg.reshape(r1 - r0, m))
-                o = out[:, p0:p1, a_out] if b - a == m else pair[k][:, p0:p1]
-                np.einsum("pij,pij->pj", dl, dl, out=o[0])
-                np.einsum("pij,pij->pj", dg, dg, out=o[1])
-                np.einsum("pij,pij->pj", dl, dg, out=o[2])
+            r0, r1 = bounds[p0], bounds[p1]
+            x = dl[:, r0:r1].reshape(k, p1 - p0, w, m)
+            y = dg[:, r0:r1].reshape(k, p1 - p0, w, m)
+            np.einsum("kpij,kpij->kpj", x, x, out=o[:, 0, p0:p1])
+            np.einsum("kpij,kpij->kpj", y, y, out=o[:, 1, p0:p1])
+            np.einsum("kpij,kpij->kpj", x, y, out=o[:, 2, p0:p1])
         if b - a != m:
-            for out, pr in zip(outs, pair):
-                out[:, :, a:b] = pr[:, :, :1]
-    return [out.transpose(2, 1, 0) for out in outs]
+            terms[:, :, :, a:b] = o[..., :1]
+    return [t.transpose(2, 1, 0) for t in terms]
 
 
 #: A clip whose local Mahalanobis-part distance to a query is below this share of the squared
