@@ -41,7 +41,9 @@ The fitted parameters ship in ``resources/enhanced-params.npz`` (written by
 
 from __future__ import annotations
 
+import functools
 import json
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -285,9 +287,14 @@ def part_terms(q: Embedding, lib: Embedding) -> np.ndarray:
     return part_terms_many([q], lib)[0]
 
 
-def _part_groups(bounds) -> list:
+def _part_groups(bounds) -> tuple:
     """Runs of consecutive parts of one width: (first part, last part + 1, width). The LDA
     parts (19 columns each) form one run, summed by one einsum call a block."""
+    return _groups_of(tuple(int(b) for b in bounds))
+
+
+@functools.lru_cache(maxsize=16)
+def _groups_of(bounds: tuple) -> tuple:  # (a query's fixed costs count at 3k clips)
     widths = np.diff(bounds)
     groups, p = [], 0
     while p < len(widths):
@@ -296,7 +303,7 @@ def _part_groups(bounds) -> list:
             q += 1
         groups.append((p, q + 1, int(widths[p])))
         p = q + 1
-    return groups
+    return tuple(groups)
 
 
 def _exact_terms(queries: list, lib: Embedding) -> list:
@@ -443,14 +450,14 @@ def part_terms_many(queries: list, lib: Embedding) -> list:
             YL, YG = src_l[r0:r1].reshape(p1 - p0, w, B), src_g[r0:r1].reshape(p1 - p0, w, B)
             if clips_long:
                 shape = (p1 - p0, B, 2 * k)
-                XL = np.matmul(YL.transpose(0, 2, 1), QL, out=xl_buf[:np.prod(shape)].reshape(shape))
-                XG = np.matmul(YG.transpose(0, 2, 1), QG, out=xg_buf[:np.prod(shape)].reshape(shape))
+                XL = np.matmul(YL.transpose(0, 2, 1), QL, out=xl_buf[:math.prod(shape)].reshape(shape))
+                XG = np.matmul(YG.transpose(0, 2, 1), QG, out=xg_buf[:math.prod(shape)].reshape(shape))
                 XL = XL[:, :b - a].reshape(p1 - p0, b - a, k, 2).transpose(2, 3, 0, 1)
                 XG = XG[:, :b - a].reshape(p1 - p0, b - a, k, 2).transpose(2, 3, 0, 1)
             else:
                 shape = (p1 - p0, 2 * k, B)
-                XL = np.matmul(QL, YL, out=xl_buf[:np.prod(shape)].reshape(shape))
-                XG = np.matmul(QG, YG, out=xg_buf[:np.prod(shape)].reshape(shape))
+                XL = np.matmul(QL, YL, out=xl_buf[:math.prod(shape)].reshape(shape))
+                XG = np.matmul(QG, YG, out=xg_buf[:math.prod(shape)].reshape(shape))
                 XL = XL.reshape(p1 - p0, k, 2, B)[..., :b - a].transpose(1, 2, 0, 3)
                 XG = XG.reshape(p1 - p0, k, 2, B)[..., :b - a].transpose(1, 2, 0, 3)
             o = terms[:, :, p0:p1, a:b]     # (k, 3, parts, clips), XL and XG (k, 2, parts, clips)
