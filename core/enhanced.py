@@ -306,6 +306,16 @@ def _groups_of(bounds: tuple) -> tuple:  # (a query's fixed costs count at 3k cl
     return tuple(groups)
 
 
+def _columns(lib: Embedding):
+    """``lib``'s projections as (P, N) arrays whose rows (a column of every clip) are
+    contiguous: views of the column-major arrays :func:`embed` writes, copies otherwise."""
+    LT, GT = lib.local.T, lib.glob.T
+    item = lib.local.dtype.itemsize
+    if LT.strides[-1] != item or GT.strides[-1] != item:
+        LT, GT = np.ascontiguousarray(LT), np.ascontiguousarray(GT)
+    return LT, GT
+
+
 def _exact_terms(queries: list, lib: Embedding) -> list:
     """:func:`part_terms` of several queries from the differences of the projections: the
     reference :func:`part_terms_many` meets, and what it computes near-duplicates with.
@@ -319,9 +329,7 @@ def _exact_terms(queries: list, lib: Embedding) -> list:
     the query has terms of exactly 0. The terms are of the projection's dtype; the
     (N, 8, 3) arrays returned are views of (3, 8, N) ones."""
     dtype = lib.local.dtype
-    LT, GT = lib.local.T, lib.glob.T  # (P, N): C-contiguous for a column-major projection
-    if LT.strides[-1] != dtype.itemsize or GT.strides[-1] != dtype.itemsize:
-        LT, GT = np.ascontiguousarray(LT), np.ascontiguousarray(GT)
+    LT, GT = _columns(lib)  # (P, N)
     P, n = LT.shape
     k = len(queries)
     bounds = lib.bounds
@@ -402,9 +410,7 @@ def part_terms_many(queries: list, lib: Embedding) -> list:
     The terms are of the projection's dtype; the (N, 8, 3) arrays returned are views of
     (3, 8, N) ones."""
     dtype = lib.local.dtype
-    LT, GT = lib.local.T, lib.glob.T  # (P, N): C-contiguous for a column-major projection
-    if LT.strides[-1] != dtype.itemsize or GT.strides[-1] != dtype.itemsize:
-        LT, GT = np.ascontiguousarray(LT), np.ascontiguousarray(GT)
+    LT, GT = _columns(lib)  # (P, N)
     n = LT.shape[1]
     bounds = lib.bounds
     sq = squared_norms(lib)
@@ -545,12 +551,9 @@ def _distance_of(a, w) -> np.ndarray:
 
 
 def _sim_of(x, scale: float, tau_l: float) -> np.ndarray:
-    """``1 / (1 + scale · x / τ)``, x >= 0, in a new array."""
-    if scale == 1.0:
-        out = np.divide(x, tau_l)  # x · 1 is x: the same numbers as with the multiplication
-    else:
-        out = np.multiply(x, scale)
-        out /= tau_l
+    """``1 / (1 + scale · x / τ)``, x >= 0, in a new array; ``scale`` a power of two (1 or 4),
+    so that ``x / (τ / scale)`` is ``(scale · x) / τ`` to the last bit with one pass fewer."""
+    out = np.divide(x, tau_l / scale)
     out += 1.0
     return np.reciprocal(out, out=out)
 
@@ -624,7 +627,7 @@ class EnhancedScores(RankedScores):
         s, parts = _rows_at(self._summed(self.terms, self.terms_mirror, level), self.tau, t, level, mirror)
         w = self.windows
         if w is None or not len(w.parent):
-            return Best(s, parts)
+            return Best.lazy(s, parts)
         ws, wparts = _rows_at(self._summed(w.terms, w.terms_mirror, level), self.tau, t, level, mirror)
         return combine_windows(s, *parts(None), w.parent, w.index, w._starts, w._counts, ws, *wparts(None))
 

@@ -170,11 +170,10 @@ class Library:
 
     def _score_enhanced(self, motion, ap, mirror: bool, duration=None, q=None) -> EnhancedScores:
         p = self.params
-        qm = None
-        if q is None or mirror:
-            q_own, qm = embed_query(p, motion, ap)  # a library row's own projection is ``q``
-            q = q_own if q is None else q
-        qm = qm if mirror else None
+        # One call for the query and its mirror image (a library row's own projection is ``q``).
+        pair = embed_query(p, motion, ap) if (q is None or mirror) else None
+        q = pair[0] if q is None else q
+        qm = pair[1] if mirror else None
         index = self._eligible(duration)
         windows = None
         if index is not None:

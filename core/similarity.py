@@ -171,21 +171,24 @@ class Best:
     mirrored : (N,) bool ndarray, the query's mirror image scored that (with a mirror query).
 
     A ranking reads only ``sim``; the results list shows the other numbers of its top rows
-    (:meth:`at`). So ``lsim``, ``csim`` and ``mirrored`` may be given as one function instead,
-    ``rows -> (lsim, csim, mirrored)`` at those rows (``None``: every row), which is called
-    for the rows asked for, or for all of them (once) when an attribute is read; ``window``
+    (:meth:`at`). :meth:`lazy` makes one whose ``lsim``, ``csim`` and ``mirrored`` come from a
+    function ``rows -> (lsim, csim, mirrored)`` at those rows (``None``: every row), called
+    for the rows asked for, or for all of them (once) when an attribute is read. ``window``
     None means no window won (every entry -1).
     """
 
     __slots__ = ("sim", "_window", "_parts", "_all")
 
-    def __init__(self, sim, lsim, csim=None, window=None, mirrored=None):
+    def __init__(self, sim, lsim, csim, window, mirrored):
         self.sim = sim
         self._window = window
-        if callable(lsim):
-            self._parts, self._all = lsim, None
-        else:
-            self._parts, self._all = None, (lsim, csim, mirrored)
+        self._parts, self._all = None, (lsim, csim, mirrored)
+
+    @classmethod
+    def lazy(cls, sim, parts, window=None) -> "Best":
+        b = cls(sim, None, None, window, None)
+        b._parts, b._all = parts, None
+        return b
 
     def _every(self):
         if self._all is None:
