@@ -5,9 +5,10 @@ from __future__ import annotations
 import os
 
 import numpy as np
-from PySide6.QtCore import QAbstractItemModel, QAbstractTableModel, QEvent, QIdentityProxyModel, QModelIndex, QRectF, Qt
-from PySide6.QtGui import QBrush, QColor, QPalette
-from PySide6.QtWidgets import QHeaderView, QStyle, QStyledItemDelegate, QTreeView
+from PySide6.QtCore import (QAbstractItemModel, QAbstractTableModel, QEvent, QIdentityProxyModel, QModelIndex, QPointF,
+                            QRect, QRectF, Qt)
+from PySide6.QtGui import QBrush, QColor, QPalette, QStaticText
+from PySide6.QtWidgets import QHeaderView, QStyle, QStyledItemDelegate, QStyleOptionFocusRect, QTreeView
 
 from mocapsearch.core.grouping import ResultGroup
 from mocapsearch.core.subsequence import format_range
@@ -510,20 +511,37 @@ _ANSWERED = frozenset(int(r) for r in (Qt.DecorationRole, Qt.ForegroundRole, Qt.
 
 
 class ResultsTreeView(QTreeView):
-    """The results list's view: the Clip column takes the width the others leave.
+    """The results list's view: the Clip column takes the width the others leave, and rows of
+    a :class:`ResultsTreeModel` are painted here, a row at a time.
 
     That column is sized here rather than by the header's Stretch mode: a stretched header
     repaints itself after every layout of the list, a second composition of the window per
     re-rank (and with an OpenGL widget in the window each one is a whole-window draw).
-    Like a stretched section, the user cannot drag it."""
+    Like a stretched section, the user cannot drag it.
+
+    Painting: Qt's own row painting asks a delegate for each cell, the delegate asks the model
+    for about ten roles and the style lays the text out anew: about 40 µs a cell, 10 ms for
+    the list in view, most of a slider move's time. :meth:`drawRow` paints the same pixels
+    (the row's selection, the branch arrows of folded results, the played clips' swatches,
+    the Sim bar, elided texts) from the model's texts with laid-out texts kept between paints
+    (QStaticText): about 2.5 ms. Anything it does not know (another model, right-to-left,
+    alternating row colours) is left to Qt's painting."""
 
     STRETCH_COLUMN = 1
+    #: Laid-out texts kept for the next paints (a re-rank shows mostly the same numbers).
+    TEXT_CACHE = 20_000
 
     def __init__(self, parent=None):
         super().__init__(parent)
         hh = self.header()
         hh.setStretchLastSection(False)
         hh.sectionResized.connect(self._other_column_resized)
+        self._texts: dict[tuple[str, int], tuple] = {}  # (text, width) -> (QStaticText, w, h)
+        self._font_key = None
+        self._margin = None
+        #: False: Qt paints the rows (the delegates'), as it does for anything :meth:`drawRow`
+        #: does not know. The tests compare the two.
+        self.own_rows = True
 
     def setModel(self, model) -> None:
         super().setModel(model)
@@ -545,14 +563,117 @@ class ResultsTreeView(QTreeView):
             hh.resizeSection(c, width)
 
     def viewportEvent(self, event) -> bool:
-        if event.type() == QEvent.Resize:  # the view resized, or its scroll bar came or went
+        t = event.type()
+        if t == QEvent.Resize:  # the view resized, or its scroll bar came or went
             self.fit_stretch_column()
+        elif t == QEvent.Paint:
+            key = self.font().key()
+            if key != self._font_key or len(self._texts) > self.TEXT_CACHE:
+                self._texts.clear()
+                self._font_key = key
+                # The style's margin of an item's text (QCommonStyle: the focus frame's + 1).
+                self._margin = self.style().pixelMetric(QStyle.PM_FocusFrameHMargin, None, self) + 1
         return super().viewportEvent(event)
 
     def layout_now(self) -> None:
         """Do the layout a model change left pending. Done by the next paint instead, the
         layout asks for one more paint: two compositions of the window per re-rank."""
         self.executeDelayedItemsLayout()
+
+    # -- painting ---------------------------------------------------------------------
+    def _qt_paints(self) -> bool:
+        """Rows Qt paints itself (see the class): anything but this model in the usual setup."""
+        return (not self.own_rows or not isinstance(self.model(), ResultsTreeModel) or self.isRightToLeft()
+                or self.alternatingRowColors() or self._margin is None)
+
+    def _static(self, text: str, width: int, fm, font):
+        key = (text, width)
+        hit = self._texts.get(key)
+        if hit is None:
+            shown = fm.elidedText(text, self.textElideMode(), width) if fm.horizontalAdvance(text) > width else text
+            st = QStaticText(shown)
+            st.setTextFormat(Qt.PlainText)
+            st.prepare(font=font)
+            size = st.size()
+            hit = self._texts[key] = (st, size.width(), size.height())
+        return hit
+
+    def drawRow(self, painter, option, index) -> None:
+        if self._qt_paints():
+            return super().drawRow(painter, option, index)
+        model = self.model()
+        r = option.rect
+        top, h = r.top(), r.height()
+        pal = option.palette
+        active = bool(_flag(option.state) & _STATE_ACTIVE)
+        sm = self.selectionModel()
+        selected = sm is not None and sm.isRowSelected(index.row(), index.parent())
+        if selected:
+            cg = QPalette.Active if active else QPalette.Inactive
+            painter.fillRect(r, pal.brush(cg, QPalette.Highlight))
+            pen = pal.color(cg, QPalette.HighlightedText)
+        else:
+            pen = pal.color(QPalette.Active if active else QPalette.Inactive, QPalette.Text)
+        texts = model._texts(index)
+        member = index.internalId() != 0
+        hh = self.header()
+        fm, font, margin = option.fontMetrics, option.font, self._margin
+        tree = self.treePosition()
+        result = None
+        painter.setPen(pen)
+        for c in range(len(texts)):
+            if hh.isSectionHidden(c):
+                continue
+            x, width = hh.sectionViewportPosition(c), hh.sectionSize(c)
+            if c == tree:  # the branch arrows' room: one indentation per depth (+1 with arrows)
+                indent = self.indentation() * ((1 if member else 0) + (1 if self.rootIsDecorated() else 0))
+                if indent:
+                    self.drawBranches(painter, QRect(x, top, indent, h), index)
+                    painter.setPen(pen)
+                x, width = x + indent, width - indent
+            x0, avail = x + margin, width - 2 * margin
+            if c == 2:  # the Sim bar (SimBarDelegate's)
+                result = result or model.row_at(index)
+                v = max(0.0, min(1.0, float(result.sim)))
+                painter.fillRect(QRectF(x + 2, top + 3, (width - 4) * v, h - 6), _BAR)
+                x0, avail = x + 2, width - 7
+            elif c == 0 and model.played:
+                result = result or model.row_at(index)
+                colour = model.played.get(result.path)
+                if colour is not None:
+                    pm = _swatch(colour)
+                    painter.drawPixmap(x + margin, top + (h - pm.height()) // 2, pm)
+                    x0 = x + pm.width() + 3 * margin
+                    avail = width - pm.width() - 4 * margin
+            text = texts[c]
+            if not text or avail <= 0:
+                continue
+            st, tw, th = self._static(text, avail, fm, font)
+            tx = x0 + avail - tw if c in _RIGHT_COLUMNS else x0
+            ty = top + (h - th) / 2
+            if c == ResultsTreeModel.GROUP_COLUMN and member and not selected:
+                painter.setPen(_GREY.color())
+                painter.drawStaticText(QPointF(tx, ty), st)
+                painter.setPen(pen)
+            else:
+                painter.drawStaticText(QPointF(tx, ty), st)
+        if (self.hasFocus() or self.viewport().hasFocus()) and index == self.currentIndex().siblingAtColumn(0):
+            # The current row's focus frame, as QTreeView draws it for allColumnsShowFocus.
+            o = QStyleOptionFocusRect()
+            o.initFrom(self)
+            o.state = option.state | QStyle.State_KeyboardFocusChange
+            o.backgroundColor = pal.color(QPalette.Normal, QPalette.Highlight if selected else QPalette.Window)
+            o.rect = QRect(-hh.offset(), top, hh.length(), h)
+            self.style().drawPrimitive(QStyle.PE_FrameFocusRect, o, painter, self)
+
+
+def _flag(state) -> int:
+    return state.value if hasattr(state, "value") else int(state)
+
+
+_STATE_ACTIVE = _flag(QStyle.State_Active)
+_RIGHT_COLUMNS = frozenset((0, 2, 3, 4))
+_BAR = QColor(52, 152, 219, 150)
 
 
 class SimBarDelegate(QStyledItemDelegate):

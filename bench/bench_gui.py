@@ -27,7 +27,7 @@ Each figure is printed beside a floor measured in the same run:
 
 Run under a display or a virtual one:
 
-    xvfb-run -a -s "-screen 0 1600x1000x24" .venv/bin/python bench/bench_gui.py
+    xvfb-run -a -s "-screen 0 1600x1000x24" .venv/bin/python bench/bench_gui.py [--only slider,floor,player,window,startup]
 """
 
 from __future__ import annotations
@@ -402,7 +402,11 @@ def bench_startup(app):
     return floor, first
 
 
-def main():
+#: The benchmark's parts, in order (``--only slider,player`` runs some of them).
+PARTS = ("slider", "floor", "player", "window", "startup")
+
+
+def main(parts=PARTS):
     app = _app()
     from PySide6 import __version__ as pyside_version
 
@@ -411,6 +415,21 @@ def main():
     print(f"machine: {os.cpu_count()} cores, PySide6 {pyside_version}, numpy {np.__version__}")
     print(f"OpenGL renderer: {gl_renderer() or '?'}; the player's default view mode here: "
           f"{player_view_mode()}")
+    if "slider" in parts:
+        _slider_table(app)
+    if "floor" in parts:
+        print("\nOne small widget repainted in a 1560x940 window (Qt's composition floor)")
+        for label, v in bench_gl_floor(app).items():
+            print(f"  {label:<20}{v * 1e3:8.2f} ms")
+    if "player" in parts:
+        _player_table(app)
+    if "window" in parts:
+        _window_table(app)
+    if "startup" in parts:
+        _startup_table()
+
+
+def _slider_table(app):
     print("\nSlider move -> re-ranked list painted and flushed (top 100 shown; nothing forced)")
     print(f"{'mode':>6}{'clips':>8}{'player':>9}{'selected':>10}{'median ms':>11}{'max ms':>9}{'floor ms':>10}"
           f"{'core re-rank ms':>17}")
@@ -423,9 +442,9 @@ def main():
                   f"{med * 1e3:11.2f}{worst * 1e3:9.2f}{floor * 1e3:10.2f}{core * 1e3:17.2f}")
     print("(floor: a label of the same window changed and painted: one composition of the whole\n"
           " window; through OpenGL in \"gl\" mode, where the player's QOpenGLWidget is in it)")
-    print("\nOne small widget repainted in a 1560x940 window (Qt's composition floor)")
-    for label, v in bench_gl_floor(app).items():
-        print(f"  {label:<20}{v * 1e3:8.2f} ms")
+
+
+def _player_table(app):
     print("\nPlayer alone (900x600 widget)")
     print(f"{'mode':>6}  {'what':<22}{'frame interval ms':>19}{'draws/s':>9}{'unthrottled ms':>16}"
           f"{'one render ms':>15}")
@@ -439,12 +458,18 @@ def main():
             draw, grab = s[4]
             print(f"{'':>8}one frame of 4 skeletons drawn into the framebuffer: {draw * 1e3:.2f} ms; drawn and "
                   f"read back into a QImage: {grab * 1e3:.2f} ms (read-back {(grab - draw) * 1e3:.2f} ms)")
+
+
+def _window_table(app):
     print("\n4 skeletons, trails, in the main window (each frame also composes the window)")
     for mode in MODES:
         with view_mode(mode):
             gap, rate, free, size = bench_player_in_window(app)
         print(f"{mode:>6}  {size[0]}x{size[1]} canvas: frame interval {gap * 1e3:.2f} ms at 16 ms ticks "
               f"({rate:.1f} draws/s); unthrottled {free * 1e3:.2f} ms")
+
+
+def _startup_table():
     print("\nStart-up (each in a new process: in one already warmed up the second mode would gain)")
     import subprocess
 
@@ -468,5 +493,10 @@ def startup_only(mode: str) -> None:
 if __name__ == "__main__":
     if len(sys.argv) == 3 and sys.argv[1] == "--startup":
         startup_only(sys.argv[2])
+    elif len(sys.argv) == 3 and sys.argv[1] == "--only":
+        unknown = set(sys.argv[2].split(",")) - set(PARTS)
+        if unknown:
+            sys.exit(f"bench_gui.py: no part {', '.join(sorted(unknown))} (parts: {', '.join(PARTS)})")
+        main(tuple(sys.argv[2].split(",")))
     else:
         main()
