@@ -605,15 +605,16 @@ class ResultsTreeView(QTreeView):
         r = option.rect
         top, h = r.top(), r.height()
         pal = option.palette
-        active = bool(_flag(option.state) & _STATE_ACTIVE)
+        state = _flag(option.state)
+        cg = (QPalette.Disabled if not state & _STATE_ENABLED else
+              QPalette.Active if state & _STATE_ACTIVE else QPalette.Inactive)
         sm = self.selectionModel()
         selected = sm is not None and sm.isRowSelected(index.row(), index.parent())
         if selected:
-            cg = QPalette.Active if active else QPalette.Inactive
             painter.fillRect(r, pal.brush(cg, QPalette.Highlight))
             pen = pal.color(cg, QPalette.HighlightedText)
         else:
-            pen = pal.color(QPalette.Active if active else QPalette.Inactive, QPalette.Text)
+            pen = pal.color(cg, QPalette.Text)
         texts = model._texts(index)
         member = index.internalId() != 0
         hh = self.header()
@@ -672,6 +673,7 @@ def _flag(state) -> int:
 
 
 _STATE_ACTIVE = _flag(QStyle.State_Active)
+_STATE_ENABLED = _flag(QStyle.State_Enabled)
 _RIGHT_COLUMNS = frozenset((0, 2, 3, 4))
 _BAR = QColor(52, 152, 219, 150)
 

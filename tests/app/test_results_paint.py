@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 from PySide6.QtCore import Qt
-from PySide6.QtGui import QImage
+from PySide6.QtGui import QColor, QImage, QPalette
 
 from mocapsearch.app.qt_models import ResultsTreeModel
 
@@ -31,7 +31,7 @@ def _both(view):
     return qt, own
 
 
-def _compare(view, qt, own):
+def _compare(view, qt, own, light=True):
     """Every pixel outside the Sim column and the played swatches is the same; in those two,
     the same bar and swatch pixels, with the differences the docstrings name."""
     hh = view.header()
@@ -43,6 +43,8 @@ def _compare(view, qt, own):
     other[:, swatch] = False
     differ = (qt != own).any(axis=2)
     assert not differ[other].any(), f"{int(differ[other].sum())} pixels differ outside the Sim column and swatches"
+    if not light:
+        return
     # The Sim bar: the same bar (its pale blue over the white rows) in both.
     bar = np.array([52, 152, 219])
     pale = lambda a: (np.abs(a[:, sim].astype(int) - (bar * 150 + 255 * 105) // 255) <= 2).all(axis=2).sum()  # noqa: E731
@@ -80,3 +82,15 @@ def test_the_results_list_paints_its_rows_as_qt_does(qtbot, make_window, demo_li
     qtbot.wait(50)
     assert not view.isColumnHidden(ResultsTreeModel.GROUP_COLUMN)
     _compare(view, *_both(view))
+    # A dark palette, and the list disabled: the colours are the palette's, as Qt's.
+    dark = QPalette(view.palette())
+    for role, colour in ((QPalette.Base, "#202124"), (QPalette.Text, "#e8eaed"), (QPalette.Highlight, "#8ab4f8"),
+                         (QPalette.HighlightedText, "#202124")):
+        dark.setColor(role, QColor(colour))
+    dark.setColor(QPalette.Disabled, QPalette.Text, QColor("#80868b"))
+    view.setPalette(dark)
+    qtbot.wait(20)
+    _compare(view, *_both(view), light=False)
+    view.setEnabled(False)
+    qtbot.wait(20)
+    _compare(view, *_both(view), light=False)
