@@ -5,8 +5,8 @@ from __future__ import annotations
 import os
 
 import numpy as np
-from PySide6.QtCore import (QAbstractItemModel, QAbstractTableModel, QEvent, QIdentityProxyModel, QModelIndex, QPointF,
-                            QRect, QRectF, Qt)
+from PySide6.QtCore import (QAbstractItemModel, QAbstractTableModel, QCoreApplication, QEvent, QIdentityProxyModel,
+                            QModelIndex, QPointF, QRect, QRectF, Qt)
 from PySide6.QtGui import QBrush, QColor, QPalette, QStaticText
 from PySide6.QtWidgets import QHeaderView, QStyle, QStyledItemDelegate, QStyleOptionFocusRect, QTreeView
 
@@ -537,8 +537,9 @@ class ResultsTreeView(QTreeView):
         hh.setStretchLastSection(False)
         hh.sectionResized.connect(self._other_column_resized)
         self._texts: dict[tuple[str, int], tuple] = {}  # (text, width) -> (QStaticText, w, h)
-        self._font_key = None
+        self._paint_key = None  # what the kept texts were laid out for (font, style, elide mode)
         self._margin = None
+        self._own_style = False  # the style paints rows as drawRow does (see _qt_paints)
         #: False: Qt paints the rows (the delegates'), as it does for anything :meth:`drawRow`
         #: does not know. The tests compare the two.
         self.own_rows = True
@@ -567,12 +568,16 @@ class ResultsTreeView(QTreeView):
         if t == QEvent.Resize:  # the view resized, or its scroll bar came or went
             self.fit_stretch_column()
         elif t == QEvent.Paint:
-            key = self.font().key()
-            if key != self._font_key or len(self._texts) > self.TEXT_CACHE:
+            style = self.style()
+            key = (self.font().key(), id(style), self.textElideMode())
+            if key != self._paint_key or len(self._texts) > self.TEXT_CACHE:
                 self._texts.clear()
-                self._font_key = key
+                self._paint_key = key
                 # The style's margin of an item's text (QCommonStyle: the focus frame's + 1).
-                self._margin = self.style().pixelMetric(QStyle.PM_FocusFrameHMargin, None, self) + 1
+                self._margin = style.pixelMetric(QStyle.PM_FocusFrameHMargin, None, self) + 1
+                # drawRow paints a selected row's branch room and its focus frame from x = 0,
+                # as styles do that show the decoration selected (Fusion, and most).
+                self._own_style = bool(style.styleHint(QStyle.SH_ItemView_ShowDecorationSelected, None, self))
         return super().viewportEvent(event)
 
     def layout_now(self) -> None:
@@ -583,16 +588,23 @@ class ResultsTreeView(QTreeView):
     # -- painting ---------------------------------------------------------------------
     def _qt_paints(self) -> bool:
         """Rows Qt paints itself (see the class): anything but this model in the usual setup."""
-        return (not self.own_rows or not isinstance(self.model(), ResultsTreeModel) or self.isRightToLeft()
-                or self.alternatingRowColors() or self._margin is None)
+        if not self.own_rows or not self._own_style or not isinstance(self.model(), ResultsTreeModel):
+            return True
+        if self.isRightToLeft() or self.alternatingRowColors():
+            return True
+        # A style sheet may style the items (QStyleSheetStyle paints them by its rules).
+        app = QCoreApplication.instance()
+        return bool(self.styleSheet() or (app is not None and app.styleSheet()))
 
     def _static(self, text: str, width: int, fm, font):
         key = (text, width)
         hit = self._texts.get(key)
         if hit is None:
-            shown = fm.elidedText(text, self.textElideMode(), width) if fm.horizontalAdvance(text) > width else text
+            # (elidedText returns the text when it fits, by its exact width, as Qt decides)
+            shown = fm.elidedText(_one_line(text), self.textElideMode(), width)
             st = QStaticText(shown)
             st.setTextFormat(Qt.PlainText)
+            st.setTextOption(_LEFT_TO_RIGHT)  # as Qt lays items out: not by the first letter's script
             st.prepare(font=font)
             size = st.size()
             hit = self._texts[key] = (st, size.width(), size.height())
@@ -621,6 +633,8 @@ class ResultsTreeView(QTreeView):
         fm, font, margin = option.fontMetrics, option.font, self._margin
         tree = self.treePosition()
         result = None
+        painter.save()
+        painter.setClipRect(r)  # as Qt clips each cell: a taller fallback font stays in its row
         painter.setPen(pen)
         for c in range(len(texts)):
             if hh.isSectionHidden(c):
@@ -629,7 +643,13 @@ class ResultsTreeView(QTreeView):
             if c == tree:  # the branch arrows' room: one indentation per depth (+1 with arrows)
                 indent = self.indentation() * ((1 if member else 0) + (1 if self.rootIsDecorated() else 0))
                 if indent:
-                    self.drawBranches(painter, QRect(x, top, indent, h), index)
+                    if indent > width:  # a narrow Clip column: Qt clips the arrows to it
+                        painter.save()
+                        painter.setClipRect(QRect(x, top, width, h), Qt.IntersectClip)
+                        self.drawBranches(painter, QRect(x, top, indent, h), index)
+                        painter.restore()
+                    else:
+                        self.drawBranches(painter, QRect(x, top, indent, h), index)
                     painter.setPen(pen)
                 x, width = x + indent, width - indent
             x0, avail = x + margin, width - 2 * margin
@@ -658,6 +678,7 @@ class ResultsTreeView(QTreeView):
                 painter.setPen(pen)
             else:
                 painter.drawStaticText(QPointF(tx, ty), st)
+        painter.restore()
         if (self.hasFocus() or self.viewport().hasFocus()) and index == self.currentIndex().siblingAtColumn(0):
             # The current row's focus frame, as QTreeView draws it for allColumnsShowFocus.
             o = QStyleOptionFocusRect()
@@ -666,6 +687,26 @@ class ResultsTreeView(QTreeView):
             o.backgroundColor = pal.color(QPalette.Normal, QPalette.Highlight if selected else QPalette.Window)
             o.rect = QRect(-hh.offset(), top, hh.length(), h)
             self.style().drawPrimitive(QStyle.PE_FrameFocusRect, o, painter, self)
+
+
+def _one_line(text: str) -> str:
+    """A name with line breaks in it (a file may be named so) on one line, each break shown."""
+    if "\n" in text or "\r" in text or "\u2028" in text or "\u2029" in text:
+        for brk in ("\r\n", "\n", "\r", "\u2028", "\u2029"):
+            text = text.replace(brk, "\u21b5")
+    return text
+
+
+def _left_to_right():
+    from PySide6.QtGui import QTextOption
+
+    opt = QTextOption()
+    opt.setTextDirection(Qt.LeftToRight)
+    opt.setWrapMode(QTextOption.NoWrap)
+    return opt
+
+
+_LEFT_TO_RIGHT = _left_to_right()
 
 
 def _flag(state) -> int:

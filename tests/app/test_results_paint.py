@@ -35,9 +35,10 @@ def _compare(view, qt, own, light=True):
     """Every pixel outside the Sim column and the played swatches is the same; in those two,
     the same bar and swatch pixels, with the differences the docstrings name."""
     hh = view.header()
+    k = qt.shape[1] / view.viewport().width()  # device pixels a logical one (a HiDPI screen: 2)
     x_sim = hh.sectionViewportPosition(2)
-    sim = slice(x_sim, x_sim + hh.sectionSize(2))
-    swatch = slice(0, 16)  # the # column's margin, 10 px square, margin
+    sim = slice(int(x_sim * k), int((x_sim + hh.sectionSize(2)) * k))
+    swatch = slice(0, int(16 * k))  # the # column's margin, 10 px square, margin
     other = np.ones(qt.shape[:2], bool)
     other[:, sim] = False
     other[:, swatch] = False
@@ -70,7 +71,8 @@ def test_the_results_list_paints_its_rows_as_qt_does(qtbot, make_window, demo_li
     row = view.visualRect(model.index(2, 3))
     highlight = view.palette().highlight().color()
     hl = np.array([highlight.red(), highlight.green(), highlight.blue()])
-    assert (own[row.center().y(), row.left() + 1] == hl).all()  # selected rows are highlighted
+    k = own.shape[1] / view.viewport().width()
+    assert (own[int(row.center().y() * k), int((row.left() + 1) * k)] == hl).all()  # selected rows are highlighted
     # Folded near-duplicates: branch arrows in the Clip column, a group opened, a folded
     # member selected (its grey "to #k" text turns white with the selection).
     with qtbot.waitSignal(w.ranking_shown, timeout=WAIT):
@@ -94,3 +96,52 @@ def test_the_results_list_paints_its_rows_as_qt_does(qtbot, make_window, demo_li
     view.setEnabled(False)
     qtbot.wait(20)
     _compare(view, *_both(view), light=False)
+
+
+def test_names_are_shortened_and_laid_out_as_qt_does(qtbot, make_window, demo_lib):
+    """Names that barely fit or not (Qt decides by their exact width), names in a
+    right-to-left script or with other scripts' fallback fonts, at many column widths."""
+    import shutil
+
+    src = demo_lib / "wave-right-hand_slow-small.bvh"
+    for name in ("שלום_wave-right-hand.bvh", "波_走る_テスト_wave.bvh", "tab\there_wave.bvh", "x" * 120 + ".bvh"):
+        shutil.copy(src, demo_lib / name)
+    w = make_window()
+    w.resize(1500, 950)
+    open_library(qtbot, w, demo_lib)
+    run_query(qtbot, w, src)
+    view = w.results_view
+    hh = view.header()
+    for label_width in range(90, 330, 7):  # the Clip column takes what the Label column leaves
+        hh.resizeSection(5, label_width)
+        qtbot.wait(1)
+        if hh.sectionSize(1) < 50:
+            # (a name cut to its "…" alone: Qt places that "…" by the height of the whole
+            # name's fonts, one pixel higher for the CJK name; the view by the "…"'s own)
+            break
+        _compare(view, *_both(view))
+    assert label_width > 200  # the sweep did reach narrow Clip columns
+
+
+def test_styles_and_style_sheets_it_does_not_know_are_left_to_qt(qtbot, make_window, demo_lib):
+    from PySide6.QtWidgets import QStyleFactory
+
+    w = make_window()
+    open_library(qtbot, w, demo_lib)
+    run_query(qtbot, w, demo_lib / "wave-right-hand_slow-large.bvh")
+    view = w.results_view
+
+    def own_painting_runs():
+        view._texts.clear()
+        view.viewport().repaint()
+        return bool(view._texts)
+
+    assert own_painting_runs()
+    view.setStyleSheet("QTreeView::item:selected { background: #c0392b; }")
+    assert not own_painting_runs()
+    view.setStyleSheet("")
+    assert own_painting_runs()
+    windows = QStyleFactory.create("Windows")  # a selected row's branch room is not highlighted
+    if windows is not None:
+        view.setStyle(windows)
+        assert not own_painting_runs()
