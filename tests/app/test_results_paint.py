@@ -112,6 +112,7 @@ def test_names_are_shortened_and_laid_out_as_qt_does(qtbot, make_window, demo_li
     run_query(qtbot, w, src)
     view = w.results_view
     hh = view.header()
+    widths = set()
     for label_width in range(90, 330, 7):  # the Clip column takes what the Label column leaves
         hh.resizeSection(5, label_width)
         qtbot.wait(1)
@@ -119,8 +120,9 @@ def test_names_are_shortened_and_laid_out_as_qt_does(qtbot, make_window, demo_li
             # (a name cut to its "…" alone: Qt places that "…" by the height of the whole
             # name's fonts, one pixel higher for the CJK name; the view by the "…"'s own)
             break
+        widths.add(hh.sectionSize(1))
         _compare(view, *_both(view))
-    assert label_width > 200  # the sweep did reach narrow Clip columns
+    assert len(widths) >= 10 and min(widths) < 120  # many widths, down to names cut short
 
 
 def test_styles_and_style_sheets_it_does_not_know_are_left_to_qt(qtbot, make_window, demo_lib):
