@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import os
+from typing import NamedTuple
 
 import numpy as np
 from PySide6.QtCore import (QAbstractItemModel, QAbstractTableModel, QCoreApplication, QEvent, QIdentityProxyModel,
                             QModelIndex, QPointF, QRect, QRectF, Qt)
-from PySide6.QtGui import QBrush, QColor, QPalette, QStaticText
+from PySide6.QtGui import QBrush, QColor, QPalette, QStaticText, QTextOption
 from PySide6.QtWidgets import QHeaderView, QStyle, QStyledItemDelegate, QStyleOptionFocusRect, QTreeView
 
 from mocapsearch.core.grouping import ResultGroup
@@ -465,7 +466,7 @@ class ResultsTreeModel(QAbstractItemModel):
                 return None
             return self._texts(index)[index.column()]
         if role == _ALIGN:
-            return _RIGHT if index.column() in (0, 2, 3, 4) else None
+            return _RIGHT if index.column() in _RIGHT_COLUMNS else None
         if role not in _ANSWERED or not index.isValid():
             return None
         c = index.column()
@@ -502,6 +503,7 @@ class ResultsTreeModel(QAbstractItemModel):
 
 
 _RIGHT = int(Qt.AlignRight | Qt.AlignVCenter)
+_RIGHT_COLUMNS = frozenset((0, 2, 3, 4))  # the numbers: rank, Sim, Local, Global
 _LAYOUT_ARGS = "QList<QPersistentModelIndex>,QAbstractItemModel::LayoutChangeHint"
 _ROWS_ONLY = QAbstractItemModel.LayoutChangeHint.VerticalSortHint
 _GREY = QBrush(QColor("#7f8c8d"))
@@ -524,8 +526,10 @@ class ResultsTreeView(QTreeView):
     the list in view, most of a slider move's time. :meth:`drawRow` paints the same pixels
     (the row's selection, the branch arrows of folded results, the played clips' swatches,
     the Sim bar, elided texts) from the model's texts with laid-out texts kept between paints
-    (QStaticText): about 2.5 ms. Anything it does not know (another model, right-to-left,
-    alternating row colours) is left to Qt's painting."""
+    (QStaticText): about 2-2.5 ms. What is the same for every row (the shown columns, the
+    focused row) is read once a paint (:class:`_RowPlan`). Anything it does not know
+    (another model, right-to-left, alternating row colours, a style sheet, a style that does
+    not highlight a selected row's branch room) is left to Qt's painting (:meth:`_qt_paints`)."""
 
     STRETCH_COLUMN = 1
     #: Laid-out texts kept for the next paints (a re-rank shows mostly the same numbers).
@@ -540,6 +544,7 @@ class ResultsTreeView(QTreeView):
         self._paint_key = None  # what the kept texts were laid out for (font, style, elide mode)
         self._margin = None
         self._own_style = False  # the style paints rows as drawRow does (see _qt_paints)
+        self._plan = None  # this paint's _RowPlan, or None: Qt paints the rows
         #: False: Qt paints the rows (the delegates'), as it does for anything :meth:`drawRow`
         #: does not know. The tests compare the two.
         self.own_rows = True
@@ -578,6 +583,7 @@ class ResultsTreeView(QTreeView):
                 # drawRow paints a selected row's branch room and its focus frame from x = 0,
                 # as styles do that show the decoration selected (Fusion, and most).
                 self._own_style = bool(style.styleHint(QStyle.SH_ItemView_ShowDecorationSelected, None, self))
+            self._plan = None if self._qt_paints() else self._row_plan()
         return super().viewportEvent(event)
 
     def layout_now(self) -> None:
@@ -596,6 +602,14 @@ class ResultsTreeView(QTreeView):
         app = QCoreApplication.instance()
         return bool(self.styleSheet() or (app is not None and app.styleSheet()))
 
+    def _row_plan(self) -> "_RowPlan":
+        hh = self.header()
+        focused = self.hasFocus() or self.viewport().hasFocus()
+        return _RowPlan([(c, hh.sectionViewportPosition(c), hh.sectionSize(c))
+                         for c in range(hh.count()) if not hh.isSectionHidden(c)],
+                        self.treePosition(), self.indentation(), self.rootIsDecorated(),
+                        self.currentIndex().siblingAtColumn(0) if focused else None, -hh.offset(), hh.length())
+
     def _static(self, text: str, width: int, fm, font):
         key = (text, width)
         hit = self._texts.get(key)
@@ -604,14 +618,15 @@ class ResultsTreeView(QTreeView):
             shown = fm.elidedText(_one_line(text), self.textElideMode(), width)
             st = QStaticText(shown)
             st.setTextFormat(Qt.PlainText)
-            st.setTextOption(_LEFT_TO_RIGHT)  # as Qt lays items out: not by the first letter's script
+            st.setTextOption(_LEFT_TO_RIGHT)
             st.prepare(font=font)
             size = st.size()
             hit = self._texts[key] = (st, size.width(), size.height())
         return hit
 
     def drawRow(self, painter, option, index) -> None:
-        if self._qt_paints():
+        plan = self._plan  # (made when the paint began: the same for every row)
+        if plan is None:
             return super().drawRow(painter, option, index)
         model = self.model()
         r = option.rect
@@ -628,20 +643,15 @@ class ResultsTreeView(QTreeView):
         else:
             pen = pal.color(cg, QPalette.Text)
         texts = model._texts(index)
+        result = model.row_at(index)
         member = index.internalId() != 0
-        hh = self.header()
         fm, font, margin = option.fontMetrics, option.font, self._margin
-        tree = self.treePosition()
-        result = None
         painter.save()
         painter.setClipRect(r)  # as Qt clips each cell: a taller fallback font stays in its row
         painter.setPen(pen)
-        for c in range(len(texts)):
-            if hh.isSectionHidden(c):
-                continue
-            x, width = hh.sectionViewportPosition(c), hh.sectionSize(c)
-            if c == tree:  # the branch arrows' room: one indentation per depth (+1 with arrows)
-                indent = self.indentation() * ((1 if member else 0) + (1 if self.rootIsDecorated() else 0))
+        for c, x, width in plan.columns:
+            if c == plan.tree:  # the branch arrows' room: one indentation per depth (+1 with arrows)
+                indent = plan.indentation * (int(member) + int(plan.decorated))
                 if indent:
                     if indent > width:  # a narrow Clip column: Qt clips the arrows to it
                         painter.save()
@@ -653,13 +663,10 @@ class ResultsTreeView(QTreeView):
                     painter.setPen(pen)
                 x, width = x + indent, width - indent
             x0, avail = x + margin, width - 2 * margin
-            if c == 2:  # the Sim bar (SimBarDelegate's)
-                result = result or model.row_at(index)
-                v = max(0.0, min(1.0, float(result.sim)))
-                painter.fillRect(QRectF(x + 2, top + 3, (width - 4) * v, h - 6), _BAR)
-                x0, avail = x + 2, width - 7
+            if c == 2:
+                _sim_bar(painter, x, top, width, h, result.sim)
+                x0, avail = x + 2, width - 7  # (SimBarDelegate's number: 2 px in, 5 from the right)
             elif c == 0 and model.played:
-                result = result or model.row_at(index)
                 colour = model.played.get(result.path)
                 if colour is not None:
                     pm = _swatch(colour)
@@ -679,14 +686,26 @@ class ResultsTreeView(QTreeView):
             else:
                 painter.drawStaticText(QPointF(tx, ty), st)
         painter.restore()
-        if (self.hasFocus() or self.viewport().hasFocus()) and index == self.currentIndex().siblingAtColumn(0):
+        if plan.current is not None and index == plan.current:
             # The current row's focus frame, as QTreeView draws it for allColumnsShowFocus.
             o = QStyleOptionFocusRect()
             o.initFrom(self)
             o.state = option.state | QStyle.State_KeyboardFocusChange
             o.backgroundColor = pal.color(QPalette.Normal, QPalette.Highlight if selected else QPalette.Window)
-            o.rect = QRect(-hh.offset(), top, hh.length(), h)
+            o.rect = QRect(plan.frame_x, top, plan.frame_width, h)
             self.style().drawPrimitive(QStyle.PE_FrameFocusRect, o, painter, self)
+
+
+class _RowPlan(NamedTuple):
+    """What :meth:`ResultsTreeView.drawRow` needs of the view, the same for every row of a paint."""
+
+    columns: list      # (column, x in the viewport, width) of the shown columns
+    tree: int          # the column with the branch arrows (treePosition)
+    indentation: int
+    decorated: bool    # rootIsDecorated: top-level rows have arrow room too
+    current: object    # the current row's index (column 0) when the list has focus, else None
+    frame_x: int       # the focus frame's left and width: the header's whole length
+    frame_width: int
 
 
 def _one_line(text: str) -> str:
@@ -697,16 +716,9 @@ def _one_line(text: str) -> str:
     return text
 
 
-def _left_to_right():
-    from PySide6.QtGui import QTextOption
-
-    opt = QTextOption()
-    opt.setTextDirection(Qt.LeftToRight)
-    opt.setWrapMode(QTextOption.NoWrap)
-    return opt
-
-
-_LEFT_TO_RIGHT = _left_to_right()
+_LEFT_TO_RIGHT = QTextOption()  # as Qt lays an item's text out: not by its first letter's script
+_LEFT_TO_RIGHT.setTextDirection(Qt.LeftToRight)
+_LEFT_TO_RIGHT.setWrapMode(QTextOption.NoWrap)
 
 
 def _flag(state) -> int:
@@ -715,8 +727,12 @@ def _flag(state) -> int:
 
 _STATE_ACTIVE = _flag(QStyle.State_Active)
 _STATE_ENABLED = _flag(QStyle.State_Enabled)
-_RIGHT_COLUMNS = frozenset((0, 2, 3, 4))
 _BAR = QColor(52, 152, 219, 150)
+
+
+def _sim_bar(painter, x, top, width, h, value) -> None:
+    """The Sim bar of a cell (x, top, width, h), behind its number: both paintings draw it so."""
+    painter.fillRect(QRectF(x + 2, top + 3, (width - 4) * max(0.0, min(1.0, float(value))), h - 6), _BAR)
 
 
 class SimBarDelegate(QStyledItemDelegate):
@@ -729,9 +745,9 @@ class SimBarDelegate(QStyledItemDelegate):
         painter.save()
         if option.state & QStyle.State_Selected:
             painter.fillRect(option.rect, option.palette.highlight())
-        rect = QRectF(option.rect.adjusted(2, 3, -2, -3))
-        bar = QRectF(rect.left(), rect.top(), rect.width() * max(0.0, min(1.0, float(value))), rect.height())
-        painter.fillRect(bar, QColor(52, 152, 219, 150))
+        r = option.rect
+        _sim_bar(painter, r.x(), r.y(), r.width(), r.height(), value)
+        rect = QRectF(r.adjusted(2, 3, -2, -3))
         role = QPalette.HighlightedText if option.state & QStyle.State_Selected else QPalette.Text
         painter.setPen(option.palette.color(role))
         painter.drawText(rect.adjusted(0, 0, -3, 0), int(Qt.AlignRight | Qt.AlignVCenter), f"{value:.3f}")

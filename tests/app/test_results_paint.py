@@ -5,19 +5,18 @@ from __future__ import annotations
 
 import numpy as np
 from PySide6.QtCore import Qt
-from PySide6.QtGui import QColor, QImage, QPalette
+from PySide6.QtGui import QColor, QPalette
 
 from mocapsearch.app.qt_models import ResultsTreeModel
 
+from .test_player import grabbed
 from .test_window import WAIT, open_library, run_query
 
 
 def _pixels(view) -> np.ndarray:
-    vp = view.viewport()
-    vp.repaint()
-    im = vp.grab().toImage().convertToFormat(QImage.Format_RGB32)
-    a = np.frombuffer(im.constBits(), np.uint8).reshape(im.height(), im.bytesPerLine())
-    return a[:, : im.width() * 4].reshape(im.height(), im.width(), 4)[..., 2::-1].copy()  # BGRA bytes -> RGB
+    """The list's viewport as painted now, (H, W, 3) RGB."""
+    view.viewport().repaint()
+    return grabbed(view.viewport())[..., :3]
 
 
 def _both(view):
