@@ -415,18 +415,11 @@ def main(parts=PARTS):
     print(f"machine: {os.cpu_count()} cores, PySide6 {pyside_version}, numpy {np.__version__}")
     print(f"OpenGL renderer: {gl_renderer() or '?'}; the player's default view mode here: "
           f"{player_view_mode()}")
-    if "slider" in parts:
-        _slider_table(app)
-    if "floor" in parts:
-        print("\nOne small widget repainted in a 1560x940 window (Qt's composition floor)")
-        for label, v in bench_gl_floor(app).items():
-            print(f"  {label:<20}{v * 1e3:8.2f} ms")
-    if "player" in parts:
-        _player_table(app)
-    if "window" in parts:
-        _window_table(app)
-    if "startup" in parts:
-        _startup_table()
+    tables = {"slider": _slider_table, "floor": _floor_table, "player": _player_table, "window": _window_table,
+              "startup": lambda app: _startup_table()}
+    for part in PARTS:
+        if part in parts:
+            tables[part](app)
 
 
 def _slider_table(app):
@@ -442,6 +435,12 @@ def _slider_table(app):
                   f"{med * 1e3:11.2f}{worst * 1e3:9.2f}{floor * 1e3:10.2f}{core * 1e3:17.2f}")
     print("(floor: a label of the same window changed and painted: one composition of the whole\n"
           " window; through OpenGL in \"gl\" mode, where the player's QOpenGLWidget is in it)")
+
+
+def _floor_table(app):
+    print("\nOne small widget repainted in a 1560x940 window (Qt's composition floor)")
+    for label, v in bench_gl_floor(app).items():
+        print(f"  {label:<20}{v * 1e3:8.2f} ms")
 
 
 def _player_table(app):
