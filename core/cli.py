@@ -264,7 +264,11 @@ def _cmd_index(args) -> int:
     if problems and ok == 0:
         print(f"{PROG}: error: no file of {args.dir} could be indexed", file=sys.stderr)
         return 2
-    return 0
+    if not problems and ok == 0 and not r.cancelled:
+        print(f"{PROG}: error: {args.dir}: the library holds no .bvh or .amc file", file=sys.stderr)
+        return 2
+    # 1: the index is written and searchable, but some files are not in it (a script can tell).
+    return 1 if problems else 0
 
 
 def _controls(args) -> tuple[float, int]:
@@ -288,10 +292,7 @@ def _cmd_query(args) -> int:
     if args.params and args.method != "enhanced":
         raise MocapSearchError("--params goes with --method enhanced")
     lib, _ = _open_library(args, quiet=args.json)
-    if not lib.valid.any():
-        raise MocapSearchError(f"{args.library}: the library holds no clip that could be indexed "
-                               f"({len(lib)} file(s) failed)" if len(lib) else
-                               f"{args.library}: the library holds no .bvh or .amc file")
+    lib.check_searchable()
     if args.params:
         from .enhanced import load_params
 
@@ -302,6 +303,10 @@ def _cmd_query(args) -> int:
     scores = lib.score(feats, mirror=args.mirror, duration=clip.duration, method=args.method)
     self_row = lib.row_of(lib.relpath_of(args.clip) or "")
     rows = top_results(lib, scores, t, level, args.mirror, args.top, exclude=self_row)
+    failed = len(lib) - int(lib.valid.sum())
+    if failed:
+        print(f"note: {failed} file(s) of the library could not be indexed and are not ranked "
+              f"(mocapsearch index {args.library} lists them and why)", file=sys.stderr)
     if args.json:
         out = {
             "query": args.clip, "method": args.method, "t": t, "level": level, "mirror": args.mirror,
@@ -473,10 +478,32 @@ def _cmd_info(args) -> int:
     return 0
 
 
+def _no_display(env=None) -> str | None:
+    """Why Qt could not open a window here (it aborts the process then), or None. Only on
+    Linux and the BSDs, where a window needs an X or Wayland display; QT_QPA_PLATFORM set
+    means the user chose a platform themselves."""
+    env = os.environ if env is None else env
+    if not sys.platform.startswith(("linux", "freebsd", "openbsd", "netbsd")) or env.get("QT_QPA_PLATFORM"):
+        return None
+    if env.get("WAYLAND_DISPLAY"):
+        return None
+    display = env.get("DISPLAY", "")
+    if not display:
+        return "no display (neither DISPLAY nor WAYLAND_DISPLAY is set)"
+    local = re.fullmatch(r"(?:unix)?:(\d+)(?:\.\d+)?", display)
+    if local and not os.path.exists(f"/tmp/.X11-unix/X{local.group(1)}"):
+        return f"no X server runs on display {display} (/tmp/.X11-unix/X{local.group(1)} does not exist)"
+    return None
+
+
 def _cmd_gui(args) -> int:
     for p, what in ((args.library, "library folder"), (args.query, "query clip")):
         if p and not os.path.exists(p):
             raise MocapSearchError(f"{p}: no such {what}")
+    why = _no_display()
+    if why:
+        raise MocapSearchError(f"cannot open the window: {why}. Run it on a desktop, or on a virtual "
+                               "screen: xvfb-run -a mocapsearch gui (--screenshot FILE saves a picture)")
     try:
         from mocapsearch.app.main import run_gui
     except ImportError as exc:

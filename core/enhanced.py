@@ -44,6 +44,7 @@ from __future__ import annotations
 import functools
 import json
 import math
+import zipfile
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -114,8 +115,17 @@ class EnhancedParams:
                         [get(f"ap_sd_{L}") for L in range(N_LEVELS)],
                         [get(f"lda_{L}") for L in range(N_LEVELS)],
                         get("tau"), float(meta.pop("t")), int(meta.pop("level")), meta)
-        except (OSError, KeyError, ValueError) as exc:
-            raise MocapSearchError(f"{source}: not a parameter file of the enhanced method ({exc})") from None
+        except FileNotFoundError:
+            raise MocapSearchError(f"{source}: no such file") from None
+        except IsADirectoryError:
+            raise MocapSearchError(f"{source}: a folder, not a parameter file") from None
+        except OSError as exc:
+            raise MocapSearchError(f"{source}: cannot read it ({exc.strerror or exc})") from None
+        except (KeyError, ValueError, EOFError, zipfile.BadZipFile):
+            # (numpy's own words for a file that is not .npz, e.g. "contains pickled data",
+            # would mislead: nothing here loads pickles.)
+            raise MocapSearchError(f"{source}: not a parameter file of the enhanced method (an .npz "
+                                   "written by tools/fit_enhanced.py)") from None
         if meta.get("descriptor_dim") != DESCRIPTOR_DIM or p.mu.shape != (DESCRIPTOR_DIM,):
             raise MocapSearchError(f"{source}: fitted for another motion descriptor; run tools/fit_enhanced.py")
         return p

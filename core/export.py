@@ -149,6 +149,8 @@ def run_export(plan: ExportPlan, progress=None) -> list[str]:
     """
     written: list[str] = []
     tmp_files: list[str] = []
+    if os.path.exists(plan.destination) and not os.path.isdir(plan.destination):
+        raise ExportError(f"{plan.destination}: export failed (it is a file, not a folder); nothing was written")
     try:
         os.makedirs(plan.destination, exist_ok=True)
         for k, it in enumerate(plan.items):

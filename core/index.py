@@ -788,13 +788,27 @@ def default_index_path(root: str) -> tuple[str, str | None]:
     root = os.path.abspath(root)
     beside = os.path.join(root, INDEX_DIRNAME, "index.h5")
     folder = os.path.dirname(beside)
-    if os.path.exists(beside) and os.access(folder, os.W_OK):
+    if _writable(folder if os.path.isdir(folder) else root):
         return beside, None
-    if os.access(folder if os.path.isdir(folder) else root, os.W_OK):
-        return beside, None
+    return _cache_index_path(root), (f"the library folder {root} is read-only; its index is kept in "
+                                     f"{os.path.dirname(_cache_index_path(root))}")
+
+
+def _cache_index_path(root: str) -> str:
     key = hashlib.blake2b(root.encode("utf-8", "surrogateescape"), digest_size=8).hexdigest()
-    alt = os.path.join(_user_cache_dir(), "libraries", f"{os.path.basename(root) or 'library'}-{key}", "index.h5")
-    return alt, f"the library folder {root} is read-only; its index is kept in {os.path.dirname(alt)}"
+    return os.path.join(_user_cache_dir(), "libraries", f"{os.path.basename(root) or 'library'}-{key}", "index.h5")
+
+
+def _writable(folder: str) -> bool:
+    """Whether MocapSearch may write into ``folder``. A folder whose mode gives nobody write
+    permission counts as read-only for root too (``os.access`` says yes to root): someone
+    made it read-only on purpose (shared data, an archive)."""
+    if not os.access(folder, os.W_OK):
+        return False
+    try:
+        return bool(os.stat(folder).st_mode & 0o222)
+    except OSError:
+        return False
 
 
 @dataclass
@@ -1246,8 +1260,12 @@ def index_library(root, index_path: str | None = None, jobs: int | None = None,
     t0 = time.perf_counter()
     root = os.path.abspath(os.fspath(root))
     note = None
+    seed = None  # an index to start from that is not the one written (a read-only library's own)
     if index_path is None:
         index_path, note = default_index_path(root)
+        beside = os.path.join(root, INDEX_DIRNAME, "index.h5")
+        if note and not os.path.exists(index_path) and os.path.isfile(beside):
+            seed = beside
     index_path = os.path.abspath(index_path)
     options = {}
     if role_override:
@@ -1259,28 +1277,34 @@ def index_library(root, index_path: str | None = None, jobs: int | None = None,
     should_cancel = cancel or (lambda: False)
 
     old = IndexTable()
-    if os.path.exists(index_path):
+    source = seed or index_path
+    loaded = False  # the old index was read and is of these options: nothing to write if nothing changed
+    if os.path.exists(source):
         try:
-            old, attrs = read_index(index_path)
+            old, attrs = read_index(source)
+            loaded = True
             if int(attrs.get("feature_version", -1)) != FEATURE_VERSION:
                 report.rebuilt = f"feature version {attrs.get('feature_version')} -> {FEATURE_VERSION}"
-                old = IndexTable()
+                old, loaded = IndexTable(), False
             elif json.loads(attrs.get("options", "{}")) != options:
                 report.rebuilt = "indexing options changed"
-                old = IndexTable()
+                old, loaded = IndexTable(), False
             elif json.loads(attrs.get("window_scheme", "{}")) != window_scheme():
                 report.rebuilt = "the windows of long takes changed"
-                old = IndexTable()
+                old, loaded = IndexTable(), False
         except IndexVersionError as exc:
             # Written by another version of MocapSearch (another layout): made anew.
             report.rebuilt = f"index format version {exc.version} -> {exc.supported}"
             old = IndexTable()
         except IndexFileError as exc:
-            if not _looks_like_our_index(index_path):
+            if seed is not None:
+                old, loaded = IndexTable(), False  # the read-only folder's index is of no use: made anew
+            elif not _looks_like_our_index(index_path):
                 raise IndexFileError(index_path, "this file is not a MocapSearch index; "
                                      "it is left alone: choose another --cache path") from None
-            report.rebuilt = f"the old index was unreadable and is rebuilt ({exc.reason})"
-            old = IndexTable()
+            else:
+                report.rebuilt = f"the old index was unreadable and is rebuilt ({exc.reason})"
+                old = IndexTable()
 
     report_progress(Progress("scan", 0, 0))
     entries, report.scan_errors = scan_library(root)
@@ -1378,9 +1402,16 @@ def index_library(root, index_path: str | None = None, jobs: int | None = None,
         write_index(index_path, assemble(), options)
         raise
 
-    report_progress(Progress("write", report.indexed, total))
     table = assemble()
-    write_index(index_path, table, options)
+    unchanged = (loaded and not total and not report.removed and not report.cancelled
+                 and list(table["label"]) == list(old.sorted()["label"]))
+    if unchanged and seed is not None:
+        # A read-only library's own index, up to date: used where it is.
+        report.index_path = index_path = seed
+        report.note = f"the library folder {root} is read-only; its index is used as it is"
+    if not unchanged:  # (an index that is up to date is not written again: it may be read-only)
+        report_progress(Progress("write", report.indexed, total))
+        write_index(index_path, table, options)
     report.clips = len(table)
     report.frames = int(table["frames"].sum())
     report.failures = [(p, e) for p, e in zip(table["path"], table["error"]) if e]

@@ -70,20 +70,31 @@ class Library:
         table, _ = read_index(index_path, on_disk=ON_DISK)
         return cls(root, table, index_path), report
 
+    def check_searchable(self) -> None:
+        """Raise :class:`MocapSearchError` naming the folder if no clip of it can be ranked."""
+        if not self.valid.any():
+            raise MocapSearchError(
+                f"{self.root}: the library holds no clip that could be indexed ({len(self)} file(s) failed)"
+                if len(self) else f"{self.root}: the library holds no .bvh or .amc file")
+
     def row_of(self, relpath: str) -> int | None:
         return self._row.get(relpath)
 
     def relpath_of(self, path: str) -> str | None:
         """The library-relative path of a file if it lies in this library, else None."""
-        full = os.path.abspath(path)
-        try:
-            rel = os.path.relpath(full, self.root)
-        except ValueError:
-            return None
-        if rel.startswith(".."):
-            return None
-        rel = rel.replace(os.sep, "/")
-        return rel if rel in self._row else None
+        # As given, then with symbolic links resolved (a library opened through a link, a
+        # query named through one).
+        for full, root in ((os.path.abspath(path), self.root), (os.path.realpath(path), os.path.realpath(self.root))):
+            try:
+                rel = os.path.relpath(full, root)
+            except ValueError:
+                continue
+            if rel.startswith(".."):
+                continue
+            rel = rel.replace(os.sep, "/")
+            if rel in self._row:
+                return rel
+        return None
 
     def score(self, feats: ClipFeatures, mirror: bool = True, duration: float | None = None,
               method: str = "paper"):
@@ -94,6 +105,7 @@ class Library:
         its whole row and its windows of about that length (:func:`.subsequence.eligible_windows`).
         Without it, whole clips only.
         """
+        self.check_searchable()
         if check_method(method) == "enhanced":
             if feats.motion is None:
                 raise MocapSearchError("these features have no motion descriptor (computed by an older version)")
@@ -104,6 +116,7 @@ class Library:
     def score_row(self, i: int, mirror: bool = True, windows: bool = True, method: str = "paper"):
         """Score library clip ``i`` against every clip (itself included); ``windows=False``:
         whole clips only (what the evaluation protocol compares)."""
+        self.check_searchable()
         t = self.table
         duration = float(t["duration"][i]) if windows else None
         if check_method(method) == "enhanced":

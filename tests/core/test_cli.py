@@ -14,6 +14,7 @@ from pathlib import Path
 import pytest
 
 from mocapsearch.core.bvh import read_bvh
+from mocapsearch.core import cli as cli_module
 from mocapsearch.core.cli import main
 
 SHARED = Path(__file__).resolve().parents[3] / "shared"
@@ -146,7 +147,7 @@ def test_index_lists_broken_files_and_indexes_the_good_ones(capsys, fresh_lib):
     (fresh_lib / "data" / "broken_take.bvh").write_bytes(b"\n".join(lines[:200]) + b"\n1.0 2.0")
     (fresh_lib / "data" / "empty_take.bvh").write_bytes(b"")
     rc, out, err = run(capsys, "index", fresh_lib)
-    assert rc == 0, err
+    assert rc == 1, err  # written and searchable, but not whole: a script can tell
     assert "Traceback" not in err
     assert out.splitlines()[0].startswith(f"{N_CLIPS + 2} files: {N_CLIPS} indexed, 2 failed;")
     assert "2 file(s) could not be indexed:" in out
@@ -161,12 +162,27 @@ def test_index_lists_broken_files_and_indexes_the_good_ones(capsys, fresh_lib):
     paths = [r["path"] for r in data["results"]]
     assert len(paths) == N_CLIPS - 1
     assert not any("broken" in p or "empty" in p for p in paths)
+    # A query says that some of the library is not searched.
+    rc, out, err = run(capsys, "query", good, "--library", fresh_lib)
+    assert rc == 0 and err.startswith("note: 2 file(s) of the library could not be indexed and are not ranked")
+
+
+def test_a_library_opened_through_a_symbolic_link_knows_its_own_clip(capsys, fresh_lib, tmp_path):
+    link = tmp_path / "link"
+    os.symlink(fresh_lib, link)
+    clip = sorted((fresh_lib / "data").glob("*.bvh"))[0]
+    for library in (link, fresh_lib):
+        data = query_json(capsys, clip, library, "--top", "50")
+        assert "data/" + clip.name not in [r["path"] for r in data["results"]]  # the query is left out
+        assert len(data["results"]) == N_CLIPS - 1
+    data = query_json(capsys, link / "data" / clip.name, fresh_lib, "--top", "50")
+    assert "data/" + clip.name not in [r["path"] for r in data["results"]]
 
 
 def test_index_lists_a_directory_named_like_a_clip(capsys, fresh_lib):
     (fresh_lib / "data" / "folder.bvh").mkdir()
     rc, out, err = run(capsys, "index", fresh_lib, "--jobs", "1")
-    assert rc == 0, err
+    assert rc == 1, err
     assert "1 file(s) could not be indexed:" in out
     assert any("data/folder.bvh" in ln and "directory" in ln for ln in out.splitlines())
     assert out.splitlines()[0].startswith(f"{N_CLIPS + 1} files: {N_CLIPS} indexed, 1 failed;")
@@ -475,8 +491,26 @@ def test_no_command_opens_the_window(capsys, monkeypatch):
 
     calls = []
     monkeypatch.setattr(gui_main, "run_gui", lambda **kw: calls.append(kw) or 0)
+    monkeypatch.setattr(cli_module, "_no_display", lambda env=None: None)
     rc, out, err = run(capsys)
     assert rc == 0 and calls == [{"library": None, "query": None, "screenshot": None}]
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="X and Wayland displays: Linux")
+def test_the_window_without_a_display_is_one_error_not_an_abort(capsys, monkeypatch, tmp_path):
+    """Qt aborts the process (exit 134, five warnings) when it cannot open a display."""
+    for env, why in (({}, "no display (neither DISPLAY nor WAYLAND_DISPLAY is set)"),
+                     ({"DISPLAY": ":917"}, "no X server runs on display :917")):
+        clean = {k: v for k, v in os.environ.items()
+                 if k not in ("DISPLAY", "WAYLAND_DISPLAY", "QT_QPA_PLATFORM")}
+        p = subprocess.run([sys.executable, "-m", "mocapsearch.core.cli", "gui"], env={**clean, **env},
+                           capture_output=True, text=True, timeout=120)
+        assert p.returncode == 2, p.stderr
+        assert p.stderr.startswith(f"mocapsearch: error: cannot open the window: {why}")
+        assert "xvfb-run -a mocapsearch gui" in p.stderr and "Traceback" not in p.stderr
+    assert cli_module._no_display({"DISPLAY": ":0", "QT_QPA_PLATFORM": "offscreen"}) is None  # the user's choice
+    assert cli_module._no_display({"WAYLAND_DISPLAY": "wayland-0"}) is None
+    assert cli_module._no_display({"DISPLAY": "otherhost:0"}) is None  # a remote display: Qt tries it
 
 
 def test_gui_rejects_a_missing_library(capsys):

@@ -235,8 +235,13 @@ def test_a_broken_parameter_file_is_one_typed_error(tmp_path):
     bad.write_bytes(b"not a zip file")
     with pytest.raises(MocapSearchError, match="not a parameter file"):
         EnhancedParams.load(str(bad))
-    with pytest.raises(MocapSearchError, match="not a parameter file"):
+    with pytest.raises(MocapSearchError, match="missing.npz: no such file"):
         EnhancedParams.load(str(tmp_path / "missing.npz"))
+    # A pickle (or any .npy) is not loaded, and numpy's hint to load it unsafely is not passed on.
+    np.save(tmp_path / "obj.npy", np.array([{"a": 1}], dtype=object), allow_pickle=True)
+    with pytest.raises(MocapSearchError) as info:
+        EnhancedParams.load(str(tmp_path / "obj.npy"))
+    assert "not a parameter file" in str(info.value) and "pickle" not in str(info.value)
 
 
 def test_fit_needs_two_labels():

@@ -257,6 +257,57 @@ def test_read_only_library_indexes_into_the_user_cache(tmp_path, small_library, 
     assert not (small_library / ".mocapsearch").exists()
 
 
+def test_an_index_that_is_up_to_date_is_not_written_again(small_library, tmp_path):
+    """Nothing new, changed or gone: the file is left as it is (same inode and bytes), so a
+    query of a large library does not rewrite gigabytes, and an index on read-only media works."""
+    first = index_library(small_library, jobs=1)
+    before = os.stat(first.index_path)
+    data = open(first.index_path, "rb").read()
+    again = index_library(small_library, jobs=1)
+    after = os.stat(first.index_path)
+    assert again.reused == first.clips and again.indexed == 0
+    assert (after.st_ino, after.st_mtime_ns) == (before.st_ino, before.st_mtime_ns)
+    assert open(first.index_path, "rb").read() == data
+    # ... but a changed label sidecar, a removed file or a new one is written.
+    gone = sorted((small_library / "data").glob("*.bvh"))[0]
+    gone.unlink()
+    third = index_library(small_library, jobs=1)
+    assert third.removed == 1 and os.stat(first.index_path).st_ino != before.st_ino
+    assert Library.open(small_library, update=False)[0].row_of("data/" + gone.name) is None
+
+
+def test_a_read_only_librarys_own_index_is_used_and_updated_in_the_cache(tmp_path, small_library, monkeypatch):
+    """A library made read-only after it was indexed (a shared mount, an archive): its index
+    is searched where it is while it is up to date; a change goes to the user's cache, from
+    that index (nothing read again but the change). Root too: the folder's mode says read-only."""
+    first = index_library(small_library, jobs=1)
+    beside = first.index_path
+    written = os.stat(beside).st_mtime_ns
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    read_only = [small_library, small_library / ".mocapsearch"]  # as on a read-only mount
+    for d in read_only:
+        os.chmod(d, 0o555)
+    try:
+        rep = index_library(small_library, jobs=1)
+        assert rep.index_path == beside and rep.reused == first.clips and rep.indexed == 0
+        assert "read-only" in rep.note and "used as it is" in rep.note
+        assert not (tmp_path / "cache").exists()
+        lib, _ = Library.open(small_library)
+        assert lib.index_path == beside and int(lib.valid.sum()) == first.clips - len(first.failures)
+        # A new clip (root can still add one): the index goes to the cache, seeded from the old one.
+        src = sorted((small_library / "data").glob("*.bvh"))[0]
+        shutil.copy(src, small_library / "data" / "new one.bvh")
+        rep = index_library(small_library, jobs=1)
+        assert rep.index_path.startswith(str(tmp_path / "cache")) and "kept in" in rep.note
+        assert rep.indexed == 1 and rep.reused == first.clips
+        again = index_library(small_library, jobs=1)  # the cache's index from now on
+        assert again.index_path == rep.index_path and again.indexed == 0
+        assert os.stat(beside).st_mtime_ns == written  # the library's own never touched
+    finally:
+        for d in read_only:
+            os.chmod(d, 0o755)
+
+
 def test_a_cache_path_that_is_not_an_index_is_never_replaced(small_library, tmp_path):
     precious = tmp_path / "notes.txt"
     precious.write_text("my notes")

@@ -391,7 +391,7 @@ def test_the_cli_lists_the_bad_files_of_a_library(tmp_path, capsys):
     (lib / "empty.bvh").write_bytes(b"")
     (lib / "dir.bvh").mkdir()
     os.symlink("loop.bvh", lib / "loop.bvh")
-    assert main(["index", str(lib), "--jobs", "1", "-q"]) == 0
+    assert main(["index", str(lib), "--jobs", "1", "-q"]) == 1  # some files failed
     out = capsys.readouterr().out
     assert "4 files: 1 indexed, 3 failed;" in out  # a folder and a link loop are listed too
     listed = out.split("3 file(s) could not be indexed:\n", 1)[1].strip().splitlines()
@@ -752,6 +752,18 @@ def test_a_full_disk_while_writing_the_manifest_leaves_nothing(tmp_path, monkeyp
     with pytest.raises(ExportError, match="No space left on device"):
         run_export(plan_export(str(lib), _rows(names), str(dest), "q.bvh", 0.5, 4))
     assert os.listdir(dest) == []
+
+
+def test_an_export_to_a_file_says_it_is_a_file(tmp_path):
+    from mocapsearch.core.export import ExportError, plan_export, run_export
+
+    lib, names = _export_library(tmp_path)
+    target = tmp_path / "a-file"
+    target.write_text("mine")
+    with pytest.raises(ExportError) as info:
+        run_export(plan_export(str(lib), _rows(names), str(target), "q.bvh", 0.5, 4))
+    assert str(info.value) == f"{target}: export failed (it is a file, not a folder); nothing was written"
+    assert target.read_text() == "mine"
 
 
 def test_an_interrupted_export_leaves_nothing(tmp_path, monkeypatch):

@@ -13,6 +13,8 @@ from mocapsearch.core.library import Library
 from mocapsearch.core.playback import Playback, display_clip
 from mocapsearch.core.search import SearchSession, run_query
 
+from ..conftest import SPEC, need
+
 
 @pytest.fixture
 def session(small_library):
@@ -218,3 +220,23 @@ def test_a_method_switch_without_rescoring_ranks_nothing_until_the_rescored_quer
     late = rescored(lib, session.query, "enhanced", session.query.request_id)
     session.find_similar(1)
     assert not session.set_query(late) and session.query.library_row == 1
+
+
+@pytest.mark.parametrize("method", ["enhanced", "paper"])
+def test_a_query_of_a_library_with_nothing_searchable_is_one_typed_error(tmp_path, method):
+    """An empty folder, or one whose every file failed: the window shows the message (it
+    showed numpy's "cannot reshape array of size 0")."""
+    from mocapsearch.core.errors import MocapSearchError
+
+    clip = need(SPEC) / "clips" / "wave_right_cmu.bvh"
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    broken = tmp_path / "broken"
+    broken.mkdir()
+    (broken / "cut.bvh").write_text("HIERARCHY\n")
+    for folder, why in ((empty, "the library holds no .bvh or .amc file"),
+                        (broken, "the library holds no clip that could be indexed (1 file(s) failed)")):
+        lib, _ = Library.open(folder, jobs=1)
+        with pytest.raises(MocapSearchError) as info:
+            run_query(lib, str(clip), method=method)
+        assert str(info.value) == f"{folder}: {why}"
