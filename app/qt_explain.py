@@ -100,6 +100,7 @@ class QtExplainPanel(QWidget):
         pg.setConfigOptions(antialias=True)
         self.title = QLabel(self.HINT)
         self.title.setWordWrap(True)
+        self.title.setAlignment(Qt.AlignLeft | Qt.AlignTop)  # at the top while the charts are hidden
         self.stack = QStackedWidget()
         self.stack.addWidget(self._paper_page())
         self.stack.addWidget(self._enhanced_page())
@@ -110,13 +111,14 @@ class QtExplainPanel(QWidget):
         self.explanation = None
         self._cleared = False  # True while every bar and label is empty (after clear())
         self.set_method("paper")
+        self.clear()
 
     # ------------------------------------------------------------------ pages
     def _paper_page(self):
         page = QWidget()
-        self._eff = _hbars("by effector", _EFFECTORS, _BLUE)
+        self._eff = _hbars("by effector", _EFFECTORS, _BLUE, value_labels=True)
         self._lvl = self._columns("by level", 7)
-        self._glb = _hbars("CSim ratios", _GLOBAL, _ORANGE)
+        self._glb = _hbars("CSim ratios", _GLOBAL, _ORANGE, value_labels=True)
         row = QHBoxLayout(page)
         row.setContentsMargins(0, 0, 0, 0)
         row.setSpacing(2)
@@ -167,15 +169,17 @@ class QtExplainPanel(QWidget):
         self.setToolTip(_ENHANCED_TIP if method == "enhanced" else _PAPER_TIP)
 
     def clear(self, text: str = HINT) -> None:
+        """Only ``text``: empty charts would look broken."""
         if self.explanation is None and self.title.text() == text and self._cleared:
             return  # already empty: every re-rank without a selection clears, and a repaint costs
         self._cleared = True
         self.explanation = None
         self.title.setText(text)
+        self.stack.hide()
         self._eff._bars.setOpts(width=np.zeros(5))
         self._lvl._bars.setOpts(height=np.zeros(7))
         self._glb._bars.setOpts(width=np.zeros(3))
-        for w in (self._sims, self._parts, self._blocks):
+        for w in (self._sims, self._parts, self._blocks, self._eff, self._glb):
             n = len(w._labels)
             w._bars.setOpts(width=np.zeros(n))
             for label in w._labels:
@@ -186,20 +190,26 @@ class QtExplainPanel(QWidget):
         self.set_method("paper")
         self.explanation = e
         self._cleared = False
+        self.stack.show()
         mirrored = " (mirror image)" if e.mirrored else ""
         self.title.setText(f"<b>{name}</b>{mirrored}: Sim {e.sim:.3f} = {e.t:.2f} × LSim {e.lsim:.3f} "
                            f"+ {1 - e.t:.2f} × CSim {e.csim:.3f}, level {e.level}")
         # Each effector's share on the scale of a whole LSim (its mean over the five is LSim).
-        self._eff._bars.setOpts(width=e.effector_lsim * 5)
+        eff = np.asarray(e.effector_lsim, dtype=float) * 5
+        self._eff._bars.setOpts(width=eff)
+        _set_labels(self._eff, eff, [f"{v:.2f}" for v in eff], 1.0)
         brushes = [pg.mkBrush(*(_BLUE if k <= e.level else _GREY)) for k in range(7)]
         self._lvl._bars.setOpts(height=e.effector_level.sum(axis=0), brushes=brushes)
-        self._glb._bars.setOpts(width=e.global_ratios)
+        glb = np.asarray(e.global_ratios, dtype=float)
+        self._glb._bars.setOpts(width=glb)
+        _set_labels(self._glb, glb, [f"{v:.2f}" for v in glb], 1.0)
 
     def show_enhanced(self, name: str, e) -> None:
         """Show a :class:`mocapsearch.core.explain.EnhancedExplanation`."""
         self.set_method("enhanced")
         self.explanation = e
         self._cleared = False
+        self.stack.show()
         mirrored = " (matched by the query's mirror image)" if e.mirrored else ""
         order = np.argsort(-e.block_difference, kind="stable")[:2]
         most = " and ".join(BLOCK_TITLES[e.blocks[k][0]] for k in order if e.block_difference[k] > 0)

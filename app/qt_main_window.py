@@ -34,7 +34,8 @@ from mocapsearch.core.subsequence import format_range
 
 from .qt_explain import QtExplainPanel
 from .qt_models import (
-    ROW_ROLE, LibraryFilterModel, LibraryTableModel, ResultsTreeModel, ResultsTreeView, SimBarDelegate,
+    ROW_ROLE, ElideRightDelegate, LibraryFilterModel, LibraryTableModel, ResultsTreeModel, ResultsTreeView,
+    SimBarDelegate,
 )
 from .qt_player import QtPlayer, skeleton_color
 from .qt_workers import Worker
@@ -114,6 +115,11 @@ class QtMainWindow(QMainWindow):
         self._name_width = None  # the library's Name column width before “Failed only”
         self._shown_query = None  # the query the label and the player show
         self._kept_selection = None  # (paths, current) kept while a rescoring ranks nothing
+        self._library_root = None  # the open library's folder (a filter is the library's own)
+        self._played: list[str] = []  # library paths of the results the player shows
+        self._dock_widths = None  # {dock: width} the user wants (docks shrink with the window)
+        self._window_size = None  # the size the last resizeEvent saw
+        self._restoring_docks = False
         self.setWindowTitle("MocapSearch")
         self.setAcceptDrops(True)
         self._size_to_screen()
@@ -125,6 +131,8 @@ class QtMainWindow(QMainWindow):
         self._build_menus()
         self._connect_session()
         self._restore_settings()
+        for dock in (self.library_dock, self.results_dock):
+            dock.installEventFilter(self)
 
     # ------------------------------------------------------------------ construction
     def _build_player(self):
@@ -175,6 +183,8 @@ class QtMainWindow(QMainWindow):
         self.library_view.setTextElideMode(Qt.ElideMiddle)
         self.library_view.setContextMenuPolicy(Qt.ActionsContextMenu)
         self.library_view.doubleClicked.connect(lambda idx: self.find_similar(self._library_row(idx)))
+        self.library_view.setTabKeyNavigation(False)  # Tab goes to the next panel, not the next cell
+        self.library_view.installEventFilter(self)
         self.find_similar_button = QPushButton("Find similar")
         self.find_similar_button.setToolTip("Search the library for clips like the selected one (Ctrl+F)")
         self.find_similar_button.clicked.connect(lambda: self.find_similar())
@@ -264,6 +274,7 @@ class QtMainWindow(QMainWindow):
         self.results_view.setSelectionBehavior(QAbstractItemView.SelectRows)
         self.results_view.setSelectionMode(QAbstractItemView.ExtendedSelection)
         self.results_view.setItemDelegateForColumn(2, SimBarDelegate(self.results_view))
+        self.results_view.setItemDelegateForColumn(ResultsTreeModel.LABEL_COLUMN, ElideRightDelegate(self.results_view))
         self.results_view.setTextElideMode(Qt.ElideMiddle)  # variants differ at the end of names
         hh = self.results_view.header()  # the Clip column takes the rest (ResultsTreeView)
         hh.moveSection(ResultsTreeModel.GROUP_COLUMN, 2)  # "+ n similar" beside the name
@@ -271,6 +282,7 @@ class QtMainWindow(QMainWindow):
             self.results_view.setColumnWidth(c, wdt)
         self.results_view.setColumnHidden(ResultsTreeModel.GROUP_COLUMN, True)
         self.results_view.doubleClicked.connect(self._on_result_double_click)
+        self.results_view.installEventFilter(self)
         self.results_view.selectionModel().selectionChanged.connect(self._on_result_selection_change)
         self.results_count = QLabel("")
         lay.addWidget(self.results_view, 1)
@@ -309,6 +321,7 @@ class QtMainWindow(QMainWindow):
         dock = QDockWidget("Why this result", self)
         dock.setObjectName("explainDock")
         self.explain_panel = QtExplainPanel()
+        self.explain_panel.set_method(self.session.method)
         dock.setWidget(self.explain_panel)
         self.addDockWidget(Qt.RightDockWidgetArea, dock)
         self.explain_dock = dock
@@ -432,6 +445,42 @@ class QtMainWindow(QMainWindow):
         self.resizeDocks([self.library_dock, self.results_dock], [290, 560], Qt.Horizontal)
         self.resizeDocks([self.results_dock, self.explain_dock], [530, 270], Qt.Vertical)
 
+    #: Width the player keeps at least when docks get their widths back.
+    PLAYER_MIN_WIDTH = 420
+
+    def _side_docks(self):
+        return [d for d in (self.library_dock, self.results_dock)
+                if d.isVisible() and not d.isFloating()]
+
+    def resizeEvent(self, event):
+        """A window made smaller squeezes the side panels; made larger again, the panels get
+        the widths they had (as far as the player keeps PLAYER_MIN_WIDTH), instead of the
+        player taking all of it."""
+        super().resizeEvent(event)
+        self._window_size = self.size()
+        if not self._dock_widths or event.size().width() <= event.oldSize().width():
+            return
+        docks = self._side_docks()
+        want = [self._dock_widths.get(d, d.width()) for d in docks]
+        room = max(0, self.width() - self.PLAYER_MIN_WIDTH)
+        if sum(want) > room:
+            want = [int(w * room / sum(want)) for w in want]
+        if any(w > d.width() + 1 for w, d in zip(want, docks)):
+            self._restoring_docks = True  # these widths are not the user's (they may be less)
+            self.resizeDocks(docks, [max(w, d.width()) for w, d in zip(want, docks)], Qt.Horizontal)
+            QTimer.singleShot(0, lambda: setattr(self, "_restoring_docks", False))
+
+    def _dock_resized(self, dock):
+        # The window's layout resizes the docks before the window's resizeEvent runs: a dock
+        # resized while the window's size is not yet the one its last resizeEvent saw is
+        # squeezed (or grown) by the window, not by the user.
+        if (self._window_size == self.size() and not self._restoring_docks and self.isVisible()
+                and not dock.isFloating()):
+            # The user dragged a separator (or restored a layout): the width to come back to.
+            if self._dock_widths is None:
+                self._dock_widths = {}
+            self._dock_widths[dock] = dock.width()
+
     def save_settings(self):
         s = self.settings
         s.setValue("window/geometry", self.saveGeometry())
@@ -540,13 +589,17 @@ class QtMainWindow(QMainWindow):
         if report.cancelled:
             messages.append(f"Indexing was cancelled: {len(lib)} clips are searchable now; the rest are "
                             "indexed the next time this library is opened.")
+        searchable = bool(lib.valid.any())
+        if not len(lib) and not report.cancelled:
+            messages.append(f"{lib.root} holds no .bvh or .amc file (subfolders included): open another "
+                            "folder to search.")
         if messages:
             self.message_bar.show_message(" ".join(messages), "error" if failed else "info")
         else:
             self.message_bar.hide()  # what it said was about the library shown before
         self.library_loaded.emit(lib)
         q, self._pending_open_query = self._pending_open_query, None
-        if q is None and previous and os.path.isfile(previous):
+        if q is None and previous and os.path.isfile(previous) and searchable:
             q = previous  # the library changed under the query: search it again
         if q:
             self.open_query(q)
@@ -562,6 +615,11 @@ class QtMainWindow(QMainWindow):
         self.cancel_button.hide()
 
     def _on_library_change(self, lib):
+        if lib is None or lib.root != self._library_root:
+            # Another library: the last one's filter would hide it (and say nothing).
+            self._library_root = lib.root if lib is not None else None
+            self.library_filter.clear()
+            self.failed_only.setChecked(False)
         self._shown_query = None
         self._kept_selection = None
         self.library_model.set_library(lib)
@@ -574,10 +632,10 @@ class QtMainWindow(QMainWindow):
             self.library_label.setText("No library open")
             return
         ok = int(lib.valid.sum())
-        self.library_label.setText(f"<b>{os.path.basename(lib.root) or lib.root}</b> — {ok} clips"
+        self.library_label.setText(f"<b>{_library_name(lib.root)}</b> — {ok} clips"
                                    f"{f', {len(lib) - ok} failed' if ok < len(lib) else ''}<br>"
                                    f"<small>{lib.root}</small>")
-        self.setWindowTitle(f"MocapSearch — {os.path.basename(lib.root) or lib.root}")
+        self.setWindowTitle(f"MocapSearch — {_library_name(lib.root)}")
 
     def _show_failure_columns(self, failed_only: bool) -> None:
         """With “Failed only”, the name and why it failed; else every column but an empty Folder."""
@@ -681,8 +739,13 @@ class QtMainWindow(QMainWindow):
     def _say_ranked(self):
         lib = self.session.library
         failed = len(lib) - int(lib.valid.sum())
-        self.status_label.setText(f"{int(lib.valid.sum())} clips ranked by the {method_name(self.session.method)} "
-                                  f"method{f' ({failed} could not be indexed)' if failed else ''}")
+        q = self.session.query
+        own = q is not None and q.library_row is not None  # (left out of its own results)
+        notes = [n for n in ("the query itself left out" if own else "",
+                             f"{failed} could not be indexed" if failed else "") if n]
+        extra = f" ({'; '.join(notes)})" if notes else ""
+        self.status_label.setText(f"{int(lib.valid.sum()) - own} clips ranked by the "
+                                  f"{method_name(self.session.method)} method{extra}")
 
     # ------------------------------------------------------------------ method
     def _rescores_on_worker(self) -> bool:
@@ -720,7 +783,10 @@ class QtMainWindow(QMainWindow):
 
     def _on_query_failed(self, message):
         # The previous query, ranking and player stay as they were.
-        self.status_label.setText("The query could not be run")
+        if self.session.query is not None:
+            self.status_label.setText("The query could not be run; the results of the last one stay")
+        else:
+            self.status_label.setText("The query could not be run")
         self.show_error(message, about_query=True)
         self.query_failed.emit(message)
 
@@ -847,6 +913,9 @@ class QtMainWindow(QMainWindow):
         sm.blockSignals(False)
         # Lay the list out now: left to its paint, the layout asks for a second paint.
         view.layout_now()
+        if len(selected) > MAX_PLAYED_RESULTS and not self.session.awaiting_rescore:
+            # The best-ranked of the selection may be others now: the player follows.
+            self._play_selection(only_if_changed=True)
         lib = self.session.library
         n = int(lib.valid.sum()) - (1 if self.session.query and self.session.query.library_row is not None else 0) \
             if lib is not None else 0
@@ -893,7 +962,35 @@ class QtMainWindow(QMainWindow):
 
     def _on_result_selection_change(self, *_):
         self._update_explanation()
-        self._play(self.selected_result_rows()[:MAX_PLAYED_RESULTS])
+        self._play_selection()
+
+    def _play_selection(self, only_if_changed: bool = False):
+        """Play the best-ranked MAX_PLAYED_RESULTS of the selected results; say so when more are
+        selected (the player shows no more)."""
+        rows = self.selected_result_rows()
+        wanted = rows[:MAX_PLAYED_RESULTS]
+        if len(rows) > MAX_PLAYED_RESULTS:
+            self.status_label.setText(f"Playing the best {MAX_PLAYED_RESULTS} of the {len(rows)} selected "
+                                      f"results (the player shows up to {MAX_PLAYED_RESULTS})")
+        if only_if_changed and [r.path for r in wanted] == self._played:
+            return
+        self._play(wanted)
+
+    def eventFilter(self, obj, event):
+        """Enter on a library clip finds clips like it; Enter on a result plays it (as a
+        double-click does)."""
+        if event.type() == QEvent.Resize and obj in (self.library_dock, self.results_dock):
+            self._dock_resized(obj)
+            return False
+        if event.type() == QEvent.KeyPress and event.key() in (Qt.Key_Return, Qt.Key_Enter) \
+                and not event.modifiers() & ~Qt.KeypadModifier:
+            if obj is self.library_view and self.library_view.currentIndex().isValid():
+                self.find_similar(self._library_row(self.library_view.currentIndex()))
+                return True
+            if obj is self.results_view and self.results_view.currentIndex().isValid():
+                self._on_result_double_click(self.results_view.currentIndex())
+                return True
+        return super().eventFilter(obj, event)
 
     def _on_result_double_click(self, index):
         row = self.results_model.row_at(index)
@@ -933,6 +1030,7 @@ class QtMainWindow(QMainWindow):
         # A long take matched in part plays that stretch, from its start (looping with the others).
         wanted = [(r.path, (os.path.join(lib.root, r.path), lib.window_frames(r.window) if r.window >= 0 else None))
                   for r in rows]
+        self._played = [r.path for r in rows]
         cache = self._display_cache
 
         def job(worker):
@@ -1086,6 +1184,18 @@ class QtMainWindow(QMainWindow):
             w.wait(30000)
         self.player.shutdown()
         super().closeEvent(event)
+
+
+def _library_name(root: str) -> str:
+    """A library's short name: its folder's, with the parent's when the folder's says little
+    (``bandai-namco-1/data``, not ``data``)."""
+    root = os.path.normpath(root)
+    name = os.path.basename(root) or root
+    if name.lower() in {"data", "bvh", "motions", "motion", "clips", "mocap", "files", "export", "exports"}:
+        parent = os.path.basename(os.path.dirname(root))
+        if parent:
+            return f"{parent}/{name}"
+    return name
 
 
 def demo_library_path() -> str:

@@ -15,6 +15,7 @@ from mocapsearch.core.grouping import ResultGroup
 from mocapsearch.core.subsequence import format_range
 
 __all__ = ["LibraryTableModel", "LibraryFilterModel", "ResultsTreeModel", "ResultsTreeView", "SimBarDelegate",
+           "ElideRightDelegate",
            "SORT_ROLE"]
 
 SORT_ROLE = Qt.UserRole + 1
@@ -274,6 +275,7 @@ class ResultsTreeModel(QAbstractItemModel):
     """
 
     COLUMNS = ("#", "Clip", "Sim", "Local", "Global", "Label", "Similar")
+    LABEL_COLUMN = 5
     GROUP_COLUMN = 6
     TIPS = ("rank", "library clip", "", "", "", "label",
             "near-duplicates folded under this result (their Sim to it at the current t and L "
@@ -532,6 +534,9 @@ class ResultsTreeView(QTreeView):
     not highlight a selected row's branch room) is left to Qt's painting (:meth:`_qt_paints`)."""
 
     STRETCH_COLUMN = 1
+    #: The Clip column's least width: in a narrow panel the list scrolls sideways rather than
+    #: cut every name to "d…h".
+    clip_min_width = 120
     #: Laid-out texts kept for the next paints (a re-rank shows mostly the same numbers).
     TEXT_CACHE = 20_000
 
@@ -564,9 +569,24 @@ class ResultsTreeView(QTreeView):
         if hh.count() <= c:
             return
         others = sum(hh.sectionSize(k) for k in range(hh.count()) if k != c and not hh.isSectionHidden(k))
-        width = max(hh.minimumSectionSize(), self.viewport().width() - others)
+        width = max(hh.minimumSectionSize(), self.clip_min_width, self.viewport().width() - others)
         if hh.sectionSize(c) != width:
             hh.resizeSection(c, width)
+
+    def event(self, event) -> bool:
+        # The window's Left/Right step the player's frame; on a folded group (or in an open
+        # one) they open and close it, as in any tree.
+        if event.type() == QEvent.ShortcutOverride and event.key() in (Qt.Key_Left, Qt.Key_Right) \
+                and not event.modifiers() & ~Qt.KeypadModifier:
+            idx = self.currentIndex()
+            if idx.isValid():
+                first = idx.siblingAtColumn(0)
+                model = self.model()
+                if (event.key() == Qt.Key_Right and model.hasChildren(first) and not self.isExpanded(first)) or \
+                        (event.key() == Qt.Key_Left and (self.isExpanded(first) or first.parent().isValid())):
+                    event.accept()
+                    return True
+        return super().event(event)
 
     def viewportEvent(self, event) -> bool:
         t = event.type()
@@ -610,12 +630,12 @@ class ResultsTreeView(QTreeView):
                         self.treePosition(), self.indentation(), self.rootIsDecorated(),
                         self.currentIndex().siblingAtColumn(0) if focused else None, -hh.offset(), hh.length())
 
-    def _static(self, text: str, width: int, fm, font):
-        key = (text, width)
+    def _static(self, text: str, width: int, fm, font, mode=None):
+        key = (text, width, mode)
         hit = self._texts.get(key)
         if hit is None:
             # (elidedText returns the text when it fits, by its exact width, as Qt decides)
-            shown = fm.elidedText(_one_line(text), self.textElideMode(), width)
+            shown = fm.elidedText(_one_line(text), self.textElideMode() if mode is None else mode, width)
             st = QStaticText(shown)
             st.setTextFormat(Qt.PlainText)
             st.setTextOption(_LEFT_TO_RIGHT)
@@ -676,7 +696,8 @@ class ResultsTreeView(QTreeView):
             text = texts[c]
             if not text or avail <= 0:
                 continue
-            st, tw, th = self._static(text, avail, fm, font)
+            st, tw, th = self._static(text, avail, fm, font,
+                                      Qt.ElideRight if c == ResultsTreeModel.LABEL_COLUMN else None)
             tx = x0 + avail - tw if c in _RIGHT_COLUMNS else x0
             ty = top + (h - th) / 2
             if c == ResultsTreeModel.GROUP_COLUMN and member and not selected:
@@ -733,6 +754,15 @@ _BAR = QColor(52, 152, 219, 150)
 def _sim_bar(painter, x, top, width, h, value) -> None:
     """The Sim bar of a cell (x, top, width, h), behind its number: both paintings draw it so."""
     painter.fillRect(QRectF(x + 2, top + 3, (width - 4) * max(0.0, min(1.0, float(value))), h - 6), _BAR)
+
+
+class ElideRightDelegate(QStyledItemDelegate):
+    """A column whose texts are cut at their end: labels that share their ends ("wave-right-hand",
+    "wave-left-hand") differ near their start."""
+
+    def initStyleOption(self, option, index):
+        super().initStyleOption(option, index)
+        option.textElideMode = Qt.ElideRight
 
 
 class SimBarDelegate(QStyledItemDelegate):

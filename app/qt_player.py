@@ -26,6 +26,7 @@ from __future__ import annotations
 import functools
 import math
 import os
+import re
 import time
 
 import numpy as np
@@ -90,7 +91,7 @@ _TRAIL_WIDTH = 2.0
 _LABEL_GAP = 0.22  # leg lengths between the top of a clip and its label
 
 
-def _short_label(name: str, limit: int = 16) -> str:
+def _short_label(name: str, limit: int = 20) -> str:
     """A clip's name for its label: no extension, long names shortened in the middle."""
     for ext in (".bvh", ".BVH", ".amc", ".AMC"):
         if name.endswith(ext):
@@ -98,6 +99,32 @@ def _short_label(name: str, limit: int = 16) -> str:
     if len(name) > limit:
         name = name[: limit // 2 - 1] + "…" + name[-(limit // 2 - 1):]
     return name
+
+
+_WORD_END = re.compile(r"(?<=[_\-\s.])")
+
+
+def distinct_labels(names: list[str], limit: int = 20) -> list[str]:
+    """Labels for clips shown together: what every name shares at its start and end (a
+    dataset's prefix, a take number) is left out, whole words only, so that what tells them
+    apart survives the shortening (``dataset-1_bye_angry_001`` and
+    ``dataset-1_byebye_proud_001`` read ``bye_angry`` and ``byebye_proud``)."""
+    stems = [_short_label(n, limit=10 ** 9) for n in names]
+    if len(stems) < 2:
+        return [_short_label(n, limit) for n in names]
+    words = [_WORD_END.split(s) for s in stems]  # each word keeps the separator after it
+    shortest = min(len(w) for w in words)
+    head = 0
+    while head < shortest - 1 and len({w[head] for w in words}) == 1:
+        head += 1
+    tail = 0
+    while tail < shortest - head - 1 and len({w[-1 - tail] for w in words}) == 1:
+        tail += 1
+    out = []
+    for w in words:
+        core = "".join(w[head:len(w) - tail]).strip("_-. ")
+        out.append(_short_label(core or "".join(w), limit))
+    return out
 
 
 def skeleton_color(i: int) -> str:
@@ -426,7 +453,7 @@ class SkeletonCanvas:
         self._trails.set_data(
             pos=self._trail_positions(), color=np.concatenate(t_rgba), connect=np.concatenate(t_conn).astype(np.int32)
         )
-        self._labels.text = [_short_label(c.name) or f"clip {i}" for i, c in enumerate(self.clips)]
+        self._labels.text = [t or f"clip {i}" for i, t in enumerate(distinct_labels([c.name for c in self.clips]))]
         self._labels.color = colors
         self._labels.pos = self._label_positions()
         self.fit()
@@ -637,10 +664,11 @@ class QtPlayer(QWidget):
 
         self.frame_label = QLabel(self)
         self.frame_label.setAlignment(Qt.AlignRight | Qt.AlignVCenter)
+        self.frame_label.setToolTip("Frame of the query / its frames · time")
         # A fixed size: its text changes on every frame, and a label that may change size asks
         # every layout up to the window's to run again, which repaints most of the window.
         self.frame_label.setFixedSize(
-            self.frame_label.fontMetrics().horizontalAdvance("frame 00000 / 00000  (000.00 s)") + 4,
+            self.frame_label.fontMetrics().horizontalAdvance("00000 / 00000 · 000.00 s") + 6,
             self.frame_label.sizeHint().height())
 
         self.loop_box = QCheckBox("Loop", self)
@@ -765,7 +793,7 @@ class QtPlayer(QWidget):
         self.slider.blockSignals(False)
         n = pb.clips[0].n_frames if pb.clips else 0
         k = pb.frame + 1 if n else 0
-        self.frame_label.setText(f"frame {k} / {n}  ({pb.time:.2f} s)")
+        self.frame_label.setText(f"{k} / {n} · {pb.time:.2f} s")
 
     # -- view -> model -------------------------------------------------------------------
     def _on_slider_change(self, value: int) -> None:

@@ -417,8 +417,9 @@ def _write_rows(group, name: str, data: np.ndarray, valid: np.ndarray) -> int:
     return crc
 
 
-def write_index(path: str, table: IndexTable, options: dict | None = None) -> None:
-    """Write ``table`` to ``path`` atomically (temporary file, fsync, rename)."""
+def write_index(path: str, table: IndexTable, options: dict | None = None, root: str | None = None) -> None:
+    """Write ``table`` to ``path`` atomically (temporary file, fsync, rename). ``root``: the
+    library folder it indexes (kept, so that another library's indexing can tell)."""
     import h5py
 
     path = os.path.abspath(path)
@@ -439,6 +440,8 @@ def write_index(path: str, table: IndexTable, options: dict | None = None) -> No
             f.attrs["format_version"] = INDEX_FORMAT_VERSION
             f.attrs["feature_version"] = FEATURE_VERSION
             f.attrs["options"] = json.dumps(options or {}, sort_keys=True)
+            if root is not None:
+                f.attrs["library"] = np.void(os.fsencode(root))  # (bytes: any file name)
             f.attrs["updated"] = _now()
             f.attrs["rows"] = n
             sums = {}
@@ -1279,10 +1282,13 @@ def index_library(root, index_path: str | None = None, jobs: int | None = None,
     old = IndexTable()
     source = seed or index_path
     loaded = False  # the old index was read and is of these options: nothing to write if nothing changed
+    old_root = None  # the library folder the old index says it indexes (older indexes: None)
     if os.path.exists(source):
         try:
             old, attrs = read_index(source)
             loaded = True
+            if "library" in attrs:
+                old_root = os.fsdecode(bytes(np.asarray(attrs["library"]).tobytes()))
             if int(attrs.get("feature_version", -1)) != FEATURE_VERSION:
                 report.rebuilt = f"feature version {attrs.get('feature_version')} -> {FEATURE_VERSION}"
                 old, loaded = IndexTable(), False
@@ -1309,6 +1315,12 @@ def index_library(root, index_path: str | None = None, jobs: int | None = None,
     report_progress(Progress("scan", 0, 0))
     entries, report.scan_errors = scan_library(root)
     old_pos = {p: i for i, p in enumerate(old["path"])}
+    if loaded and old_pos and old_root is not None and old_root != root \
+            and not any(e.relpath in old_pos for e in entries):
+        # Not one clip in common with another folder's index: a --cache path mistaken for
+        # this library's. Indexing would drop every row of it.
+        raise IndexFileError(index_path, f"this is the index of another library ({old_root}, "
+                             f"{len(old_pos)} clips); it is left alone: choose another --cache path")
     keep_rows: list[int] = []
     todo: list[ScanEntry] = []
     todo_hash: list[bytes | None] = []
@@ -1365,7 +1377,7 @@ def index_library(root, index_path: str | None = None, jobs: int | None = None,
     def maybe_checkpoint():
         nonlocal last_checkpoint
         if checkpoint_seconds is not None and time.monotonic() - last_checkpoint > checkpoint_seconds:
-            write_index(index_path, assemble(), options)
+            write_index(index_path, assemble(), options, root)
             last_checkpoint = time.monotonic()
 
     jobs = jobs or os.cpu_count() or 1
@@ -1399,7 +1411,7 @@ def index_library(root, index_path: str | None = None, jobs: int | None = None,
     except (KeyboardInterrupt, MocapSearchError):
         # Keep the work done so far; the next run continues from it.
         report_progress(Progress("write", report.indexed, total))
-        write_index(index_path, assemble(), options)
+        write_index(index_path, assemble(), options, root)
         raise
 
     table = assemble()
@@ -1411,7 +1423,7 @@ def index_library(root, index_path: str | None = None, jobs: int | None = None,
         report.note = f"the library folder {root} is read-only; its index is used as it is"
     if not unchanged:  # (an index that is up to date is not written again: it may be read-only)
         report_progress(Progress("write", report.indexed, total))
-        write_index(index_path, table, options)
+        write_index(index_path, table, options, root)
     report.clips = len(table)
     report.frames = int(table["frames"].sum())
     report.failures = [(p, e) for p, e in zip(table["path"], table["error"]) if e]

@@ -160,12 +160,12 @@ def test_the_clock_waits_for_the_canvas_to_draw(make_player, wave, walk, qtbot):
 def test_transport_controls_drive_the_playback(make_player, wave, walk, qtbot):
     p = make_player([wave, walk])
     pb = p.playback
-    assert pb.frame == 0 and "frame 1 / 48" in p.frame_label.text()
+    assert pb.frame == 0 and p.frame_label.text().startswith("1 / 48 · ")
 
     qtbot.mouseClick(p.step_forward_button, Qt.LeftButton)
     assert pb.frame == 1
     qtbot.mouseClick(p.step_forward_button, Qt.LeftButton)
-    assert pb.frame == 2 and "frame 3 / 48" in p.frame_label.text()
+    assert pb.frame == 2 and p.frame_label.text().startswith("3 / 48 · ")
     qtbot.mouseClick(p.step_back_button, Qt.LeftButton)
     assert pb.frame == 1
     p.step(5)
@@ -174,9 +174,9 @@ def test_transport_controls_drive_the_playback(make_player, wave, walk, qtbot):
     # Scrubbing seeks; seeking elsewhere moves the slider and the label.
     p.slider.setValue(1000)
     assert pb.time == pytest.approx(1.0)
-    assert "(1.00 s)" in p.frame_label.text()
+    assert p.frame_label.text().endswith(" · 1.00 s")
     pb.seek(0.5)
-    assert p.slider.value() == 500 and "(0.50 s)" in p.frame_label.text()
+    assert p.slider.value() == 500 and p.frame_label.text().endswith(" · 0.50 s")
     p.slider.triggerAction(p.slider.SliderAction.SliderToMaximum)
     assert pb.time == pytest.approx(pb.duration)
 

@@ -126,7 +126,26 @@ def test_the_clip_column_takes_the_width_the_others_leave(qtbot, make_window, de
     assert hh.sectionSize(1) == narrow - 40
     w.resize(w.width() + 120, w.height())  # a wider window: the name takes it
     qtbot.waitUntil(fills, timeout=2000)
+    view.setColumnWidth(5, hh.sectionSize(5) - 40)  # (room for the Similar column below)
+    qtbot.waitUntil(fills, timeout=2000)
     with qtbot.waitSignal(w.ranking_shown, timeout=5000):
         w.group_check.setChecked(True)  # the Similar column appears
     qtbot.waitUntil(fills, timeout=2000)
     assert not view.isColumnHidden(ResultsTreeModel.GROUP_COLUMN)
+
+
+def test_names_keep_a_readable_width_and_the_list_scrolls_sideways(qtbot, make_window, demo_lib):
+    """A narrow panel (or wide other columns) no longer cuts every name to "w…k"."""
+    w = make_window()
+    open_library(qtbot, w, demo_lib)
+    run_query(qtbot, w, demo_lib / "walk_fast-small.bvh")
+    view = w.results_view
+    hh = view.header()
+    label = hh.sectionSize(5)
+    view.setColumnWidth(5, label + view.viewport().width())
+    qtbot.waitUntil(lambda: view.horizontalScrollBar().maximum() > 0, timeout=2000)
+    assert hh.sectionSize(1) == view.clip_min_width >= 120
+    view.setColumnWidth(5, label)
+    qtbot.waitUntil(lambda: view.horizontalScrollBar().maximum() == 0, timeout=2000)
+    assert hh.sectionSize(1) > view.clip_min_width
+    assert sum(hh.sectionSize(c) for c in range(hh.count()) if not hh.isSectionHidden(c)) == view.viewport().width()

@@ -18,7 +18,7 @@ from mocapsearch.core.index import index_library, read_index, write_index
 from mocapsearch.core.library import Library
 from mocapsearch.core.loading import load_clip
 
-from ..conftest import BN2, need
+from ..conftest import BN2, SPEC, need
 
 
 def test_index_layout_is_columnar(small_library):
@@ -306,6 +306,25 @@ def test_a_read_only_librarys_own_index_is_used_and_updated_in_the_cache(tmp_pat
     finally:
         for d in read_only:
             os.chmod(d, 0o755)
+
+
+def test_another_library_s_index_given_as_the_cache_is_left_alone(small_library, tmp_path):
+    """--cache pointed at another library's index dropped its every row, silently."""
+    cache = tmp_path / "idx.h5"
+    first = index_library(small_library, index_path=cache, jobs=1)
+    data = cache.read_bytes()
+    other = tmp_path / "other"
+    other.mkdir()
+    shutil.copy(need(SPEC) / "clips" / "wave_right_cmu.bvh", other / "wave.bvh")
+    with pytest.raises(IndexFileError) as info:
+        index_library(other, index_path=cache, jobs=1)
+    assert f"the index of another library ({small_library}, {first.clips} clips)" in str(info.value)
+    assert cache.read_bytes() == data
+    # A library moved (or copied) to another folder keeps using its index.
+    moved = tmp_path / "moved"
+    shutil.copytree(small_library, moved, copy_function=shutil.copy2)
+    rep = index_library(moved, index_path=cache, jobs=1)
+    assert rep.reused == first.clips and rep.removed == 0
 
 
 def test_a_cache_path_that_is_not_an_index_is_never_replaced(small_library, tmp_path):
