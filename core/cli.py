@@ -10,7 +10,7 @@ import re
 import sys
 import time
 
-from .errors import MocapSearchError
+from .errors import MocapSearchError, RoleMappingError
 from .methods import DEFAULT_METHOD, METHODS
 
 __all__ = ["main", "build_parser"]
@@ -161,13 +161,30 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 class _ProgressBar:
-    """A one-line progress bar on stderr (only when it is a terminal)."""
+    """A one-line progress bar on stderr when it is a terminal; elsewhere (a log, a pipe) a
+    plain line every :attr:`PLAIN_EVERY` seconds of long work, so a long run is not silent."""
+
+    PLAIN_EVERY = 15.0
 
     def __init__(self, enabled: bool):
-        self.enabled = enabled and sys.stderr.isatty()
+        tty = sys.stderr.isatty()
+        self.enabled = enabled and tty
+        self.plain = enabled and not tty
         self.last = 0.0
+        self.started = time.monotonic()
+
+    def _plain(self, msg: str) -> None:
+        now = time.monotonic()
+        if now - self.started >= self.PLAIN_EVERY and now - self.last >= self.PLAIN_EVERY:
+            self.last = now
+            sys.stderr.write(msg + "\n")
+            sys.stderr.flush()
 
     def __call__(self, ev):
+        if self.plain:
+            if ev.phase == "index" and ev.total:
+                self._plain(f"indexing: {ev.done}/{ev.total} files")
+            return
         if not self.enabled:
             return
         now = time.monotonic()
@@ -192,10 +209,14 @@ class _ProgressBar:
 
     def show(self, text: str, frac: float) -> None:
         """A free-form step of long work (fitting, DTW)."""
+        frac = max(0.0, min(1.0, frac))
+        if self.plain:
+            self._plain(f"{text}: {100 * frac:.0f} %")
+            return
         if not self.enabled:
             return
         width = 30
-        fill = int(max(0.0, min(1.0, frac)) * width)
+        fill = int(frac * width)
         sys.stderr.write(f"\r\x1b[2K{text} [{'#' * fill}{'.' * (width - fill)}]")
         sys.stderr.flush()
 
@@ -454,7 +475,12 @@ def _cmd_info(args) -> int:
     if not os.path.exists(args.clip):
         raise MocapSearchError(f"{args.clip}: no such file")
     clip = load_clip(args.clip)
-    feats = compute_features(clip, role_override=_override(args), up=args.up)
+    try:
+        feats = compute_features(clip, role_override=_override(args), up=args.up)
+    except RoleMappingError:
+        # What a role mapping file needs: the skeleton's joint names, where they hang.
+        _print_skeleton(args, clip)
+        raise
     roles = feats.roles
     info = {
         "file": args.clip, "format": clip.source_format, "frames": clip.n_frames,
@@ -476,6 +502,24 @@ def _cmd_info(args) -> int:
     for line in roles.describe():
         print(f"  {line}")
     return 0
+
+
+def _print_skeleton(args, clip) -> None:
+    """``info`` of a clip whose roles cannot be found: its joints as a tree (or, with --json,
+    a list of {name, parent}), on stdout; the error follows on stderr."""
+    sk = clip.skeleton
+    if args.json:
+        print(json.dumps({"file": args.clip, "format": clip.source_format, "frames": clip.n_frames,
+                          "joints": [{"name": n, "parent": sk.names[p] if p >= 0 else None}
+                                     for n, p in zip(sk.names, sk.parents.tolist())]}, indent=1))
+        return
+    print(f"file       {args.clip}")
+    print(f"frames     {clip.n_frames} at {clip.frame_rate:.4g} fps ({clip.duration:.2f} s)")
+    print(f"joints     {sk.n_joints} (a role mapping file names some of these):")
+    depth = []
+    for j, (name, p) in enumerate(zip(sk.names, sk.parents.tolist())):
+        depth.append(0 if p < 0 else depth[p] + 1)
+        print(f"  {'  ' * depth[j]}{name}")
 
 
 def _no_display(env=None) -> str | None:

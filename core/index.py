@@ -683,7 +683,9 @@ def _read_index(path, h5py, pool, pending, on_disk=()):
         if isinstance(exc, MemoryError):
             raise IndexFileError(path, "the index file is damaged (it declares more data than fits in memory)") from None
         if isinstance(exc, Exception):  # whatever a garbled file makes h5py raise
-            raise IndexFileError(path, f"the index file is damaged or truncated ({type(exc).__name__}: {exc})") from None
+            # (h5py's words, "Unable to synchronously open file (truncated file: eof = ...)",
+            # tell a user nothing more)
+            raise IndexFileError(path, "the index file is damaged or truncated") from None
         raise
     try:
         return _check_read(path, attrs, sums, cols, strings, wcols, pending)
@@ -1309,7 +1311,9 @@ def index_library(root, index_path: str | None = None, jobs: int | None = None,
                 raise IndexFileError(index_path, "this file is not a MocapSearch index; "
                                      "it is left alone: choose another --cache path") from None
             else:
-                report.rebuilt = f"the old index was unreadable and is rebuilt ({exc.reason})"
+                reason = exc.reason
+                report.rebuilt = (reason.replace("the index file", "the old index", 1)
+                                  if reason.startswith("the index file") else f"the old index is damaged ({reason})")
                 old = IndexTable()
 
     report_progress(Progress("scan", 0, 0))

@@ -180,7 +180,8 @@ def map_roles(clip: Clip, override: dict[str, str] | None = None) -> RoleMap:
         raise RoleMappingError(
             path,
             f"cannot find the joint(s) for {', '.join(missing)} by name or topology; "
-            "give them in a role mapping file (--roles FILE)")
+            "give them in a role mapping file: --roles FILE, with JSON such as "
+            '{"left_hand": "L_Wrist", ...} (mocapsearch info CLIP lists the joints)')
     return RoleMap(joints, {r: sk.names[j] for r, j in joints.items()}, how)
 
 

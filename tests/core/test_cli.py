@@ -460,7 +460,18 @@ def test_info_when_the_roles_cannot_be_found(capsys, tmp_path):
                      b" JOINT B\n {\n  OFFSET 0 1 0\n  CHANNELS 3 Zrotation Xrotation Yrotation\n }\n}\n"
                      b"MOTION\nFrames: 2\nFrame Time: 0.1\n0 0 0 0 0 0\n0 0 0 0 0 0\n")
     rc, out, err = run(capsys, "info", tiny)
-    assert_one_error_line(rc, out, err, str(tiny), "pelvis", "--roles")
+    assert_one_error_line(rc, out, err, str(tiny), "pelvis", "--roles", "mocapsearch info CLIP lists the joints")
+    # ... and it does: the joints a mapping file can name, as a tree, on stdout.
+    assert out.splitlines()[2:] == ["joints     2 (a role mapping file names some of these):", "  A", "    B"]
+    rc, out, err = run(capsys, "info", tiny, "--json")
+    assert rc == 2 and json.loads(out)["joints"] == [{"name": "A", "parent": None}, {"name": "B", "parent": "A"}]
+    # With a mapping of those joints the roles are found (the eleven roles on two joints).
+    mapping = tmp_path / "roles.json"
+    mapping.write_text(json.dumps({r: ("A" if k % 2 else "B") for k, r in enumerate(
+        ["pelvis", "neck", "head", "left_upper_arm", "left_hand", "right_upper_arm", "right_hand",
+         "left_upper_leg", "left_foot", "right_upper_leg", "right_foot"])}))
+    rc, out, err = run(capsys, "info", tiny, "--roles", mapping)
+    assert "cannot find the joint" not in err
 
 
 def test_info_with_a_bad_roles_file(capsys, lib, tmp_path):
@@ -564,3 +575,16 @@ def test_subprocess_errors(lib, tmp_path):
 def test_subprocess_help():
     p = cli("--help")
     assert p.returncode == 0 and p.stdout.startswith("usage: mocapsearch")
+
+
+def test_long_work_is_not_silent_in_a_log(capsys, lib, monkeypatch):
+    """Not on a terminal (a log, CI), a plain progress line now and then instead of a bar:
+    evaluate on 414 clips ran 5.5 minutes without a word."""
+    monkeypatch.setattr(cli_module._ProgressBar, "PLAIN_EVERY", 0.0)
+    rc, out, err = run(capsys, "evaluate", lib, "--method", "dtw")
+    assert rc == 0
+    lines = err.splitlines()
+    assert lines and all("\r" not in ln and "\x1b" not in ln for ln in lines)
+    assert any(re.fullmatch(r".+: \d+ %", ln) for ln in lines), lines[:5]
+    rc, out, err = run(capsys, "evaluate", lib, "--method", "dtw", "-q")
+    assert rc == 0 and err == ""

@@ -174,7 +174,7 @@ def test_damaged_index_is_detected_and_rebuilt(small_library):
     with pytest.raises(IndexFileError, match="damaged or truncated"):
         read_index(path)
     rep2 = index_library(small_library, jobs=1)
-    assert "unreadable" in rep2.rebuilt and rep2.clips == rep.clips
+    assert rep2.rebuilt == "the old index is damaged or truncated" and rep2.clips == rep.clips
     with open(path, "wb") as fh:
         fh.write(b"garbage" * 100)
     with pytest.raises(IndexFileError):
@@ -473,7 +473,7 @@ def test_a_flipped_byte_in_a_string_column_is_detected_and_rebuilt(small_library
         read_index(path)
     assert path in str(exc.value)
     again = index_library(small_library, jobs=1)
-    assert "unreadable" in again.rebuilt and again.clips == rep.clips
+    assert again.rebuilt.startswith("the old index is") and again.clips == rep.clips
     table, _ = read_index(path)
     for c in ("path", "roles", "label", "error"):
         assert list(table[c]) == list(ref[c])

@@ -529,7 +529,7 @@ def test_byte_flips_in_the_index_are_detected_or_harmless(small_library, tmp_pat
             assert len(table) == len(ref)
             outcomes.append("harmless")
         rep = index_library(small_library, index_path=path, jobs=1)
-        assert ("unreadable" in rep.rebuilt) == (outcomes[-1] == "detected"), (off, rep.rebuilt)
+        assert (rep.rebuilt.startswith("the old index is")) == (outcomes[-1] == "detected"), (off, rep.rebuilt)
         final, _ = read_index(path)
         assert_rows_equal(final, ref)
         assert len(final) == len(ref)
@@ -549,7 +549,7 @@ def test_a_truncated_index_is_detected_and_rebuilt(small_library, tmp_path, keep
         read_index(path)
     clips = _motion_files_state(small_library)
     rep = index_library(small_library, index_path=path, jobs=1)
-    assert "unreadable" in rep.rebuilt and rep.indexed == len(ref)
+    assert rep.rebuilt.startswith("the old index is") and rep.indexed == len(ref)
     assert_rows_equal(read_index(path)[0], ref)
     assert _motion_files_state(small_library) == clips
 

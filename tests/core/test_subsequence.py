@@ -269,7 +269,7 @@ def test_a_damaged_windows_dataset_is_an_index_file_error_and_rebuilt(take_libra
     with pytest.raises(IndexFileError, match=f"windows/{column} does not match its checksum"):
         read_index(rep.index_path)
     again = index_library(take_library, jobs=1)
-    assert "unreadable" in again.rebuilt
+    assert again.rebuilt.startswith("the old index is")
     _assert_same_windows(_windows_by_path(read_index(again.index_path)[0]), ref)
 
 
