@@ -1418,14 +1418,20 @@ def index_library(root, index_path: str | None = None, jobs: int | None = None,
         write_index(index_path, assemble(), options, root)
         raise
 
-    table = assemble()
-    unchanged = (loaded and not total and not report.removed and not report.cancelled
-                 and list(table["label"]) == list(old.sorted()["label"]))
+    unchanged = loaded and not total and not report.removed and not report.cancelled
+    if unchanged:
+        # Kept rows keep their labels; one without a label would get a sidecar's or its name's.
+        unlabelled = [p for p, lab in zip(old["path"], old["label"]) if not lab]
+        if unlabelled:
+            labels = ContentLabels(root)
+            unchanged = not any(labels.label(os.path.join(root, p)) or label_from_name(p) for p in unlabelled)
+    # (An index that is up to date is taken as read: copying its rows costs more than reading it.)
+    table = old.sorted() if unchanged else assemble()
     if unchanged and seed is not None:
         # A read-only library's own index, up to date: used where it is.
         report.index_path = index_path = seed
         report.note = f"the library folder {root} is read-only; its index is used as it is"
-    if not unchanged:  # (an index that is up to date is not written again: it may be read-only)
+    if not unchanged:  # (an index that is up to date is not written again: it may be on read-only media)
         report_progress(Progress("write", report.indexed, total))
         write_index(index_path, table, options, root)
     report.clips = len(table)
