@@ -128,11 +128,13 @@ class QtExplainPanel(QWidget):
 
     def _enhanced_page(self):
         page = QWidget()
-        self._sims = _hbars("similarity", _SIMS, _BLUE, (130, 90), value_labels=True)
-        self._parts = _hbars("share of d(t, L)", _PARTS, _PURPLE, (130, 80), value_labels=True)
+        self._sims = _hbars("similarity", _SIMS, _BLUE, (150, 90), value_labels=True)
+        self._parts = _hbars("share of d(t, L)", _PARTS, _PURPLE, (150, 80), value_labels=True)
         self._parts.getPlotItem().getAxis("bottom").setTicks([[(0, "0"), (0.5, "50%"), (1, "100%")]])
         names = [BLOCK_TITLES[name] for name, _ in BLOCKS]
-        self._blocks = _hbars("how far apart (training SDs)", names, _BLUE, (240, 200), value_labels=True)
+        # (pyqtgraph's axis labels do not count in a plot's minimum size: room for the longest
+        # block name, the bars and their values)
+        self._blocks = _hbars("how far apart (training SDs)", names, _BLUE, (300, 200), value_labels=True)
         # Local blocks (weighed by t) above the line, the whole body's path (1 − t) below it.
         n_local = sum(1 for name, _ in BLOCKS if name in _LOCAL_BLOCKS)
         self._blocks.getPlotItem().addItem(pg.InfiniteLine(pos=n_local - 0.5, angle=0,

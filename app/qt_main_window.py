@@ -442,8 +442,14 @@ class QtMainWindow(QMainWindow):
         self.resize(w, h)
 
     def _default_dock_sizes(self):
-        self.resizeDocks([self.library_dock, self.results_dock], [290, 560], Qt.Horizontal)
-        self.resizeDocks([self.results_dock, self.explain_dock], [530, 270], Qt.Vertical)
+        # In proportion to the window (a laptop's 1366x768 leaves the player 500 px with the
+        # widths of a 1560 px window), within what the lists' names and the charts need.
+        w, h = self.width(), self.height()
+        lib = int(min(320, max(220, 0.19 * w)))
+        res = int(min(600, max(420, 0.36 * w)))
+        explain = int(min(320, max(250, 0.36 * h)))
+        self.resizeDocks([self.library_dock, self.results_dock], [lib, res], Qt.Horizontal)
+        self.resizeDocks([self.results_dock, self.explain_dock], [max(200, h - explain - 120), explain], Qt.Vertical)
 
     #: Width the player keeps at least when docks get their widths back.
     PLAYER_MIN_WIDTH = 420

@@ -188,26 +188,25 @@ def test_a_library_s_name_says_more_than_data():
 
 def test_labels_are_cut_at_their_end_so_that_actions_stay_apart(qtbot, make_window, demo_lib):
     """Cut in the middle, "wave-right-hand" and "wave-left-hand" both read "wave-…-hand"."""
+    from PySide6.QtWidgets import QStyleOptionViewItem
+
     w = make_window()
     open_library(qtbot, w, demo_lib)
     run_query(qtbot, w, demo_lib / "wave-right-hand_slow-large.bvh")
     view = w.results_view
     view.setColumnWidth(ResultsTreeModel.LABEL_COLUMN, 70)
-    for own in (True, False):  # the list's own painting and Qt's (its delegate) alike
-        view.own_rows = own
-        view._texts.clear()
-        view.viewport().repaint()
-        shown = {}
-        if own:
-            shown = {text: st.text() for (text, _, mode), (st, _, _) in view._texts.items()
-                     if mode == Qt.ElideRight}
-            assert shown["wave-right-hand"] != shown["wave-left-hand"]
-            assert shown["wave-right-hand"].startswith("wave-r") and shown["wave-right-hand"].endswith("…")
-        else:
-            from PySide6.QtWidgets import QStyleOptionViewItem
-
-            delegate = view.itemDelegateForColumn(ResultsTreeModel.LABEL_COLUMN)
-            opt = QStyleOptionViewItem()
-            delegate.initStyleOption(opt, w.results_model.index(0, ResultsTreeModel.LABEL_COLUMN))
-            assert opt.textElideMode == Qt.ElideRight
-    view.own_rows = True
+    view._texts.clear()
+    view.viewport().repaint()
+    # The list's own painting: the Label column's texts cut at their end ...
+    cut = {(text, width): st.text() for (text, width, mode), (st, _, _) in view._texts.items()
+           if mode == Qt.ElideRight}
+    (text, width), shown = next((k, v) for k, v in cut.items() if k[0] == "wave-right-hand")
+    assert shown.startswith("wave-r") and shown.endswith("…")
+    # ... so that another hand's label reads otherwise at that width.
+    st, _, _ = view._static("wave-left-hand", width, view.fontMetrics(), view.font(), Qt.ElideRight)
+    assert st.text().startswith("wave-l") and st.text() != shown
+    # Qt's painting (its delegate) cuts them so too.
+    opt = QStyleOptionViewItem()
+    view.itemDelegateForColumn(ResultsTreeModel.LABEL_COLUMN).initStyleOption(
+        opt, w.results_model.index(0, ResultsTreeModel.LABEL_COLUMN))
+    assert opt.textElideMode == Qt.ElideRight
