@@ -364,7 +364,13 @@ def _cmd_evaluate(args) -> int:
     labels = library_labels(lib, args.label_regex)
     labelled = sum(1 for lab in labels if lab)
     if labelled < 2:
-        raise MocapSearchError(f"{args.dir}: fewer than two clips have a label; give --label-regex")
+        if not lib.valid.any():
+            lib.check_searchable()
+        regex = getattr(args.label_regex, "pattern", args.label_regex)
+        why = (f"--label-regex {regex!r} gives a label to {labelled} of {len(labels)} clips"
+               if args.label_regex else "fewer than two clips have a label (a sidecar's, or the file "
+               "name's up to its first _); give --label-regex")
+        raise MocapSearchError(f"{args.dir}: {why}; evaluating needs two or more clips of one label")
     counts = {}
     for lab in labels:
         if lab:

@@ -1307,6 +1307,9 @@ def index_library(root, index_path: str | None = None, jobs: int | None = None,
         except IndexFileError as exc:
             if seed is not None:
                 old, loaded = IndexTable(), False  # the read-only folder's index is of no use: made anew
+            elif os.path.isdir(index_path):
+                raise IndexFileError(index_path, "a folder, not an index file: give --cache a file "
+                                     "path (e.g. index.h5 in that folder)") from None
             elif not _looks_like_our_index(index_path):
                 raise IndexFileError(index_path, "this file is not a MocapSearch index; "
                                      "it is left alone: choose another --cache path") from None

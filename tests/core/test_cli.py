@@ -376,7 +376,20 @@ def test_evaluate_label_regex_without_a_group_is_rejected(capsys, lib, regex):
 
 def test_evaluate_regex_matching_nothing(capsys, lib):
     rc, out, err = run(capsys, "evaluate", lib, "--label-regex", "(zzz)")
-    assert_one_error_line(rc, out, err, "label")
+    assert_one_error_line(rc, out, err, f"--label-regex '(zzz)' gives a label to 0 of {N_CLIPS} clips")
+
+
+def test_evaluate_and_index_of_an_empty_folder_or_a_folder_as_cache(capsys, tmp_path):
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    rc, out, err = run(capsys, "evaluate", empty)
+    assert_one_error_line(rc, out, err, f"{empty}: the library holds no .bvh or .amc file")
+    rc, out, err = run(capsys, "index", empty, "--cache", tmp_path / "idx.h5")
+    assert rc == 2 and err.strip().endswith("the library holds no .bvh or .amc file")
+    folder = tmp_path / "a-folder"
+    folder.mkdir()
+    rc, out, err = run(capsys, "index", empty, "--cache", folder)
+    assert_one_error_line(rc, out, err, f"{folder}: a folder, not an index file")
 
 
 def test_evaluate_with_a_broken_file_in_the_library(capsys, fresh_lib):
