@@ -76,7 +76,7 @@ def run_gui(library: str | None = None, query: str | None = None, screenshot: st
                 return
             lib = win.session.library
             q = win.session.query
-            print(f"library: {lib.root if lib else '-'}; query: {q.path if q else '-'}; "
+            print(f"library: {lib.root if lib is not None else '-'}; query: {q.path if q else '-'}; "
                   f"{win.results_model.rowCount()} results shown")
             print(f"screenshot saved to {screenshot}")
             app.quit()

@@ -446,7 +446,7 @@ class QtMainWindow(QMainWindow):
         # widths of a 1560 px window), within what the lists' names and the charts need.
         w, h = self.width(), self.height()
         lib = int(min(320, max(220, 0.19 * w)))
-        res = int(min(600, max(420, 0.36 * w)))
+        res = int(min(600, max(470, 0.36 * w)))  # (the Clip column then has its 120 px)
         explain = int(min(320, max(250, 0.36 * h)))
         self.resizeDocks([self.library_dock, self.results_dock], [lib, res], Qt.Horizontal)
         self.resizeDocks([self.results_dock, self.explain_dock], [max(200, h - explain - 120), explain], Qt.Vertical)
@@ -680,7 +680,7 @@ class QtMainWindow(QMainWindow):
 
     # ------------------------------------------------------------------ query
     def open_query_dialog(self):
-        start = self.session.library.root if self.session.library else os.path.expanduser("~")
+        start = self.session.library.root if self.session.library is not None else os.path.expanduser("~")
         path, _ = QFileDialog.getOpenFileName(self, "Open a query clip", start,
                                               "Motion files (*.bvh *.BVH *.amc *.AMC);;All files (*)")
         if path:
