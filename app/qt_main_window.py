@@ -44,6 +44,7 @@ __all__ = ["QtMainWindow", "MAX_PLAYED_RESULTS", "RESCORE_ON_WORKER_ABOVE"]
 
 #: Results shown in the player beside the query.
 MAX_PLAYED_RESULTS = 4
+_PLAYING_SOME = "Playing the best"
 #: Libraries of more clips than this re-score a query for another method on a worker (a
 #: query of 100,000 clips takes 0.5 s by the README's figures, so this many about 0.1 s: a
 #: smaller library is done at once, without the list emptying meanwhile).
@@ -116,7 +117,7 @@ class QtMainWindow(QMainWindow):
         self._shown_query = None  # the query the label and the player show
         self._kept_selection = None  # (paths, current) kept while a rescoring ranks nothing
         self._library_root = None  # the open library's folder (a filter is the library's own)
-        self._played: list[str] = []  # library paths of the results the player shows
+        self._played: list[tuple] = []  # (library path, window) of the results the player shows
         self._dock_widths = None  # {dock: width} the user wants (docks shrink with the window)
         self._window_size = None  # the size the last resizeEvent saw
         self._restoring_docks = False
@@ -976,9 +977,11 @@ class QtMainWindow(QMainWindow):
         rows = self.selected_result_rows()
         wanted = rows[:MAX_PLAYED_RESULTS]
         if len(rows) > MAX_PLAYED_RESULTS:
-            self.status_label.setText(f"Playing the best {MAX_PLAYED_RESULTS} of the {len(rows)} selected "
+            self.status_label.setText(f"{_PLAYING_SOME} {MAX_PLAYED_RESULTS} of the {len(rows)} selected "
                                       f"results (the player shows up to {MAX_PLAYED_RESULTS})")
-        if only_if_changed and [r.path for r in wanted] == self._played:
+        elif self.status_label.text().startswith(_PLAYING_SOME) and self.session.query is not None:
+            self._say_ranked()  # (it would still speak of the larger selection)
+        if only_if_changed and [(r.path, r.window) for r in wanted] == self._played:
             return
         self._play(wanted)
 
@@ -1036,7 +1039,7 @@ class QtMainWindow(QMainWindow):
         # A long take matched in part plays that stretch, from its start (looping with the others).
         wanted = [(r.path, (os.path.join(lib.root, r.path), lib.window_frames(r.window) if r.window >= 0 else None))
                   for r in rows]
-        self._played = [r.path for r in rows]
+        played = [(r.path, r.window) for r in rows]
         cache = self._display_cache
 
         def job(worker):
@@ -1059,6 +1062,7 @@ class QtMainWindow(QMainWindow):
                 cache.popitem(last=False)
             if got_id != self._play_request:
                 return  # a newer selection is on its way
+            self._played = played
             self.player.set_clips([self._query_display] + [d for _, d in out])
             self.results_model.set_played(
                 {rel: skeleton_color(k + 1) for k, (rel, _) in enumerate(wanted)})

@@ -288,8 +288,9 @@ def _cmd_index(args) -> int:
     if not problems and ok == 0 and not r.cancelled:
         print(f"{PROG}: error: {args.dir}: the library holds no .bvh or .amc file", file=sys.stderr)
         return 2
-    # 1: the index is written and searchable, but some files are not in it (a script can tell).
-    return 1 if problems else 0
+    # 3: the index is written and searchable, but some files are not in it (a script can tell;
+    # 1 is Python's own for a crash).
+    return 3 if problems else 0
 
 
 def _controls(args) -> tuple[float, int]:
@@ -541,9 +542,26 @@ def _no_display(env=None) -> str | None:
     if not display:
         return "no display (neither DISPLAY nor WAYLAND_DISPLAY is set)"
     local = re.fullmatch(r"(?:unix)?:(\d+)(?:\.\d+)?", display)
-    if local and not os.path.exists(f"/tmp/.X11-unix/X{local.group(1)}"):
-        return f"no X server runs on display {display} (/tmp/.X11-unix/X{local.group(1)} does not exist)"
+    if local and not _x_socket_answers(int(local.group(1))):
+        return (f"no X server runs on display {display} (nothing answers at /tmp/.X11-unix/X{local.group(1)}; "
+                "QT_QPA_PLATFORM=xcb skips this check)")
     return None
+
+
+def _x_socket_answers(n: int) -> bool:
+    """Whether an X server listens on local display ``n``: its socket file, or (as libxcb
+    tries first, e.g. in a container sharing the host's network) the abstract socket."""
+    if os.path.exists(f"/tmp/.X11-unix/X{n}"):
+        return True
+    import socket
+
+    try:
+        with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as s:
+            s.settimeout(1.0)
+            s.connect(f"\0/tmp/.X11-unix/X{n}")
+        return True
+    except OSError:
+        return False
 
 
 def _cmd_gui(args) -> int:

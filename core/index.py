@@ -799,6 +799,60 @@ def default_index_path(root: str) -> tuple[str, str | None]:
                                      f"{os.path.dirname(_cache_index_path(root))}")
 
 
+def _usable_index(path: str) -> bool:
+    """Whether ``path`` holds an HDF5 file with our mark (a cheap look: its checksums are
+    checked when it is read)."""
+    if not os.path.isfile(path):
+        return False
+    try:
+        import h5py
+
+        with h5py.File(path, "r") as f:
+            return f.attrs.get("format") in (INDEX_FORMAT, INDEX_FORMAT.encode())
+    except Exception:  # noqa: BLE001 - whatever a garbled file makes h5py raise
+        return False
+
+
+def _stored_root(attrs) -> str | None:
+    """The library folder an index says it indexes (indexes written before 0.9: None)."""
+    if "library" not in attrs:
+        return None
+    return os.fsdecode(bytes(np.asarray(attrs["library"]).tobytes()))
+
+
+def _set_stored_root(path: str, root: str) -> None:
+    """Note in an index which library it indexes, in place (an attribute: the rows are not
+    written again). Not possible on read-only media; nothing else depends on it."""
+    try:
+        import h5py
+
+        with h5py.File(path, "r+") as f:
+            f.attrs["library"] = np.void(os.fsencode(root))
+    except Exception:  # noqa: BLE001 - read-only, locked: the index works without it
+        pass
+
+
+def _same_folder(a: str, b: str) -> bool:
+    def norm(p):
+        return os.path.normcase(os.path.realpath(p))
+    return norm(a) == norm(b)
+
+
+def _refuse_another_librarys(index_path: str, old_root: str, old_paths, root: str) -> None:
+    """Raise if the index at ``index_path``, of the library ``old_root``, is not this library's
+    (``root``) moved or renamed: fewer than half of its clips are in ``root``. Indexing would
+    drop their rows."""
+    old_paths = list(old_paths)
+    if os.path.isdir(old_root):
+        # The other library is still there: it is another library, whatever the names.
+        common = 0
+    else:
+        common = sum(os.path.lexists(os.path.join(root, p)) for p in old_paths)
+    if common * 2 < len(old_paths):
+        raise IndexFileError(index_path, f"this is the index of another library ({old_root}, {len(old_paths)} "
+                             "clips); it is left alone: choose another --cache path")
+
+
 def _cache_index_path(root: str) -> str:
     key = hashlib.blake2b(root.encode("utf-8", "surrogateescape"), digest_size=8).hexdigest()
     return os.path.join(_user_cache_dir(), "libraries", f"{os.path.basename(root) or 'library'}-{key}", "index.h5")
@@ -810,6 +864,8 @@ def _writable(folder: str) -> bool:
     made it read-only on purpose (shared data, an archive)."""
     if not os.access(folder, os.W_OK):
         return False
+    if os.name != "posix" or os.geteuid() != 0:
+        return True  # (Windows' read-only attribute on a folder does not stop writing into it)
     try:
         return bool(os.stat(folder).st_mode & 0o222)
     except OSError:
@@ -1266,11 +1322,12 @@ def index_library(root, index_path: str | None = None, jobs: int | None = None,
     root = os.path.abspath(os.fspath(root))
     note = None
     seed = None  # an index to start from that is not the one written (a read-only library's own)
+    chosen = index_path is not None  # a --cache path: it may be another library's by mistake
     if index_path is None:
         index_path, note = default_index_path(root)
         beside = os.path.join(root, INDEX_DIRNAME, "index.h5")
-        if note and not os.path.exists(index_path) and os.path.isfile(beside):
-            seed = beside
+        if note and os.path.isfile(beside) and not _usable_index(index_path):
+            seed = beside  # (the cache's own, when it is there and readable, is the newer)
     index_path = os.path.abspath(index_path)
     options = {}
     if role_override:
@@ -1285,12 +1342,15 @@ def index_library(root, index_path: str | None = None, jobs: int | None = None,
     source = seed or index_path
     loaded = False  # the old index was read and is of these options: nothing to write if nothing changed
     old_root = None  # the library folder the old index says it indexes (older indexes: None)
+    another = None  # (root, paths) of the index given, if it says it is another folder's
     if os.path.exists(source):
         try:
             old, attrs = read_index(source)
             loaded = True
-            if "library" in attrs:
-                old_root = os.fsdecode(bytes(np.asarray(attrs["library"]).tobytes()))
+            old_root = _stored_root(attrs)
+            if chosen and old_root is not None and not _same_folder(old_root, root) and len(old):
+                # Before any rebuild for other options: those would drop its rows too.
+                another = (old_root, list(old["path"]))
             if int(attrs.get("feature_version", -1)) != FEATURE_VERSION:
                 report.rebuilt = f"feature version {attrs.get('feature_version')} -> {FEATURE_VERSION}"
                 old, loaded = IndexTable(), False
@@ -1306,7 +1366,9 @@ def index_library(root, index_path: str | None = None, jobs: int | None = None,
             old = IndexTable()
         except IndexFileError as exc:
             if seed is not None:
-                old, loaded = IndexTable(), False  # the read-only folder's index is of no use: made anew
+                # The read-only folder's own index is of no use: made anew (in the cache).
+                old, loaded = IndexTable(), False
+                report.rebuilt = f"the library's own index cannot be used ({exc.reason})"
             elif os.path.isdir(index_path):
                 raise IndexFileError(index_path, "a folder, not an index file: give --cache a file "
                                      "path (e.g. index.h5 in that folder)") from None
@@ -1319,15 +1381,11 @@ def index_library(root, index_path: str | None = None, jobs: int | None = None,
                                   if reason.startswith("the index file") else f"the old index is damaged ({reason})")
                 old = IndexTable()
 
+    if another is not None:
+        _refuse_another_librarys(index_path, *another, root)
     report_progress(Progress("scan", 0, 0))
     entries, report.scan_errors = scan_library(root)
     old_pos = {p: i for i, p in enumerate(old["path"])}
-    if loaded and old_pos and old_root is not None and old_root != root \
-            and not any(e.relpath in old_pos for e in entries):
-        # Not one clip in common with another folder's index: a --cache path mistaken for
-        # this library's. Indexing would drop every row of it.
-        raise IndexFileError(index_path, f"this is the index of another library ({old_root}, "
-                             f"{len(old_pos)} clips); it is left alone: choose another --cache path")
     keep_rows: list[int] = []
     todo: list[ScanEntry] = []
     todo_hash: list[bytes | None] = []
@@ -1434,6 +1492,8 @@ def index_library(root, index_path: str | None = None, jobs: int | None = None,
         # A read-only library's own index, up to date: used where it is.
         report.index_path = index_path = seed
         report.note = f"the library folder {root} is read-only; its index is used as it is"
+    elif unchanged and (old_root is None or not _same_folder(old_root, root)):
+        _set_stored_root(index_path, root)  # (an index from before, or of the library moved here)
     if not unchanged:  # (an index that is up to date is not written again: it may be on read-only media)
         report_progress(Progress("write", report.indexed, total))
         write_index(index_path, table, options, root)

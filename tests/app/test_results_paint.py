@@ -110,7 +110,7 @@ def test_names_are_shortened_and_laid_out_as_qt_does(qtbot, make_window, demo_li
     open_library(qtbot, w, demo_lib)
     run_query(qtbot, w, src)
     view = w.results_view
-    view.clip_min_width = 0  # (the window keeps 150 px; the painting is compared below that too)
+    view.clip_min_width = 0  # (the window keeps 120 px; the painting is compared below that too)
     hh = view.header()
     widths = set()
     for label_width in range(90, 330, 7):  # the Clip column takes what the Label column leaves

@@ -128,6 +128,10 @@ def test_more_selected_than_the_player_shows_is_said_and_followed(qtbot, make_wi
         qtbot.waitUntil(lambda: [c.name for c in w.player.playback.clips[1:]] ==
                         [os.path.basename(p) for p in best], timeout=WAIT)
         assert len(w.selected_result_rows()) == 6
+    # Fewer selected again: the status bar no longer speaks of six.
+    with qtbot.waitSignal(w.players_loaded, timeout=WAIT):
+        w.select_results([0])
+    assert "Playing the best" not in w.status_label.text() and "clips ranked" in w.status_label.text()
 
 
 def test_the_explanation_shows_charts_only_for_a_result(qtbot, make_window, demo_lib):

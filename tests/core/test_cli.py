@@ -17,7 +17,8 @@ from mocapsearch.core.bvh import read_bvh
 from mocapsearch.core import cli as cli_module
 from mocapsearch.core.cli import main
 
-SHARED = Path(__file__).resolve().parents[3] / "shared"
+from ..conftest import SHARED  # (MOCAPSEARCH_SHARED, else ../shared beside the checkout)
+
 BANDAI = SHARED / "data/bandai-namco-2"
 
 if not (BANDAI / "data").is_dir() or not (BANDAI / "cfg/content_label.txt").is_file():
@@ -147,7 +148,7 @@ def test_index_lists_broken_files_and_indexes_the_good_ones(capsys, fresh_lib):
     (fresh_lib / "data" / "broken_take.bvh").write_bytes(b"\n".join(lines[:200]) + b"\n1.0 2.0")
     (fresh_lib / "data" / "empty_take.bvh").write_bytes(b"")
     rc, out, err = run(capsys, "index", fresh_lib)
-    assert rc == 1, err  # written and searchable, but not whole: a script can tell
+    assert rc == 3, err  # written and searchable, but not whole: a script can tell
     assert "Traceback" not in err
     assert out.splitlines()[0].startswith(f"{N_CLIPS + 2} files: {N_CLIPS} indexed, 2 failed;")
     assert "2 file(s) could not be indexed:" in out
@@ -182,7 +183,7 @@ def test_a_library_opened_through_a_symbolic_link_knows_its_own_clip(capsys, fre
 def test_index_lists_a_directory_named_like_a_clip(capsys, fresh_lib):
     (fresh_lib / "data" / "folder.bvh").mkdir()
     rc, out, err = run(capsys, "index", fresh_lib, "--jobs", "1")
-    assert rc == 1, err
+    assert rc == 3, err
     assert "1 file(s) could not be indexed:" in out
     assert any("data/folder.bvh" in ln and "directory" in ln for ln in out.splitlines())
     assert out.splitlines()[0].startswith(f"{N_CLIPS + 1} files: {N_CLIPS} indexed, 1 failed;")

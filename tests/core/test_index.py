@@ -268,7 +268,7 @@ def test_an_index_that_is_up_to_date_is_not_written_again(small_library, tmp_pat
     assert again.reused == first.clips and again.indexed == 0
     assert (after.st_ino, after.st_mtime_ns) == (before.st_ino, before.st_mtime_ns)
     assert open(first.index_path, "rb").read() == data
-    # ... but a changed label sidecar, a removed file or a new one is written.
+    # ... but one with a file gone is (a new file, a new label: the next test).
     gone = sorted((small_library / "data").glob("*.bvh"))[0]
     gone.unlink()
     third = index_library(small_library, jobs=1)
@@ -292,6 +292,7 @@ def test_a_read_only_librarys_own_index_is_used_and_updated_in_the_cache(tmp_pat
         assert rep.index_path == beside and rep.reused == first.clips and rep.indexed == 0
         assert "read-only" in rep.note and "used as it is" in rep.note
         assert not (tmp_path / "cache").exists()
+        assert Library.open(small_library, update=False)[0].index_path == beside
         lib, _ = Library.open(small_library)
         assert lib.index_path == beside and int(lib.valid.sum()) == first.clips - len(first.failures)
         # A new clip (root can still add one): the index goes to the cache, seeded from the old one.
@@ -308,23 +309,92 @@ def test_a_read_only_librarys_own_index_is_used_and_updated_in_the_cache(tmp_pat
             os.chmod(d, 0o755)
 
 
+def test_a_read_only_library_s_damaged_index_is_made_anew_in_the_cache(tmp_path, small_library, monkeypatch):
+    first = index_library(small_library, jobs=1)
+    data = open(first.index_path, "rb").read()
+    with open(first.index_path, "wb") as fh:
+        fh.write(data[: len(data) // 2])
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    read_only = [small_library, small_library / ".mocapsearch"]
+    for d in read_only:
+        os.chmod(d, 0o555)
+    try:
+        rep = index_library(small_library, jobs=1)
+    finally:
+        for d in read_only:
+            os.chmod(d, 0o755)
+    assert rep.index_path.startswith(str(tmp_path / "cache")) and rep.indexed == first.clips
+    assert rep.rebuilt.startswith("the library's own index cannot be used (")
+
+
 def test_another_library_s_index_given_as_the_cache_is_left_alone(small_library, tmp_path):
-    """--cache pointed at another library's index dropped its every row, silently."""
+    """--cache pointed at another library's index dropped its every row, silently (with other
+    options too: it was rebuilt for them)."""
     cache = tmp_path / "idx.h5"
     first = index_library(small_library, index_path=cache, jobs=1)
     data = cache.read_bytes()
     other = tmp_path / "other"
     other.mkdir()
     shutil.copy(need(SPEC) / "clips" / "wave_right_cmu.bvh", other / "wave.bvh")
-    with pytest.raises(IndexFileError) as info:
-        index_library(other, index_path=cache, jobs=1)
-    assert f"the index of another library ({small_library}, {first.clips} clips)" in str(info.value)
-    assert cache.read_bytes() == data
-    # A library moved (or copied) to another folder keeps using its index.
+    copy = tmp_path / "copy"  # the same names, but the library it indexes is still there
+    shutil.copytree(small_library, copy, copy_function=shutil.copy2,
+                    ignore=shutil.ignore_patterns(".mocapsearch"))
+    for lib, kw in ((other, {}), (other, {"up": "+z"}), (copy, {})):
+        with pytest.raises(IndexFileError) as info:
+            index_library(lib, index_path=cache, jobs=1, **kw)
+        assert f"the index of another library ({small_library}, {first.clips} clips)" in str(info.value)
+        assert cache.read_bytes() == data
+    # A library moved to another folder keeps using its index; through a link too.
     moved = tmp_path / "moved"
-    shutil.copytree(small_library, moved, copy_function=shutil.copy2)
+    shutil.move(str(copy), str(moved))
+    shutil.rmtree(small_library)  # (it is moved: not there any more)
     rep = index_library(moved, index_path=cache, jobs=1)
     assert rep.reused == first.clips and rep.removed == 0
+    link = tmp_path / "link"
+    os.symlink(moved, link)
+    assert index_library(link, index_path=cache, jobs=1).reused == first.clips
+
+
+def test_a_moved_library_keeps_its_own_index_whatever_changed(small_library, tmp_path):
+    """The check for another library's index is for a --cache path only: a library moved
+    with its .mocapsearch, then emptied or refilled, is indexed as usual."""
+    index_library(small_library, jobs=1)
+    moved = tmp_path / "moved"
+    shutil.move(str(small_library), str(moved))
+    for f in (moved / "data").glob("*.bvh"):
+        f.unlink()
+    shutil.copy(need(SPEC) / "clips" / "wave_right_cmu.bvh", moved / "new.bvh")
+    rep = index_library(moved, jobs=1)
+    assert rep.indexed == 1 and rep.clips == 1 and rep.index_path == str(moved / ".mocapsearch" / "index.h5")
+
+
+def test_an_index_from_before_learns_its_library_in_place(small_library):
+    first = index_library(small_library, jobs=1)
+    with h5py.File(first.index_path, "r+") as f:
+        del f.attrs["library"]
+    rows_before = read_index(first.index_path)[0]
+    index_library(small_library, jobs=1)
+    with h5py.File(first.index_path, "r") as f:
+        assert os.fsdecode(f.attrs["library"].tobytes()) == str(small_library)
+    after = read_index(first.index_path)[0]  # (checksums still hold: only an attribute changed)
+    assert list(after["path"]) == list(rows_before["path"])
+
+
+def test_an_up_to_date_index_is_written_when_a_file_or_a_label_comes(small_library):
+    first = index_library(small_library, jobs=1)
+    ino = os.stat(first.index_path).st_ino
+    src = sorted((small_library / "data").glob("*.bvh"))[0]
+    shutil.copy(src, small_library / "data" / "nolabel.bvh")  # a name without "_": no label
+    rep = index_library(small_library, jobs=1)
+    assert rep.indexed == 1 and os.stat(first.index_path).st_ino != ino
+    lib = Library.open(small_library, update=False)[0]
+    assert lib.table["label"][lib.row_of("data/nolabel.bvh")] == ""
+    ino = os.stat(first.index_path).st_ino
+    (small_library / "data" / "nolabel.json").write_text('{"label": "walk"}')
+    rep = index_library(small_library, jobs=1)
+    assert rep.indexed == 0 and os.stat(first.index_path).st_ino != ino  # the new label is written
+    lib = Library.open(small_library, update=False)[0]
+    assert lib.table["label"][lib.row_of("data/nolabel.bvh")] == "walk"
 
 
 def test_a_cache_path_that_is_not_an_index_is_never_replaced(small_library, tmp_path):

@@ -391,7 +391,7 @@ def test_the_cli_lists_the_bad_files_of_a_library(tmp_path, capsys):
     (lib / "empty.bvh").write_bytes(b"")
     (lib / "dir.bvh").mkdir()
     os.symlink("loop.bvh", lib / "loop.bvh")
-    assert main(["index", str(lib), "--jobs", "1", "-q"]) == 1  # some files failed
+    assert main(["index", str(lib), "--jobs", "1", "-q"]) == 3  # some files failed
     out = capsys.readouterr().out
     assert "4 files: 1 indexed, 3 failed;" in out  # a folder and a link loop are listed too
     listed = out.split("3 file(s) could not be indexed:\n", 1)[1].strip().splitlines()
