@@ -120,6 +120,7 @@ class QtMainWindow(QMainWindow):
         self._played: list[tuple] = []  # (library path, window) of the results the player shows
         self._dock_widths = None  # {dock: width} the user wants (docks shrink with the window)
         self._window_size = None  # the size the last resizeEvent saw
+        self._explain_height = None  # the explanation's height the user wants
         self._restoring_docks = False
         self.setWindowTitle("MocapSearch")
         self.setAcceptDrops(True)
@@ -132,7 +133,7 @@ class QtMainWindow(QMainWindow):
         self._build_menus()
         self._connect_session()
         self._restore_settings()
-        for dock in (self.library_dock, self.results_dock):
+        for dock in (self.library_dock, self.results_dock, self.explain_dock):
             dock.installEventFilter(self)
 
     # ------------------------------------------------------------------ construction
@@ -465,6 +466,8 @@ class QtMainWindow(QMainWindow):
         player taking all of it."""
         super().resizeEvent(event)
         self._window_size = self.size()
+        if event.size().height() > event.oldSize().height():
+            self._restore_explain_height()
         if not self._dock_widths or event.size().width() <= event.oldSize().width():
             return
         docks = self._side_docks()
@@ -477,13 +480,30 @@ class QtMainWindow(QMainWindow):
             self.resizeDocks(docks, [max(w, d.width()) for w, d in zip(want, docks)], Qt.Horizontal)
             QTimer.singleShot(0, lambda: setattr(self, "_restoring_docks", False))
 
+    def _restore_explain_height(self):
+        """The results list and the explanation share the right side: made taller again, the
+        window gives the explanation back the height it had (the list took all of it)."""
+        want, res, exp = self._explain_height, self.results_dock, self.explain_dock
+        if not want or not (res.isVisible() and exp.isVisible()) or res.isFloating() or exp.isFloating() \
+                or self.dockWidgetArea(res) != self.dockWidgetArea(exp) or exp.height() >= want - 1:
+            return
+        total = res.height() + exp.height()
+        want = min(want, max(0, total - 200))  # (the list keeps 200 px)
+        if want > exp.height() + 1:
+            self._restoring_docks = True
+            self.resizeDocks([res, exp], [total - want, want], Qt.Vertical)
+            QTimer.singleShot(0, lambda: setattr(self, "_restoring_docks", False))
+
     def _dock_resized(self, dock):
         # The window's layout resizes the docks before the window's resizeEvent runs: a dock
         # resized while the window's size is not yet the one its last resizeEvent saw is
         # squeezed (or grown) by the window, not by the user.
         if (self._window_size == self.size() and not self._restoring_docks and self.isVisible()
                 and not dock.isFloating()):
-            # The user dragged a separator (or restored a layout): the width to come back to.
+            # The user dragged a separator (or restored a layout): the size to come back to.
+            if dock is self.explain_dock:
+                self._explain_height = dock.height()
+                return
             if self._dock_widths is None:
                 self._dock_widths = {}
             self._dock_widths[dock] = dock.width()
@@ -988,7 +1008,7 @@ class QtMainWindow(QMainWindow):
     def eventFilter(self, obj, event):
         """Enter on a library clip finds clips like it; Enter on a result plays it (as a
         double-click does)."""
-        if event.type() == QEvent.Resize and obj in (self.library_dock, self.results_dock):
+        if event.type() == QEvent.Resize and obj in (self.library_dock, self.results_dock, self.explain_dock):
             self._dock_resized(obj)
             return False
         if event.type() == QEvent.KeyPress and event.key() in (Qt.Key_Return, Qt.Key_Enter) \

@@ -473,11 +473,13 @@ class ResultsTreeModel(QAbstractItemModel):
             return None
         c = index.column()
         if role == _DECORATION:
-            if c != 0 or not self.played:
+            if c != 0:
                 return None
-            path = self.row_at(index).path
-            # a decoration stays visible on a selected row
-            return _swatch(self.played[path]) if path in self.played else None
+            path = self.row_at(index).path if self.played else None
+            # A decoration stays visible on a selected row. Every row has one (a clear one when
+            # its clip is not played): a row with a decoration is 2 px taller, and the list's
+            # rows are all as tall as its first.
+            return _swatch(self.played[path] if path in self.played else "transparent")
         if role == _FOREGROUND:
             return _GREY if c == self.GROUP_COLUMN and index.internalId() != 0 else None
         r = self.row_at(index)

@@ -453,7 +453,10 @@ class SkeletonCanvas:
         self._trails.set_data(
             pos=self._trail_positions(), color=np.concatenate(t_rgba), connect=np.concatenate(t_conn).astype(np.int32)
         )
-        self._labels.text = [t or f"clip {i}" for i, t in enumerate(distinct_labels([c.name for c in self.clips]))]
+        # (five skeletons side by side leave a label less room than three)
+        limit = 20 if len(self.clips) <= 3 else 16
+        self._labels.text = [t or f"clip {i}" for i, t in
+                             enumerate(distinct_labels([c.name for c in self.clips], limit))]
         self._labels.color = colors
         self._labels.pos = self._label_positions()
         self.fit()

@@ -484,10 +484,11 @@ def _cmd_info(args) -> int:
     clip = load_clip(args.clip)
     try:
         feats = compute_features(clip, role_override=_override(args), up=args.up)
-    except RoleMappingError:
+    except RoleMappingError as exc:
         # What a role mapping file needs: the skeleton's joint names, where they hang.
         _print_skeleton(args, clip)
-        raise
+        raise RoleMappingError(exc.path, exc.reason.replace("mocapsearch info CLIP lists the joints",
+                                                            "its joints are listed above"), exc.line) from None
     roles = feats.roles
     info = {
         "file": args.clip, "format": clip.source_format, "frames": clip.n_frames,

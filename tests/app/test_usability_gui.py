@@ -168,6 +168,12 @@ def test_the_panels_get_their_widths_back_when_the_window_grows(qtbot, make_wind
     qtbot.wait(200)
     w.resize(1500, 900)
     qtbot.waitUntil(lambda: abs(w.results_dock.width() - (res_w + 80)) <= 2, timeout=5000)
+    # The same for the explanation's height under the results (after a shorter window).
+    exp_h = w.explain_dock.height()
+    w.resize(1500, w.minimumSizeHint().height())
+    qtbot.waitUntil(lambda: w.explain_dock.height() < exp_h - 50, timeout=5000)
+    w.resize(1500, 900)
+    qtbot.waitUntil(lambda: abs(w.explain_dock.height() - exp_h) <= 2, timeout=5000)
 
 
 def test_skeleton_labels_keep_what_tells_the_clips_apart():
@@ -214,3 +220,17 @@ def test_labels_are_cut_at_their_end_so_that_actions_stay_apart(qtbot, make_wind
     view.itemDelegateForColumn(ResultsTreeModel.LABEL_COLUMN).initStyleOption(
         opt, w.results_model.index(0, ResultsTreeModel.LABEL_COLUMN))
     assert opt.textElideMode == Qt.ElideRight
+
+
+def test_rows_keep_their_height_when_results_play(qtbot, make_window, demo_lib):
+    """The played clips' swatches made every row 2 px taller: the first click moved the list."""
+    w = make_window()
+    open_library(qtbot, w, demo_lib)
+    run_query(qtbot, w, demo_lib / "walk_fast-small.bvh")
+    view, model = w.results_view, w.results_model
+    before = [view.visualRect(model.index(k, 1)).top() for k in range(8)]
+    with qtbot.waitSignal(w.players_loaded, timeout=WAIT):
+        w.select_results([0, 1])
+    qtbot.wait(50)
+    assert model.played  # the swatches are shown
+    assert [view.visualRect(model.index(k, 1)).top() for k in range(8)] == before

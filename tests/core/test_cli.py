@@ -474,7 +474,7 @@ def test_info_when_the_roles_cannot_be_found(capsys, tmp_path):
                      b" JOINT B\n {\n  OFFSET 0 1 0\n  CHANNELS 3 Zrotation Xrotation Yrotation\n }\n}\n"
                      b"MOTION\nFrames: 2\nFrame Time: 0.1\n0 0 0 0 0 0\n0 0 0 0 0 0\n")
     rc, out, err = run(capsys, "info", tiny)
-    assert_one_error_line(rc, out, err, str(tiny), "pelvis", "--roles", "mocapsearch info CLIP lists the joints")
+    assert_one_error_line(rc, out, err, str(tiny), "pelvis", "--roles", "its joints are listed above")
     # ... and it does: the joints a mapping file can name, as a tree, on stdout.
     assert out.splitlines()[2:] == ["joints     2 (a role mapping file names some of these):", "  A", "    B"]
     rc, out, err = run(capsys, "info", tiny, "--json")
