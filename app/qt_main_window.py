@@ -183,6 +183,7 @@ class QtMainWindow(QMainWindow):
         self.library_view.horizontalHeader().setStretchLastSection(True)
         self.library_view.setColumnWidth(0, 190)
         self.library_view.setTextElideMode(Qt.ElideMiddle)
+        self.library_view.setWordWrap(False)  # (wrapped at a hyphen, a name lost its end, not its middle)
         self.library_view.setContextMenuPolicy(Qt.ActionsContextMenu)
         self.library_view.doubleClicked.connect(lambda idx: self.find_similar(self._library_row(idx)))
         self.library_view.setTabKeyNavigation(False)  # Tab goes to the next panel, not the next cell
