@@ -799,6 +799,17 @@ def default_index_path(root: str) -> tuple[str, str | None]:
                                      f"{os.path.dirname(_cache_index_path(root))}")
 
 
+#: Feature columns the indexer leaves in the old index file while it works (POSIX: the file
+#: it replaces stays readable through the open handle; elsewhere it is read whole).
+_KEEP_ON_DISK = ("sd",) if os.name == "posix" else ()
+
+
+def _close_disk_columns(table: "IndexTable") -> None:
+    for v in table.columns.values():
+        if isinstance(v, DiskColumn):
+            v.close()
+
+
 def _usable_index(path: str) -> bool:
     """Whether ``path`` holds an HDF5 file with our mark (a cheap look: its checksums are
     checked when it is read)."""
@@ -1345,7 +1356,9 @@ def index_library(root, index_path: str | None = None, jobs: int | None = None,
     another = None  # (root, paths) of the index given, if it says it is another folder's
     if os.path.exists(source):
         try:
-            old, attrs = read_index(source)
+            # The SDs (three quarters of it) stay in the file: an index that is up to date
+            # needs none of them, and an update reads the rows it keeps when it writes.
+            old, attrs = read_index(source, on_disk=_KEEP_ON_DISK)
             loaded = True
             old_root = _stored_root(attrs)
             if chosen and old_root is not None and not _same_folder(old_root, root) and len(old):
@@ -1488,6 +1501,7 @@ def index_library(root, index_path: str | None = None, jobs: int | None = None,
             unchanged = not any(labels.label(os.path.join(root, p)) or label_from_name(p) for p in unlabelled)
     # (An index that is up to date is taken as read: copying its rows costs more than reading it.)
     table = old.sorted() if unchanged else assemble()
+    _close_disk_columns(old)  # (the rows kept are read; the file may be written in place below)
     if unchanged and seed is not None:
         # A read-only library's own index, up to date: used where it is.
         report.index_path = index_path = seed

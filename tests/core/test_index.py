@@ -704,3 +704,26 @@ def test_pool_batches_put_big_files_first_alone_and_keep_short_clips_together():
     # Towards the end, batches get smaller (a quarter of a worker's share of what is left).
     assert len(batches[-2]) < len(batches[1])
     assert plan([]) == []
+
+
+@pytest.mark.skipif(os.name != "posix", reason="the SDs stay in the file on POSIX only")
+def test_the_indexer_leaves_the_old_sds_in_the_file(small_library, monkeypatch):
+    """Three quarters of an index are SDs: an up-to-date library's indexing reads none of them
+    (at 100k clips that was 760 MB held while a library opened), an update reads the rows it
+    keeps, and they come out as they went in."""
+    first = index_library(small_library, jobs=1)
+    before, _ = read_index(first.index_path)
+    reads = []
+    real = index_module.DiskColumn._read
+    monkeypatch.setattr(index_module.DiskColumn, "_read", lambda self, sel: reads.append(self._name) or real(self, sel))
+    index_library(small_library, jobs=1)
+    assert reads == []
+    gone = sorted((small_library / "data").glob("*.bvh"))[0]
+    gone.unlink()
+    index_library(small_library, jobs=1)
+    assert reads and all(r.endswith("sd") for r in reads)
+    monkeypatch.undo()
+    after, _ = read_index(first.index_path)
+    for k, p in enumerate(after["path"]):
+        j = list(before["path"]).index(p)
+        np.testing.assert_array_equal(after["sd"][k], before["sd"][j])
