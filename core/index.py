@@ -83,7 +83,8 @@ from .bvh import read_bytes
 __all__ = [
     "INDEX_FORMAT", "INDEX_FORMAT_VERSION", "IndexTable", "DiskColumn", "WindowTable", "WINDOW_COLUMNS",
     "IndexReport", "Progress",
-    "index_library", "scan_library", "read_index", "write_index", "default_index_path", "with_scan_errors",
+    "index_library", "scan_library", "read_index", "write_index", "default_index_path", "own_index_path",
+    "read_only_own_index", "with_scan_errors",
 ]
 
 INDEX_FORMAT = "mocapsearch-index"
@@ -441,7 +442,7 @@ def write_index(path: str, table: IndexTable, options: dict | None = None, root:
             f.attrs["feature_version"] = FEATURE_VERSION
             f.attrs["options"] = json.dumps(options or {}, sort_keys=True)
             if root is not None:
-                f.attrs["library"] = np.void(os.fsencode(root))  # (bytes: any file name)
+                f.attrs["library"] = _root_attr(root)
             f.attrs["updated"] = _now()
             f.attrs["rows"] = n
             sums = {}
@@ -764,13 +765,7 @@ def _looks_like_our_index(path: str) -> bool:
     if not head:
         return True  # an empty file (a write cut short at its start) holds nothing to lose
     if head == _HDF5_SIGNATURE:
-        try:
-            import h5py
-
-            with h5py.File(path, "r") as f:
-                return f.attrs.get("format") in (INDEX_FORMAT, INDEX_FORMAT.encode())
-        except Exception:  # noqa: BLE001 - truncated HDF5: the mark cannot be read
-            return True
+        return _our_mark(path) is not False  # (truncated HDF5: the mark cannot be read)
     parent = os.path.basename(os.path.dirname(os.path.abspath(path)))
     return parent == INDEX_DIRNAME or os.path.abspath(path).startswith(_user_cache_dir())
 
@@ -784,6 +779,11 @@ def _user_cache_dir() -> str:
     return os.path.join(base, "mocapsearch")
 
 
+def own_index_path(root: str) -> str:
+    """The index beside a library: ``<root>/.mocapsearch/index.h5``."""
+    return os.path.join(os.path.abspath(root), INDEX_DIRNAME, "index.h5")
+
+
 def default_index_path(root: str) -> tuple[str, str | None]:
     """Where the index of ``root`` lives, and a note for the user if it is not beside it.
 
@@ -791,10 +791,9 @@ def default_index_path(root: str) -> tuple[str, str | None]:
     (mounted media, another user's folder) it goes to the user's cache folder instead.
     """
     root = os.path.abspath(root)
-    beside = os.path.join(root, INDEX_DIRNAME, "index.h5")
-    folder = os.path.dirname(beside)
+    folder = os.path.dirname(own_index_path(root))
     if _writable(folder if os.path.isdir(folder) else root):
-        return beside, None
+        return own_index_path(root), None
     return _cache_index_path(root), (f"the library folder {root} is read-only; its index is kept in "
                                      f"{os.path.dirname(_cache_index_path(root))}")
 
@@ -810,18 +809,29 @@ def _close_disk_columns(table: "IndexTable") -> None:
             v.close()
 
 
-def _usable_index(path: str) -> bool:
-    """Whether ``path`` holds an HDF5 file with our mark (a cheap look: its checksums are
-    checked when it is read)."""
-    if not os.path.isfile(path):
-        return False
+def _our_mark(path: str) -> bool | None:
+    """Whether the HDF5 file at ``path`` carries MocapSearch's format mark; None if it cannot
+    be opened as HDF5 (a cheap look: the checksums are checked when it is read)."""
     try:
         import h5py
 
         with h5py.File(path, "r") as f:
             return f.attrs.get("format") in (INDEX_FORMAT, INDEX_FORMAT.encode())
     except Exception:  # noqa: BLE001 - whatever a garbled file makes h5py raise
-        return False
+        return None
+
+
+def read_only_own_index(root: str, index_path: str) -> str | None:
+    """A read-only library's own index (``<root>/.mocapsearch/index.h5``), to be read while
+    the user's cache (``index_path``, :func:`default_index_path`) has none of its own."""
+    beside = own_index_path(root)
+    if index_path != beside and os.path.isfile(beside) and not (os.path.isfile(index_path) and _our_mark(index_path)):
+        return beside
+    return None
+
+
+def _root_attr(root: str):
+    return np.void(os.fsencode(root))  # (bytes: any file name)
 
 
 def _stored_root(attrs) -> str | None:
@@ -838,7 +848,7 @@ def _set_stored_root(path: str, root: str) -> None:
         import h5py
 
         with h5py.File(path, "r+") as f:
-            f.attrs["library"] = np.void(os.fsencode(root))
+            f.attrs["library"] = _root_attr(root)
     except Exception:  # noqa: BLE001 - read-only, locked: the index works without it
         pass
 
@@ -1336,9 +1346,7 @@ def index_library(root, index_path: str | None = None, jobs: int | None = None,
     chosen = index_path is not None  # a --cache path: it may be another library's by mistake
     if index_path is None:
         index_path, note = default_index_path(root)
-        beside = os.path.join(root, INDEX_DIRNAME, "index.h5")
-        if note and os.path.isfile(beside) and not _usable_index(index_path):
-            seed = beside  # (the cache's own, when it is there and readable, is the newer)
+        seed = read_only_own_index(root, index_path)  # (the cache's own, when it reads, is newer)
     index_path = os.path.abspath(index_path)
     options = {}
     if role_override:

@@ -10,7 +10,7 @@ import numpy as np
 
 from .errors import MocapSearchError
 from .features import ClipFeatures
-from .index import INDEX_DIRNAME, IndexTable, default_index_path, index_library, read_index
+from .index import IndexTable, default_index_path, index_library, read_index, read_only_own_index
 
 #: Feature columns a library opened for searching leaves in its index file (see DiskColumn).
 #: POSIX only: there a re-index can rename a new file over one that is open; Windows refuses.
@@ -63,10 +63,8 @@ class Library:
             report = index_library(root, index_path, **index_kwargs)
             index_path = report.index_path
         elif index_path is None:
-            index_path, note = default_index_path(root)
-            beside = os.path.join(root, INDEX_DIRNAME, "index.h5")
-            if note and not os.path.isfile(index_path) and os.path.isfile(beside):
-                index_path = beside  # a read-only library's own index, not yet copied to the cache
+            index_path = default_index_path(root)[0]
+            index_path = read_only_own_index(root, index_path) or index_path
         # The clips' SDs (three quarters of an index) stay in the file: the paper's queries read
         # the PaperStore made from them (1.5 kB a clip instead of 7.6 kB); a few rows are read
         # when a result is explained or grouped.

@@ -1,5 +1,6 @@
 """The HDF5 index: layout, incremental updates, interrupted runs, damaged files, progress."""
 
+import contextlib
 import os
 import shutil
 import signal
@@ -240,18 +241,24 @@ def test_killed_indexer_leaves_a_readable_index(tmp_path):
     np.testing.assert_array_equal(final["ap"], ref["ap"])
 
 
-def test_read_only_library_indexes_into_the_user_cache(tmp_path, small_library, monkeypatch):
-    if os.geteuid() == 0:
-        # root can write anywhere: simulate the read-only folder through os.access.
-        real = os.access
-        monkeypatch.setattr(os, "access", lambda p, m: False if str(p).startswith(str(small_library)) and m == os.W_OK else real(p, m))
-    else:
-        os.chmod(small_library, 0o555)
-    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+@contextlib.contextmanager
+def read_only(library):
+    """``library`` and its index folder as on a read-only mount (their mode says so, which
+    MocapSearch honours for root too)."""
+    folders = [d for d in (library, library / ".mocapsearch") if d.is_dir()]
+    for d in folders:
+        os.chmod(d, 0o555)
     try:
-        rep = index_library(small_library, jobs=1)
+        yield
     finally:
-        os.chmod(small_library, 0o755)
+        for d in folders:
+            os.chmod(d, 0o755)
+
+
+def test_read_only_library_indexes_into_the_user_cache(tmp_path, small_library, monkeypatch):
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    with read_only(small_library):
+        rep = index_library(small_library, jobs=1)
     assert rep.index_path.startswith(str(tmp_path / "cache"))
     assert rep.note and "read-only" in rep.note
     assert not (small_library / ".mocapsearch").exists()
@@ -284,10 +291,7 @@ def test_a_read_only_librarys_own_index_is_used_and_updated_in_the_cache(tmp_pat
     beside = first.index_path
     written = os.stat(beside).st_mtime_ns
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
-    read_only = [small_library, small_library / ".mocapsearch"]  # as on a read-only mount
-    for d in read_only:
-        os.chmod(d, 0o555)
-    try:
+    with read_only(small_library):
         rep = index_library(small_library, jobs=1)
         assert rep.index_path == beside and rep.reused == first.clips and rep.indexed == 0
         assert "read-only" in rep.note and "used as it is" in rep.note
@@ -304,9 +308,6 @@ def test_a_read_only_librarys_own_index_is_used_and_updated_in_the_cache(tmp_pat
         again = index_library(small_library, jobs=1)  # the cache's index from now on
         assert again.index_path == rep.index_path and again.indexed == 0
         assert os.stat(beside).st_mtime_ns == written  # the library's own never touched
-    finally:
-        for d in read_only:
-            os.chmod(d, 0o755)
 
 
 def test_a_read_only_library_s_damaged_index_is_made_anew_in_the_cache(tmp_path, small_library, monkeypatch):
@@ -315,14 +316,8 @@ def test_a_read_only_library_s_damaged_index_is_made_anew_in_the_cache(tmp_path,
     with open(first.index_path, "wb") as fh:
         fh.write(data[: len(data) // 2])
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
-    read_only = [small_library, small_library / ".mocapsearch"]
-    for d in read_only:
-        os.chmod(d, 0o555)
-    try:
+    with read_only(small_library):
         rep = index_library(small_library, jobs=1)
-    finally:
-        for d in read_only:
-            os.chmod(d, 0o755)
     assert rep.index_path.startswith(str(tmp_path / "cache")) and rep.indexed == first.clips
     assert rep.rebuilt.startswith("the library's own index cannot be used (")
 
