@@ -365,8 +365,7 @@ def _cmd_evaluate(args) -> int:
     labels = library_labels(lib, args.label_regex)
     labelled = sum(1 for lab in labels if lab)
     if labelled < 2:
-        if not lib.valid.any():
-            lib.check_searchable()
+        lib.check_searchable()  # (an empty library says so, not that its labels are missing)
         regex = getattr(args.label_regex, "pattern", args.label_regex)
         why = (f"--label-regex {regex!r} gives a label to {labelled} of {len(labels)} clips"
                if args.label_regex else "fewer than two clips have a label (a sidecar's, or the file "
@@ -491,7 +490,7 @@ def _cmd_info(args) -> int:
                                                             "its joints are listed above"), exc.line) from None
     roles = feats.roles
     info = {
-        "file": args.clip, "format": clip.source_format, "frames": clip.n_frames,
+        **_clip_head(args, clip),
         "frame_rate": round(clip.frame_rate, 4), "duration_s": round(clip.duration, 4),
         "joints": clip.skeleton.n_joints, "channels": clip.skeleton.n_channels, "up": feats.up,
         "roles": {r: {"joint": roles.names[r], "how": roles.how[r]} for r in roles.names},
@@ -501,9 +500,7 @@ def _cmd_info(args) -> int:
     if args.json:
         print(json.dumps(info, indent=1))
         return 0
-    print(f"file       {args.clip}")
-    print(f"format     {clip.source_format.upper()}")
-    print(f"frames     {clip.n_frames} at {clip.frame_rate:.4g} fps ({clip.duration:.2f} s)")
+    _print_clip_head(args, clip)
     print(f"joints     {clip.skeleton.n_joints} ({clip.skeleton.n_channels} channels)")
     print(f"up axis    {feats.up}{' (set)' if args.up else ' (detected)'}")
     print("roles:")
@@ -512,17 +509,26 @@ def _cmd_info(args) -> int:
     return 0
 
 
+def _clip_head(args, clip) -> dict:
+    return {"file": args.clip, "format": clip.source_format, "frames": clip.n_frames}
+
+
+def _print_clip_head(args, clip) -> None:
+    print(f"file       {args.clip}")
+    print(f"format     {clip.source_format.upper()}")
+    print(f"frames     {clip.n_frames} at {clip.frame_rate:.4g} fps ({clip.duration:.2f} s)")
+
+
 def _print_skeleton(args, clip) -> None:
     """``info`` of a clip whose roles cannot be found: its joints as a tree (or, with --json,
     a list of {name, parent}), on stdout; the error follows on stderr."""
     sk = clip.skeleton
     if args.json:
-        print(json.dumps({"file": args.clip, "format": clip.source_format, "frames": clip.n_frames,
+        print(json.dumps({**_clip_head(args, clip),
                           "joints": [{"name": n, "parent": sk.names[p] if p >= 0 else None}
                                      for n, p in zip(sk.names, sk.parents.tolist())]}, indent=1))
         return
-    print(f"file       {args.clip}")
-    print(f"frames     {clip.n_frames} at {clip.frame_rate:.4g} fps ({clip.duration:.2f} s)")
+    _print_clip_head(args, clip)
     print(f"joints     {sk.n_joints} (a role mapping file names some of these):")
     depth = []
     for j, (name, p) in enumerate(zip(sk.names, sk.parents.tolist())):

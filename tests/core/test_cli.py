@@ -476,7 +476,8 @@ def test_info_when_the_roles_cannot_be_found(capsys, tmp_path):
     rc, out, err = run(capsys, "info", tiny)
     assert_one_error_line(rc, out, err, str(tiny), "pelvis", "--roles", "its joints are listed above")
     # ... and it does: the joints a mapping file can name, as a tree, on stdout.
-    assert out.splitlines()[2:] == ["joints     2 (a role mapping file names some of these):", "  A", "    B"]
+    assert out.splitlines()[1:] == ["format     BVH", "frames     2 at 10 fps (0.20 s)",
+                                    "joints     2 (a role mapping file names some of these):", "  A", "    B"]
     rc, out, err = run(capsys, "info", tiny, "--json")
     assert rc == 2 and json.loads(out)["joints"] == [{"name": "A", "parent": None}, {"name": "B", "parent": "A"}]
     # With a mapping of those joints the roles are found (the eleven roles on two joints).
