@@ -118,7 +118,7 @@ class QtMainWindow(QMainWindow):
         self._kept_selection = None  # (paths, current) kept while a rescoring ranks nothing
         self._library_root = None  # the open library's folder (a filter is the library's own)
         self._played: list[tuple] = []  # (library path, window) of the results the player shows
-        self._dock_widths = None  # {dock: width} the user wants (docks shrink with the window)
+        self._dock_widths: dict = {}  # {dock: width} the user wants (docks shrink with the window)
         self._window_size = None  # the size the last resizeEvent saw
         self._explain_height = None  # the explanation's height the user wants
         self._restoring_docks = False
@@ -477,9 +477,13 @@ class QtMainWindow(QMainWindow):
         if sum(want) > room:
             want = [int(w * room / sum(want)) for w in want]
         if any(w > d.width() + 1 for w, d in zip(want, docks)):
-            self._restoring_docks = True  # these widths are not the user's (they may be less)
-            self.resizeDocks(docks, [max(w, d.width()) for w, d in zip(want, docks)], Qt.Horizontal)
-            QTimer.singleShot(0, lambda: setattr(self, "_restoring_docks", False))
+            self._give_back(docks, [max(w, d.width()) for w, d in zip(want, docks)], Qt.Horizontal)
+
+    def _give_back(self, docks, sizes, orientation):
+        """resizeDocks, with the sizes it gives not taken for the user's (they may be less)."""
+        self._restoring_docks = True
+        self.resizeDocks(docks, sizes, orientation)
+        QTimer.singleShot(0, lambda: setattr(self, "_restoring_docks", False))
 
     def _restore_explain_height(self):
         """The results list and the explanation share the right side: made taller again, the
@@ -491,9 +495,7 @@ class QtMainWindow(QMainWindow):
         total = res.height() + exp.height()
         want = min(want, max(0, total - 200))  # (the list keeps 200 px)
         if want > exp.height() + 1:
-            self._restoring_docks = True
-            self.resizeDocks([res, exp], [total - want, want], Qt.Vertical)
-            QTimer.singleShot(0, lambda: setattr(self, "_restoring_docks", False))
+            self._give_back([res, exp], [total - want, want], Qt.Vertical)
 
     def _dock_resized(self, dock):
         # The window's layout resizes the docks before the window's resizeEvent runs: a dock
@@ -504,10 +506,8 @@ class QtMainWindow(QMainWindow):
             # The user dragged a separator (or restored a layout): the size to come back to.
             if dock is self.explain_dock:
                 self._explain_height = dock.height()
-                return
-            if self._dock_widths is None:
-                self._dock_widths = {}
-            self._dock_widths[dock] = dock.width()
+            else:
+                self._dock_widths[dock] = dock.width()
 
     def save_settings(self):
         s = self.settings
@@ -764,16 +764,21 @@ class QtMainWindow(QMainWindow):
         if s.set_query(query):
             self._say_ranked()
 
+    def _ranked_count(self) -> int:
+        """Clips a query ranks: the library's indexed ones, but the query when it is one of them."""
+        lib, q = self.session.library, self.session.query
+        if lib is None:
+            return 0
+        return int(lib.valid.sum()) - (q is not None and q.library_row is not None)
+
     def _say_ranked(self):
         lib = self.session.library
         failed = len(lib) - int(lib.valid.sum())
-        q = self.session.query
-        own = q is not None and q.library_row is not None  # (left out of its own results)
-        notes = [n for n in ("the query itself left out" if own else "",
-                             f"{failed} could not be indexed" if failed else "") if n]
+        n = self._ranked_count()
+        notes = [note for note in ("the query itself left out" if n < lib.valid.sum() else "",
+                                   f"{failed} could not be indexed" if failed else "") if note]
         extra = f" ({'; '.join(notes)})" if notes else ""
-        self.status_label.setText(f"{int(lib.valid.sum()) - own} clips ranked by the "
-                                  f"{method_name(self.session.method)} method{extra}")
+        self.status_label.setText(f"{n} clips ranked by the {method_name(self.session.method)} method{extra}")
 
     # ------------------------------------------------------------------ method
     def _rescores_on_worker(self) -> bool:
@@ -945,8 +950,7 @@ class QtMainWindow(QMainWindow):
             # The best-ranked of the selection may be others now: the player follows.
             self._play_selection(only_if_changed=True)
         lib = self.session.library
-        n = int(lib.valid.sum()) - (1 if self.session.query and self.session.query.library_row is not None else 0) \
-            if lib is not None else 0
+        n = self._ranked_count()
         name = method_name(self.session.method)
         text = f"{len(rows)} of {n} clips shown, ranked by the {name} method" if rows else ""
         if rows and grouped:

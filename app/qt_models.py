@@ -547,7 +547,7 @@ class ResultsTreeView(QTreeView):
         hh = self.header()
         hh.setStretchLastSection(False)
         hh.sectionResized.connect(self._other_column_resized)
-        self._texts: dict[tuple[str, int], tuple] = {}  # (text, width) -> (QStaticText, w, h)
+        self._texts: dict[tuple, tuple] = {}  # (text, width, elide mode) -> (QStaticText, w, h)
         self._paint_key = None  # what the kept texts were laid out for (font, style, elide mode)
         self._margin = None
         self._own_style = False  # the style paints rows as drawRow does (see _qt_paints)
@@ -627,7 +627,9 @@ class ResultsTreeView(QTreeView):
     def _row_plan(self) -> "_RowPlan":
         hh = self.header()
         focused = self.hasFocus() or self.viewport().hasFocus()
-        return _RowPlan([(c, hh.sectionViewportPosition(c), hh.sectionSize(c))
+        # A column's delegate may cut its texts otherwise (ElideRightDelegate): both paintings follow it.
+        return _RowPlan([(c, hh.sectionViewportPosition(c), hh.sectionSize(c),
+                          getattr(self.itemDelegateForColumn(c), "elide", None))
                          for c in range(hh.count()) if not hh.isSectionHidden(c)],
                         self.treePosition(), self.indentation(), self.rootIsDecorated(),
                         self.currentIndex().siblingAtColumn(0) if focused else None, -hh.offset(), hh.length())
@@ -671,7 +673,7 @@ class ResultsTreeView(QTreeView):
         painter.save()
         painter.setClipRect(r)  # as Qt clips each cell: a taller fallback font stays in its row
         painter.setPen(pen)
-        for c, x, width in plan.columns:
+        for c, x, width, elide in plan.columns:
             if c == plan.tree:  # the branch arrows' room: one indentation per depth (+1 with arrows)
                 indent = plan.indentation * (int(member) + int(plan.decorated))
                 if indent:
@@ -698,8 +700,7 @@ class ResultsTreeView(QTreeView):
             text = texts[c]
             if not text or avail <= 0:
                 continue
-            st, tw, th = self._static(text, avail, fm, font,
-                                      Qt.ElideRight if c == ResultsTreeModel.LABEL_COLUMN else None)
+            st, tw, th = self._static(text, avail, fm, font, elide)
             tx = x0 + avail - tw if c in _RIGHT_COLUMNS else x0
             ty = top + (h - th) / 2
             if c == ResultsTreeModel.GROUP_COLUMN and member and not selected:
@@ -722,7 +723,7 @@ class ResultsTreeView(QTreeView):
 class _RowPlan(NamedTuple):
     """What :meth:`ResultsTreeView.drawRow` needs of the view, the same for every row of a paint."""
 
-    columns: list      # (column, x in the viewport, width) of the shown columns
+    columns: list      # (column, x in the viewport, width, elide mode or None) of the shown columns
     tree: int          # the column with the branch arrows (treePosition)
     indentation: int
     decorated: bool    # rootIsDecorated: top-level rows have arrow room too
@@ -762,9 +763,11 @@ class ElideRightDelegate(QStyledItemDelegate):
     """A column whose texts are cut at their end: labels that share their ends ("wave-right-hand",
     "wave-left-hand") differ near their start."""
 
+    elide = Qt.ElideRight  # (what the list's own painting reads, see ResultsTreeView._row_plan)
+
     def initStyleOption(self, option, index):
         super().initStyleOption(option, index)
-        option.textElideMode = Qt.ElideRight
+        option.textElideMode = self.elide
 
 
 class SimBarDelegate(QStyledItemDelegate):

@@ -91,11 +91,17 @@ _TRAIL_WIDTH = 2.0
 _LABEL_GAP = 0.22  # leg lengths between the top of a clip and its label
 
 
-def _short_label(name: str, limit: int = 20) -> str:
-    """A clip's name for its label: no extension, long names shortened in the middle."""
+def _stem(name: str) -> str:
+    """A clip's name without its motion file extension."""
     for ext in (".bvh", ".BVH", ".amc", ".AMC"):
         if name.endswith(ext):
-            name = name[: -len(ext)]
+            return name[: -len(ext)]
+    return name
+
+
+def _short_label(name: str, limit: int = 20) -> str:
+    """A clip's name for its label: no extension, long names shortened in the middle."""
+    name = _stem(name)
     if len(name) > limit:
         name = name[: limit // 2 - 1] + "…" + name[-(limit // 2 - 1):]
     return name
@@ -109,7 +115,7 @@ def distinct_labels(names: list[str], limit: int = 20) -> list[str]:
     dataset's prefix, a take number) is left out, whole words only, so that what tells them
     apart survives the shortening (``dataset-1_bye_angry_001`` and
     ``dataset-1_byebye_proud_001`` read ``bye_angry`` and ``byebye_proud``)."""
-    stems = [_short_label(n, limit=10 ** 9) for n in names]
+    stems = [_stem(n) for n in names]
     if len(stems) < 2:
         return [_short_label(n, limit) for n in names]
     words = [_WORD_END.split(s) for s in stems]  # each word keeps the separator after it

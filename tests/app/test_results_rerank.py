@@ -107,7 +107,9 @@ def test_the_last_control_value_always_lands(qtbot, make_window, demo_lib):
     assert (w.session.t, w.session.level) == (0.03, 2)
 
 
-def test_the_clip_column_takes_the_width_the_others_leave(qtbot, make_window, demo_lib):
+def _ranked_window(qtbot, make_window, demo_lib):
+    """A window with a query ranked, its results view, and whether the view's shown columns
+    fill its width exactly."""
     w = make_window()
     open_library(qtbot, w, demo_lib)
     run_query(qtbot, w, demo_lib / "walk_fast-small.bvh")
@@ -118,6 +120,11 @@ def test_the_clip_column_takes_the_width_the_others_leave(qtbot, make_window, de
         return sum(hh.sectionSize(c) for c in range(hh.count()) if not hh.isSectionHidden(c)) == \
             view.viewport().width()
 
+    return w, view, hh, fills
+
+
+def test_the_clip_column_takes_the_width_the_others_leave(qtbot, make_window, demo_lib):
+    w, view, hh, fills = _ranked_window(qtbot, make_window, demo_lib)
     qtbot.waitUntil(fills, timeout=2000)
     assert hh.sectionSize(1) > 100
     narrow = hh.sectionSize(1)
@@ -136,16 +143,11 @@ def test_the_clip_column_takes_the_width_the_others_leave(qtbot, make_window, de
 
 def test_names_keep_a_readable_width_and_the_list_scrolls_sideways(qtbot, make_window, demo_lib):
     """A narrow panel (or wide other columns) no longer cuts every name to "w…k"."""
-    w = make_window()
-    open_library(qtbot, w, demo_lib)
-    run_query(qtbot, w, demo_lib / "walk_fast-small.bvh")
-    view = w.results_view
-    hh = view.header()
+    w, view, hh, fills = _ranked_window(qtbot, make_window, demo_lib)
     label = hh.sectionSize(5)
     view.setColumnWidth(5, label + view.viewport().width())
     qtbot.waitUntil(lambda: view.horizontalScrollBar().maximum() > 0, timeout=2000)
     assert hh.sectionSize(1) == view.clip_min_width >= 120
     view.setColumnWidth(5, label)
     qtbot.waitUntil(lambda: view.horizontalScrollBar().maximum() == 0, timeout=2000)
-    assert hh.sectionSize(1) > view.clip_min_width
-    assert sum(hh.sectionSize(c) for c in range(hh.count()) if not hh.isSectionHidden(c)) == view.viewport().width()
+    assert hh.sectionSize(1) > view.clip_min_width and fills()
