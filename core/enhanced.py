@@ -52,7 +52,7 @@ import numpy as np
 from .errors import MocapSearchError
 from .features import HEAD_MIRROR_REGIONS, LEVEL_START, MIRROR_EFFECTORS, N_LEVELS
 from .motion import DESCRIPTOR_DIM, LOCAL_DIM, mirror_descriptor
-from .similarity import Best, RankedScores, combine_windows, window_groups
+from .similarity import Best, RankedScores, block_reader, combine_windows, window_groups
 
 __all__ = [
     "EnhancedParams", "EnhancedScores", "Embedding", "fit_params", "choose_params", "load_params",
@@ -213,19 +213,22 @@ def embed(params: EnhancedParams, motion: np.ndarray, ap: np.ndarray, dtype=np.f
     single = motion.ndim == 1
     motion = np.atleast_2d(motion)
     n = len(motion)
-    ap = np.asarray(ap).reshape(n, 5, -1)
+    if single:
+        ap = np.asarray(ap)[None]
     Wl, Wg, ap_w, ap_mu, bounds = _fused(params)
     P = int(bounds[-1])
     local = np.empty((n, P), dtype=dtype, order="F")
     glob = np.empty((n, P), dtype=dtype, order="F")
     mu = params.mu.astype(np.float32)
+    read_ap = block_reader(ap, _EMBED_CHUNK)  # a column left in the index file: read in blocks
     for a in range(0, n, _EMBED_CHUNK):
         b = min(n, a + _EMBED_CHUNK)
         m = motion[a:b].astype(np.float32) - mu
         lc = m[:, :LOCAL_DIM] @ Wl
+        ap_ab = np.asarray(read_ap(a, b)).reshape(b - a, 5, -1)
         for L in range(N_LEVELS):
             c0, c1 = bounds[1 + L], bounds[2 + L]
-            lc[:, c0:c1] += (_level_ap(ap[a:b], L).astype(np.float32) - ap_mu[L]) @ ap_w[L]
+            lc[:, c0:c1] += (_level_ap(ap_ab, L).astype(np.float32) - ap_mu[L]) @ ap_w[L]
         local[a:b] = lc
         glob[a:b] = m[:, LOCAL_DIM:] @ Wg
     e = Embedding(local, glob, bounds)

@@ -42,10 +42,11 @@ the same code as a clip row; they are kept with their clip row (an unchanged fil
 windows, a changed one gets new ones, a deleted one loses them). The attribute
 ``window_scheme`` records the window lengths and hop; an index of another scheme is rebuilt.
 
-A library opened for searching reads the index with ``on_disk=("sd",)``: the clips' SDs,
-three quarters of the bytes, stay in the file as a :class:`DiskColumn` (checked against their
-checksum when the index is opened, then read by rows), since the paper's queries read a
-compact store made from them (core/similarity.py's PaperStore).
+A library opened for searching reads the index with ``on_disk=("sd", "ap")``: the clips' SDs
+and APs, nineteen twentieths of the bytes, stay in the file as :class:`DiskColumn` (checked
+against their checksum when the index is opened, then read by rows or blocks), since the
+paper's queries read a compact store made from them (core/similarity.py's PaperStore) and the
+enhanced method its projection.
 
 An index is only ever replaced whole: written to a temporary file beside it, flushed to
 disk and renamed over the old one, so a run that is interrupted at any moment leaves the
@@ -543,8 +544,9 @@ class DiskColumn:
     ``column[i]``, ``column[a:b]`` and ``column[rows]`` (any order, repeats) give numpy arrays;
     ``numpy.asarray(column)`` reads it whole. The file stays open, so a newer index written
     over it (a re-index replaces the file) does not change what this one reads. Used for
-    ``sd``, three quarters of an index's bytes, by a library opened for searching: its queries
-    read the PaperStore built from it once, and explaining or grouping a result reads a few rows.
+    ``sd`` and ``ap``, most of an index's bytes, by a library opened for searching: its queries
+    read the PaperStore and the projection built from them once, and explaining or grouping a
+    result reads a few rows.
     """
 
     def __init__(self, f, name: str, shape: tuple, dtype):
@@ -589,6 +591,17 @@ class DiskColumn:
         else:
             got = self._read(uniq)
         return got[inverse.reshape(-1)]
+
+    def read_into(self, start: int, stop: int, out: np.ndarray) -> np.ndarray:
+        """Rows ``[start, stop)`` read into the first rows of ``out`` (of this column's row shape
+        and dtype); returns that view of ``out``. A reader of blocks reuses one buffer: a new
+        array per block costs the kernel its fresh pages, more than the read itself."""
+        k = max(0, int(stop) - int(start))
+        try:
+            self._file[self._name].read_direct(out, np.s_[int(start):int(start) + k], np.s_[0:k])
+        except Exception as exc:  # noqa: BLE001 - as _read
+            raise IndexFileError(self._file.filename, f"cannot read {self._name} ({type(exc).__name__}: {exc})") from None
+        return out[:k]
 
     def __array__(self, dtype=None, copy=None):
         out = self[0:self.shape[0]]
@@ -800,7 +813,7 @@ def default_index_path(root: str) -> tuple[str, str | None]:
 
 #: Feature columns the indexer leaves in the old index file while it works (POSIX: the file
 #: it replaces stays readable through the open handle; elsewhere it is read whole).
-_KEEP_ON_DISK = ("sd",) if os.name == "posix" else ()
+_KEEP_ON_DISK = ("sd", "ap") if os.name == "posix" else ()
 
 
 def _close_disk_columns(table: "IndexTable") -> None:
@@ -1364,7 +1377,7 @@ def index_library(root, index_path: str | None = None, jobs: int | None = None,
     another = None  # (root, paths) of the index given, if it says it is another folder's
     if os.path.exists(source):
         try:
-            # The SDs (three quarters of it) stay in the file: an index that is up to date
+            # The SDs and APs (most of it) stay in the file: an index that is up to date
             # needs none of them, and an update reads the rows it keeps when it writes.
             old, attrs = read_index(source, on_disk=_KEEP_ON_DISK)
             loaded = True

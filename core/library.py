@@ -14,7 +14,7 @@ from .index import IndexTable, default_index_path, index_library, read_index, re
 
 #: Feature columns a library opened for searching leaves in its index file (see DiskColumn).
 #: POSIX only: there a re-index can rename a new file over one that is open; Windows refuses.
-ON_DISK = ("sd",) if os.name == "posix" else ()
+ON_DISK = ("sd", "ap") if os.name == "posix" else ()
 from .similarity import PaperStore, QueryScores, score_store
 from .enhanced import EnhancedParams, EnhancedScores, Embedding, default_params, embed, embed_query, score_embedding
 from .methods import check_method
@@ -65,9 +65,9 @@ class Library:
         elif index_path is None:
             index_path = default_index_path(root)[0]
             index_path = read_only_own_index(root, index_path) or index_path
-        # The clips' SDs (three quarters of an index) stay in the file: the paper's queries read
-        # the PaperStore made from them (1.5 kB a clip instead of 7.6 kB); a few rows are read
-        # when a result is explained or grouped.
+        # The clips' SDs and APs (10.3 of an index's 10.8 kB a clip) stay in the file: the
+        # paper's queries read the PaperStore made from them (1.5 kB a clip), the enhanced method
+        # its projection; a few rows are read when a result is explained or grouped.
         table, _ = read_index(index_path, on_disk=ON_DISK)
         return cls(root, table, index_path), report
 
@@ -152,7 +152,8 @@ class Library:
             order = np.argsort(w["duration"], kind="stable")
             self._stores["windows"] = (PaperStore.from_blocks(
                 len(order), lambda a, b: (w["ap"][order[a:b]], w["sd"][order[a:b]]), w["gsd"][order],
-                np.result_type(w["ap"].dtype, w["sd"].dtype)), order, w["duration"][order])
+                np.result_type(w["ap"].dtype, w["sd"].dtype), ap_rows=lambda a, b: w["ap"][order[a:b]]),
+                order, w["duration"][order])
         store, order, seconds = self._stores["windows"]
         hit = np.flatnonzero(eligible_windows(seconds, duration))
         if not hit.size:

@@ -703,9 +703,9 @@ def test_pool_batches_put_big_files_first_alone_and_keep_short_clips_together():
 
 @pytest.mark.skipif(os.name != "posix", reason="the SDs stay in the file on POSIX only")
 def test_the_indexer_leaves_the_old_sds_in_the_file(small_library, monkeypatch):
-    """Three quarters of an index are SDs: an up-to-date library's indexing reads none of them
-    (at 100k clips that was 760 MB held while a library opened), an update reads the rows it
-    keeps, and they come out as they went in."""
+    """Nineteen twentieths of an index are SDs and APs: an up-to-date library's indexing reads
+    none of them (at 100k clips the SDs were 760 MB held while a library opened), an update
+    reads the rows it keeps, and they come out as they went in."""
     first = index_library(small_library, jobs=1)
     before, _ = read_index(first.index_path)
     reads = []
@@ -716,9 +716,10 @@ def test_the_indexer_leaves_the_old_sds_in_the_file(small_library, monkeypatch):
     gone = sorted((small_library / "data").glob("*.bvh"))[0]
     gone.unlink()
     index_library(small_library, jobs=1)
-    assert reads and all(r.endswith("sd") for r in reads)
+    assert {r.rsplit("/", 1)[-1] for r in reads} == {"sd", "ap"}
     monkeypatch.undo()
     after, _ = read_index(first.index_path)
     for k, p in enumerate(after["path"]):
         j = list(before["path"]).index(p)
         np.testing.assert_array_equal(after["sd"][k], before["sd"][j])
+        np.testing.assert_array_equal(after["ap"][k], before["ap"][j])
