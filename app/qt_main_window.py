@@ -21,7 +21,7 @@ from PySide6.QtWidgets import (
 
 from mocapsearch import __version__
 from mocapsearch.core.explain import explain_enhanced, explain_pair
-from mocapsearch.core.export import plan_export, run_export
+from mocapsearch.core.export import export_summary, plan_export, run_export
 from mocapsearch.core.features import compute_features
 from mocapsearch.core.grouping import default_group_threshold
 from mocapsearch.core.index import index_library, read_index, with_scan_errors
@@ -568,7 +568,7 @@ class QtMainWindow(QMainWindow):
 
         def job(worker):
             report = index_library(root, progress=worker.report, cancel=worker.cancelled)
-            # The SDs stay in the file (core.library.ON_DISK), unless rows must be added for
+            # The SDs and APs stay in the file (core.library.ON_DISK), unless rows must be added for
             # what the scan could not use (a folder named x.bvh, a symlink loop): listed too.
             table, _ = read_index(report.index_path, on_disk=() if report.scan_errors else ON_DISK)
             lib = Library(root, with_scan_errors(table, report.scan_errors), report.index_path)
@@ -1121,10 +1121,7 @@ class QtMainWindow(QMainWindow):
         except Exception as exc:  # noqa: BLE001 - ExportError or a surprise: say it, lose nothing
             self.show_error(str(exc))
             return []
-        renamed = [it.name for it, r in zip(plan.items, rows) if it.name != os.path.basename(r.path)]
-        msg = f"Exported {len(written) - 1} file(s) and {plan.manifest_name} to {destination}"
-        if renamed:
-            msg += f"; renamed to avoid overwriting: {', '.join(renamed)}"
+        msg = export_summary(plan, lib.root)
         self.message_bar.show_message(msg, "ok")
         self.status_label.setText(msg)
         return written

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 
 from .errors import MocapSearchError
 
-__all__ = ["ExportItem", "ExportPlan", "ExportError", "plan_export", "run_export"]
+__all__ = ["ExportItem", "ExportPlan", "ExportError", "plan_export", "run_export", "export_summary"]
 
 
 class ExportError(MocapSearchError):
@@ -55,6 +55,18 @@ def _free_name(name: str, taken: set[str]) -> str:
     return f"{stem} ({k}){ext}"
 
 
+def _free_pair(name: str, taken: set[str]) -> tuple[str, str]:
+    """An AMC's name and its skeleton's (``stem.amc``, ``stem.asf``), both free: ``name`` or
+    ``stem (k).amc`` with ``stem (k).asf``."""
+    stem, ext = os.path.splitext(name)
+    k = 1
+    while True:
+        s = stem if k == 1 else f"{stem} ({k})"
+        if s + ext not in taken and not {s + ".asf", s + ".ASF"} & taken:
+            return s + ext, s + ".asf"
+        k += 1
+
+
 def plan_export(library_root: str, rows, destination: str, query: str, t: float, level: int,
                 mirror: bool = False, manifest_name: str = "mocapsearch-export.json",
                 method: str | None = None) -> ExportPlan:
@@ -62,38 +74,81 @@ def plan_export(library_root: str, rows, destination: str, query: str, t: float,
     ``method`` names the similarity method in the manifest: t, L and the scores are its.
 
     Names are kept; one that collides with a file already there, or with another clip of
-    the same export, gets a `` (2)`` suffix. An AMC clip brings its ASF skeleton along.
+    the same export, gets a `` (2)`` suffix. An AMC clip brings its ASF skeleton along,
+    under a name that the AMC reader (:func:`~.loading.find_asf_for`) finds from the AMC's:
+    CMU's ``<subject>.asf`` for ``<subject>_<trial>.amc`` when that name is free or is this
+    export's copy of the same skeleton, else the AMC's own stem (the AMC renamed too when
+    that is taken). So an exported AMC never pairs with another skeleton that was there.
     """
+    from .loading import find_asf_for
+
     destination = os.path.abspath(destination)
     taken = set(os.listdir(destination)) if os.path.isdir(destination) else set()
     items = []
     seen_sources = set()
+    copied_asf: dict[str, str] = {}  # destination name -> source of the skeletons this export copies
     for r in rows:
         src = os.path.join(library_root, r.path)
         if src in seen_sources:
             continue
         seen_sources.add(src)
-        name = _free_name(os.path.basename(r.path), taken)
-        taken.add(name)
         scores = {"rank": r.rank, "path": r.path, "sim": r.sim, "lsim": r.lsim, "csim": r.csim,
                   "label": getattr(r, "label", "")}
+        if getattr(r, "mirrored", False):  # the query's mirror image matched it: flip it to compare
+            scores["mirrored"] = True
         if getattr(r, "start", None) is not None:  # a long take matched in part: the seconds that matched
             scores["start"], scores["end"] = r.start, r.end
-        items.append(ExportItem(src, name, scores))
+        asf = None
         if src.lower().endswith(".amc"):
-            from .loading import find_asf_for
-
             try:
                 asf = find_asf_for(src)
             except MocapSearchError:
-                continue
-            if asf not in seen_sources:
-                seen_sources.add(asf)
-                aname = _free_name(os.path.basename(asf), taken)
-                taken.add(aname)
-                items.append(ExportItem(asf, aname, {"skeleton_of": name}))
+                asf = None  # the clip is copied alone, as it lies in the library
+        name = _free_name(os.path.basename(r.path), taken)
+        aname = None
+        if asf is not None:
+            stem = os.path.splitext(name)[0]
+            cmu = stem.split("_")[0] + ".asf"
+            own = {stem + ".asf", stem + ".ASF"} & taken  # the reader would take that one first
+            if not own and cmu != stem + ".asf" and copied_asf.get(cmu) == asf:
+                pass  # the copy this export already makes serves this AMC too
+            elif not own and cmu != stem + ".asf" and cmu not in taken and cmu.upper() not in taken \
+                    and os.path.basename(asf).lower() == cmu.lower():
+                aname = cmu
+            else:
+                name, aname = _free_pair(name, taken)
+        taken.add(name)
+        items.append(ExportItem(src, name, scores))
+        if aname is not None:
+            taken.add(aname)
+            copied_asf[aname] = asf
+            items.append(ExportItem(asf, aname, {"skeleton_of": name}))
     manifest = _free_name(manifest_name, taken)
     return ExportPlan(destination, items, manifest, query, t, level, mirror, method)
+
+
+def export_summary(plan: ExportPlan, library_root: str | None = None, names: int = 5) -> str:
+    """What an export did, in a sentence: the clips (and skeletons) copied, the names changed
+    to avoid overwriting (the first ``names`` of them; the manifest lists every file)."""
+    clips = [it for it in plan.items if "skeleton_of" not in it.scores]
+    skeletons = len(plan.items) - len(clips)
+    renamed = [it.name for it in clips if it.name != os.path.basename(it.source)]
+    msg = f"Exported {len(clips)} clip(s)"
+    if skeletons:
+        msg += f", {skeletons} skeleton file(s)"
+    msg += f" and {plan.manifest_name} to {plan.destination}"
+    if renamed:
+        shown = ", ".join(renamed[:names])
+        more = f" and {len(renamed) - names} more (the manifest lists each file)" if len(renamed) > names else ""
+        msg += f"; {len(renamed)} renamed to avoid overwriting: {shown}{more}"
+    if library_root is not None and _inside(plan.destination, library_root):
+        msg += "; note: that folder is in the library, so the copies will be indexed as clips of it"
+    return msg
+
+
+def _inside(path: str, root: str) -> bool:
+    path, root = os.path.realpath(path), os.path.realpath(root)
+    return path == root or path.startswith(os.path.join(root, ""))
 
 
 def _manifest(plan: ExportPlan) -> bytes:
@@ -183,6 +238,8 @@ def run_export(plan: ExportPlan, progress=None) -> list[str]:
         if not isinstance(exc, OSError):
             raise
         where = exc.filename or plan.destination
+        if where in tmp_files or os.path.basename(str(where)).startswith(".mocapsearch-export-"):
+            where = plan.destination  # our hidden temporary file: the folder is what a user knows
         if isinstance(exc, FileExistsError):
             why = "a file of that name appeared meanwhile"
         else:

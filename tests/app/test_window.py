@@ -185,8 +185,8 @@ def test_export_writes_files_and_manifest_and_never_overwrites(qtbot, make_windo
     assert manifest["method"] == w.session.method == "enhanced"
     assert manifest["query"].endswith("jump_fast-small.bvh")
     assert [c["path"] for c in manifest["clips"]] == chosen
-    assert "Exported 3 file(s)" in w.message_bar.label.text()
-    assert "renamed" in w.message_bar.label.text()
+    assert w.message_bar.label.text() == (
+        f"Exported 3 clip(s) and mocapsearch-export.json to {dest}; 1 renamed to avoid overwriting: {stem} (2){ext}")
 
 
 def test_background_indexing_keeps_the_window_responsive_and_can_be_cancelled(qtbot, make_window, tmp_path):

@@ -1,0 +1,136 @@
+"""Exporting AMC clips: each exported AMC opens again with its own skeleton, whatever the
+destination already holds, and the export's summary says what was copied and renamed."""
+
+import os
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from mocapsearch.core.asf import write_asf_amc
+from mocapsearch.core.bvh import read_bvh
+from mocapsearch.core.export import ExportError, export_summary, plan_export, run_export
+from mocapsearch.core.loading import load_clip
+
+from ..conftest import DEMO
+
+
+def _bvh(k):
+    return read_bvh(sorted(DEMO.glob("*.bvh"))[k])
+
+
+@pytest.fixture()
+def amc_library(tmp_path):
+    """CMU's layout (s01/s01.asf with s01_01.amc, s01_02.amc; s02/s02.asf with s02_14.amc) and
+    a folder whose one skeleton is named after neither of its clips (x/skel.asf)."""
+    lib = tmp_path / "lib"
+    for folder, asf, amcs, k in (("s01", "s01", ["s01_01", "s01_02"], 0), ("s02", "s02", ["s02_14"], 5),
+                                 ("x", "skel", ["take1", "take2"], 9)):
+        (lib / folder).mkdir(parents=True)
+        for i, amc in enumerate(amcs):
+            write_asf_amc(_bvh(k + i), lib / folder / f"{asf}.asf", lib / folder / f"{amc}.amc")
+    return lib
+
+
+def _rows(paths):
+    return [SimpleNamespace(path=p, rank=i + 1, sim=0.9 - i / 10, lsim=0.5, csim=0.5, label="")
+            for i, p in enumerate(paths)]
+
+
+def _same_motion(a, b):
+    ca, cb = load_clip(a), load_clip(b)
+    assert ca.skeleton.names == cb.skeleton.names
+    np.testing.assert_array_equal(ca.motion, cb.motion)
+    np.testing.assert_array_equal(ca.skeleton.offsets, cb.skeleton.offsets)
+
+
+def _export(lib, paths, dest):
+    plan = plan_export(str(lib), _rows(paths), str(dest), "q.bvh", 0.5, 4)
+    run_export(plan)
+    return plan
+
+
+def test_every_exported_amc_opens_with_its_own_skeleton(amc_library, tmp_path):
+    dest = tmp_path / "one"
+    paths = ["x/take1.amc", "s01/s01_01.amc", "s02/s02_14.amc", "s01/s01_02.amc"]
+    plan = _export(amc_library, paths, dest)
+    clips = [it for it in plan.items if "skeleton_of" not in it.scores]
+    assert [it.name for it in clips] == ["take1.amc", "s01_01.amc", "s02_14.amc", "s01_02.amc"]
+    for it, p in zip(clips, paths):
+        _same_motion(dest / it.name, amc_library / p)
+    # CMU's subject skeletons keep their names and serve every trial; skel.asf (three ASFs
+    # now lie in the folder) goes as take1.asf.
+    assert sorted(n for n in os.listdir(dest) if n.endswith(".asf")) == ["s01.asf", "s02.asf", "take1.asf"]
+    # A later export of the other clip of x/ into the same folder pairs as well.
+    _export(amc_library, ["x/take2.amc"], dest)
+    _same_motion(dest / "take2.amc", amc_library / "x/take2.amc")
+
+
+def test_an_exported_amc_never_pairs_with_a_skeleton_that_was_there(amc_library, tmp_path):
+    dest = tmp_path / "two"
+    dest.mkdir()
+    theirs = amc_library / "x" / "skel.asf"
+    (dest / "s01.asf").write_bytes(theirs.read_bytes())  # the user's own s01.asf, another skeleton
+    (dest / "s02_14.amc").write_text("the user's file")
+    plan = _export(amc_library, ["s01/s01_01.amc", "s02/s02_14.amc"], dest)
+    assert (dest / "s01.asf").read_bytes() == theirs.read_bytes()
+    assert (dest / "s02_14.amc").read_text() == "the user's file"
+    _same_motion(dest / "s01_01.amc", amc_library / "s01/s01_01.amc")       # with s01_01.asf
+    _same_motion(dest / "s02_14 (2).amc", amc_library / "s02/s02_14.amc")   # with s02.asf, CMU's name
+    assert {n for n in os.listdir(dest) if n.endswith(".asf")} == {"s01.asf", "s01_01.asf", "s02.asf"}
+    msg = export_summary(plan)
+    assert msg.startswith(f"Exported 2 clip(s), 2 skeleton file(s) and mocapsearch-export.json to {dest}")
+    assert msg.endswith("; 1 renamed to avoid overwriting: s02_14 (2).amc")
+
+
+def test_the_summary_counts_clips_and_names_a_few_renamed(tmp_path):
+    lib = tmp_path / "lib"
+    lib.mkdir()
+    dest = tmp_path / "dest"
+    dest.mkdir()
+    names = [f"c{k:02d}.bvh" for k in range(12)]
+    for n in names:
+        (lib / n).write_text("clip")
+        (dest / n).write_text("theirs")
+    plan = plan_export(str(lib), _rows(names), str(dest), "q.bvh", 0.5, 4)
+    msg = export_summary(plan)
+    assert msg == (f"Exported 12 clip(s) and mocapsearch-export.json to {dest}; 12 renamed to avoid overwriting: "
+                   "c00 (2).bvh, c01 (2).bvh, c02 (2).bvh, c03 (2).bvh, c04 (2).bvh and 7 more "
+                   "(the manifest lists each file)")
+    inside = export_summary(plan_export(str(lib), _rows(names), str(lib / "picked"), "q.bvh", 0.5, 4), str(lib))
+    assert inside.endswith("note: that folder is in the library, so the copies will be indexed as clips of it")
+    assert "in the library" not in export_summary(plan, str(lib))
+
+
+def test_the_manifest_says_which_clips_the_mirror_image_matched(tmp_path):
+    import json
+
+    lib = tmp_path / "lib"
+    lib.mkdir()
+    for n in ("a.bvh", "b.bvh"):
+        (lib / n).write_text("clip")
+    rows = _rows(["a.bvh", "b.bvh"])
+    rows[1].mirrored = True
+    plan = plan_export(str(lib), rows, str(tmp_path / "d"), "q.bvh", 0.5, 4, mirror=True)
+    run_export(plan)
+    clips = json.loads((tmp_path / "d" / plan.manifest_name).read_text())["clips"]
+    assert [c.get("mirrored", False) for c in clips] == [False, True]
+
+
+def test_a_failed_export_names_the_folder_not_its_temporary_file(tmp_path, monkeypatch):
+    import shutil
+
+    lib = tmp_path / "lib"
+    lib.mkdir()
+    (lib / "a.bvh").write_text("clip")
+    dest = tmp_path / "dest"
+    dest.mkdir()
+
+    def refuse(src, dst, **kw):
+        raise PermissionError(1, "Operation not permitted", dst)
+
+    monkeypatch.setattr(shutil, "copyfile", refuse)
+    with pytest.raises(ExportError) as err:
+        run_export(plan_export(str(lib), _rows(["a.bvh"]), str(dest), "q.bvh", 0.5, 4))
+    assert str(err.value) == f"{dest}: export failed (Operation not permitted); nothing was left behind"
+    assert os.listdir(dest) == []
