@@ -192,6 +192,7 @@ def _parse_hierarchy(read_line, where, path):
     pending: tuple[str, int] | None = None  # ("joint"|"end", index) awaiting "{"
     current: int | None = None  # block whose OFFSET/CHANNELS we read
     seen_names: dict[str, int] = {}
+    has_offset: list[bool] = []
 
     while True:
         line = next_line()
@@ -231,6 +232,7 @@ def _parse_hierarchy(read_line, where, path):
             names.append(name)
             parents.append(parent)
             offsets.append([0.0, 0.0, 0.0])
+            has_offset.append(False)
             channels.append(())
             pending = ("joint", len(names) - 1)
         elif key == "END":
@@ -248,6 +250,9 @@ def _parse_hierarchy(read_line, where, path):
         elif line == "}":
             if not stack:
                 raise MotionFileError(path, "unbalanced braces: this '}' closes no block", lineno)
+            if stack[-1] >= 0 and not has_offset[stack[-1]]:
+                j = stack[-1]  # (a zero OFFSET taken for it would change the skeleton unseen)
+                raise MotionFileError(path, f"joint {_q(names[j])} has no OFFSET line in its block", seen_names[names[j]])
             stack.pop()
             current = None
             if not stack:
@@ -257,7 +262,10 @@ def _parse_hierarchy(read_line, where, path):
                 raise MotionFileError(path, "OFFSET outside of a joint block", lineno)
             values = _floats(rest.split(), 3, "OFFSET", path, lineno)
             if current >= 0:
+                if has_offset[current]:
+                    raise MotionFileError(path, f"a second OFFSET line for joint {_q(names[current])}", lineno)
                 offsets[current] = values
+                has_offset[current] = True
             else:
                 parent, _ = end_sites[-(current + 10)]
                 end_sites[-(current + 10)] = (parent, np.array(values))
@@ -300,6 +308,13 @@ def _parse_hierarchy(read_line, where, path):
     return Skeleton(names, np.array(parents), np.array(offsets), channels, end_sites), motion_start
 
 
+#: The frame times (seconds) a clip may have. Outside them a file is wrong, not a capture: a
+#: frame time of 1e5 s made the motion descriptor resample 48 frames to 141 million samples
+#: (the kernel killed the process), 1e300 made numpy raise in the middle of indexing.
+MIN_FRAME_TIME = 1e-4
+MAX_FRAME_TIME = 1.0
+
+
 def _frame_lines(next_line, where, path):
     """The ``Frames:`` and ``Frame Time:`` lines after MOTION: (n_frames, frame_time)."""
     line = next_line()
@@ -323,6 +338,10 @@ def _frame_lines(next_line, where, path):
         raise MotionFileError(path, f"frame time {m.group(1)!r} is not a number", lineno)
     if not np.isfinite(frame_time) or frame_time <= 0:
         raise MotionFileError(path, f"frame time {m.group(1)} must be a positive number of seconds", lineno)
+    if not MIN_FRAME_TIME <= frame_time <= MAX_FRAME_TIME:
+        raise MotionFileError(
+            path, f"frame time {m.group(1)} s is not that of a motion capture: it must lie between "
+                  f"{MIN_FRAME_TIME:g} and {MAX_FRAME_TIME:g} s (10,000 to 1 frames a second)", lineno)
 
     return n_frames, frame_time
 

@@ -270,6 +270,46 @@ def test_bad_frame_time(tmp_path, layout, value):
     expect_error(path, "must be a positive number of seconds", line=m + 3)
 
 
+@pytest.mark.parametrize("value", [b"1e5", b"1e300", b"2", b"1e-300", b"0.00005"])
+def test_implausible_frame_time(tmp_path, layout, value):
+    """A frame time no capture has is an error of the file: 1e5 s had the motion descriptor
+    resample 48 frames to 141 million samples (the kernel killed the process), 1e300 raised
+    numpy's ValueError mid-index."""
+    lines = lines_of(layout)
+    m = layout["motion"]
+    lines[m + 2] = b"Frame Time: " + value
+    path = write(tmp_path, join(lines))
+    err = expect_error(path, f"frame time {value.decode()} s is not that of a motion capture", line=m + 3)
+    assert "between 0.0001 and 1 s" in err.reason
+
+
+@pytest.mark.parametrize("value", [b"0.0001", b"1", b"0.008333"])
+def test_frame_times_at_the_bounds_and_cmus_are_read(tmp_path, layout, value):
+    lines = lines_of(layout)
+    lines[layout["motion"] + 2] = b"Frame Time: " + value
+    assert read_bvh(write(tmp_path, join(lines))).frame_time == float(value)
+
+
+def test_a_joint_without_offset(tmp_path, layout):
+    """A joint with no OFFSET line would be read at its parent's place, the skeleton changed
+    without a word."""
+    lines = lines_of(layout)
+    j = next(i for i, ln in enumerate(lines) if ln.strip().startswith(b"JOINT"))
+    assert lines[j + 2].strip().startswith(b"OFFSET")
+    name = lines[j].split(None, 1)[1].strip().decode()
+    del lines[j + 2]
+    path = write(tmp_path, join(lines))
+    expect_error(path, f"joint '{name}' has no OFFSET line in its block", line=j + 1)
+
+
+def test_a_joint_with_two_offsets(tmp_path, layout):
+    lines = lines_of(layout)
+    j = next(i for i, ln in enumerate(lines) if ln.strip().startswith(b"JOINT"))
+    lines.insert(j + 3, lines[j + 2])
+    path = write(tmp_path, join(lines))
+    expect_error(path, "a second OFFSET line for joint", line=j + 4)
+
+
 def test_non_numeric_frame_time(tmp_path, layout):
     lines = lines_of(layout)
     m = layout["motion"]
