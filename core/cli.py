@@ -516,7 +516,14 @@ def _clip_head(args, clip) -> dict:
 def _print_clip_head(args, clip) -> None:
     print(f"file       {args.clip}")
     print(f"format     {clip.source_format.upper()}")
-    print(f"frames     {clip.n_frames} at {clip.frame_rate:.4g} fps ({clip.duration:.2f} s)")
+    note = ""
+    if clip.source_format == "asf":
+        from .loading import amc_frame_time
+
+        with open(args.clip, "rb") as fh:
+            if amc_frame_time(fh.read(200)) is None:
+                note = " (CMU's rate: an AMC file does not state its own)"
+    print(f"frames     {clip.n_frames} at {clip.frame_rate:.4g} fps ({clip.duration:.2f} s){note}")
 
 
 def _print_skeleton(args, clip) -> None:
@@ -533,7 +540,17 @@ def _print_skeleton(args, clip) -> None:
     depth = []
     for j, (name, p) in enumerate(zip(sk.names, sk.parents.tolist())):
         depth.append(0 if p < 0 else depth[p] + 1)
-        print(f"  {'  ' * depth[j]}{name}")
+        if j < _TREE_LINES:
+            # Deeper than a body's chains: the depth in numbers (a 20,000-joint chain wrote 400 MB).
+            ind = "  " * depth[j] if depth[j] <= _TREE_DEPTH else "  " * _TREE_DEPTH + f"[depth {depth[j]}] "
+            print(f"  {ind}{name}")
+    if sk.n_joints > _TREE_LINES:
+        print(f"  … and {sk.n_joints - _TREE_LINES} more joints (--json lists them all)")
+
+
+#: ``info``'s listing of an unmappable skeleton: at most this many joints, indented this deep.
+_TREE_LINES = 500
+_TREE_DEPTH = 30
 
 
 def _no_display(env=None) -> str | None:

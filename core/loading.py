@@ -4,13 +4,14 @@ from __future__ import annotations
 
 import glob
 import os
+import re
 import stat
 
 from .bvh import parse_bvh, read_bytes
 from .errors import MotionFileError
 from .skeleton import Clip
 
-__all__ = ["MOTION_EXTENSIONS", "is_motion_file", "load_clip", "load_clip_bytes", "find_asf_for"]
+__all__ = ["MOTION_EXTENSIONS", "is_motion_file", "load_clip", "load_clip_bytes", "find_asf_for", "amc_frame_time"]
 
 #: Extensions a library scan picks up (lower case). An ``.asf`` alone is a skeleton, not a clip.
 MOTION_EXTENSIONS = (".bvh", ".amc")
@@ -38,6 +39,25 @@ def find_asf_for(amc_path: str) -> str:
     raise MotionFileError(amc_path, f"cannot find the skeleton (.asf) of this AMC motion: {why}")
 
 
+#: The comment line :func:`~.asf.write_asf_amc` puts first in an AMC file: its frame time.
+_OUR_AMC_RATE = re.compile(rb"\A(?:\xef\xbb\xbf)?# AMC written by mocapsearch; frame time ([0-9.eE+-]+) s\r?\n")
+
+
+def amc_frame_time(data: bytes) -> float | None:
+    """The frame time an AMC file states, or None: CMU's files state none (they are 120 fps).
+    Only this program's own AMC files state theirs, in their first line."""
+    m = _OUR_AMC_RATE.match(data[:200])
+    if not m:
+        return None
+    try:
+        ft = float(m.group(1))
+    except ValueError:
+        return None
+    from .bvh import MAX_FRAME_TIME, MIN_FRAME_TIME
+
+    return ft if MIN_FRAME_TIME <= ft <= MAX_FRAME_TIME else None
+
+
 def load_clip(path, frame_time: float | None = None) -> Clip:
     """Read a BVH file or an AMC motion (with its ASF skeleton)."""
     path = os.fspath(path)
@@ -55,6 +75,8 @@ def load_clip_bytes(path: str, data: bytes | None, frame_time: float | None = No
         if data is None:
             data = read_bytes(path)  # what is wrong with the AMC itself is said first
         asf = find_asf_for(path)
+        if frame_time is None:
+            frame_time = amc_frame_time(data)
         return read_asf_amc(asf, path, CMU_FRAME_TIME if frame_time is None else frame_time, amc_data=data)
     if low.endswith(".asf"):
         raise MotionFileError(path, "an .asf file holds a skeleton only; open its .amc motion instead")

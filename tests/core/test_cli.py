@@ -489,6 +489,40 @@ def test_info_when_the_roles_cannot_be_found(capsys, tmp_path):
     assert "cannot find the joint" not in err
 
 
+def test_info_lists_a_huge_skeleton_in_bounded_lines(capsys, tmp_path):
+    """A chain of 2,000 joints: 500 listed, indented at most 30 levels (a 20,000-joint chain
+    wrote 400 MB of indentation), then how many more; --json still lists all."""
+    n = 2000
+    head = "HIERARCHY\nROOT J0\n{\n OFFSET 0 0 0\n CHANNELS 3 Xposition Yposition Zposition\n"
+    body = "".join(f"JOINT J{k}\n{{\nOFFSET 0 1 0\nCHANNELS 1 Zrotation\n" for k in range(1, n))
+    deep = tmp_path / "deep.bvh"
+    deep.write_text(head + body + "}\n" * n + f"MOTION\nFrames: 1\nFrame Time: 0.1\n{' '.join(['0'] * (n + 2))}\n")
+    rc, out, err = run(capsys, "info", deep)
+    assert rc == 2 and "its joints are listed above" in err
+    tree = out.splitlines()[4:]
+    assert len(tree) == 501 and tree[-1] == f"  … and {n - 500} more joints (--json lists them all)"
+    assert tree[30] == "  " + "  " * 30 + "J30" and tree[499] == "  " + "  " * 30 + "[depth 499] J499"
+    assert max(len(x) for x in out.splitlines()) < 100
+    rc, out, err = run(capsys, "info", deep, "--json")
+    assert len(json.loads(out)["joints"]) == n
+
+
+def test_info_says_an_amcs_rate_is_cmus_unless_the_file_states_it(capsys, tmp_path):
+    from mocapsearch.core.asf import write_asf_amc
+    from ..conftest import DEMO
+
+    clip = read_bvh(sorted(DEMO.glob("*.bvh"))[0])  # 30 fps
+    write_asf_amc(clip, tmp_path / "ours.asf", tmp_path / "ours.amc")
+    rc, out, err = run(capsys, "info", tmp_path / "ours.amc")
+    assert rc == 0, err
+    assert f"frames     {clip.n_frames} at 30 fps ({clip.duration:.2f} s)\n" in out  # the file's own rate
+    data = (tmp_path / "ours.amc").read_bytes()
+    (tmp_path / "cmu.amc").write_bytes(data.split(b"\n", 1)[1])  # CMU's files state none
+    (tmp_path / "cmu.asf").write_bytes((tmp_path / "ours.asf").read_bytes())
+    rc, out, err = run(capsys, "info", tmp_path / "cmu.amc")
+    assert f"at 120 fps ({clip.n_frames / 120:.2f} s) (CMU's rate: an AMC file does not state its own)" in out
+
+
 def test_info_with_a_bad_roles_file(capsys, lib, tmp_path):
     clip_path = sorted((lib / "data").glob("*.bvh"))[0]
     bad = tmp_path / "roles.json"
