@@ -778,9 +778,22 @@ def _looks_like_our_index(path: str) -> bool:
     if not head:
         return True  # an empty file (a write cut short at its start) holds nothing to lose
     if head == _HDF5_SIGNATURE:
-        return _our_mark(path) is not False  # (truncated HDF5: the mark cannot be read)
+        mark = _our_mark(path)
+        if mark is not None:
+            return mark
+    # Garbled, or HDF5 whose mark cannot be read (truncated: another program's file may be
+    # cut short too, and a --cache path can name any file): replaced only where only
+    # MocapSearch keeps its index.
     parent = os.path.basename(os.path.dirname(os.path.abspath(path)))
     return parent == INDEX_DIRNAME or os.path.abspath(path).startswith(_user_cache_dir())
+
+
+def _is_hdf5(path: str) -> bool:
+    try:
+        with open(path, "rb") as fh:
+            return fh.read(8) == _HDF5_SIGNATURE
+    except OSError:
+        return False
 
 
 def _user_cache_dir() -> str:
@@ -1283,6 +1296,25 @@ def _plan_batches(sizes, jobs: int) -> tuple[np.ndarray, list[int]]:
     return order, bounds
 
 
+def _worker_watches_its_parent(period: float = 0.5) -> None:
+    """A pool worker ends when the process that started it is gone (its parent changes).
+
+    Killed with SIGKILL, the indexer cannot stop its workers: they were left running forever,
+    blocked writing results nobody reads (about 100 MB each). (By forkserver the parent is the
+    server, which ends with the program.)"""
+    import threading
+
+    parent = os.getppid()
+
+    def watch():
+        while True:
+            time.sleep(period)
+            if os.getppid() != parent:
+                os._exit(1)
+
+    threading.Thread(target=watch, name="mocapsearch-parent-watch", daemon=True).start()
+
+
 def _index_in_pool(root, todo, todo_hash, options, jobs, handle, should_cancel, maybe_checkpoint, report) -> bool:
     """Index ``todo`` on a process pool. False if the pool broke before any result came back."""
     total = len(todo)
@@ -1292,7 +1324,8 @@ def _index_in_pool(root, todo, todo_hash, options, jobs, handle, should_cancel, 
     todo_hash = [todo_hash[i] for i in order]
     batches = iter(zip(bounds[:-1], bounds[1:]))
     try:
-        with cf.ProcessPoolExecutor(max_workers=jobs, mp_context=_pool_context()) as pool:
+        with cf.ProcessPoolExecutor(max_workers=jobs, mp_context=_pool_context(),
+                                    initializer=_worker_watches_its_parent) as pool:
             futures = set()
             pos = 0
 
@@ -1407,6 +1440,10 @@ def index_library(root, index_path: str | None = None, jobs: int | None = None,
                 raise IndexFileError(index_path, "a folder, not an index file: give --cache a file "
                                      "path (e.g. index.h5 in that folder)") from None
             elif not _looks_like_our_index(index_path):
+                if _our_mark(index_path) is None and _is_hdf5(index_path):
+                    raise IndexFileError(index_path, "this HDF5 file cannot be read (damaged or cut short), so it "
+                                         "may not be a MocapSearch index; it is left alone: remove it, or "
+                                         "choose another --cache path") from None
                 raise IndexFileError(index_path, "this file is not a MocapSearch index; "
                                      "it is left alone: choose another --cache path") from None
             else:

@@ -241,6 +241,63 @@ def test_killed_indexer_leaves_a_readable_index(tmp_path):
     np.testing.assert_array_equal(final["ap"], ref["ap"])
 
 
+_POOL_SCRIPT = """
+import sys
+from mocapsearch.core.index import index_library
+index_library(sys.argv[1], index_path=sys.argv[2], jobs=2)
+"""
+
+
+def _children(pid: int) -> list[int]:
+    try:
+        with open(f"/proc/{pid}/task/{pid}/children") as fh:
+            return [int(x) for x in fh.read().split()]
+    except OSError:
+        return []
+
+
+@pytest.mark.realdata
+@pytest.mark.skipif(not os.path.exists(f"/proc/{os.getpid()}/task/{os.getpid()}/children"),
+                    reason="lists a process's children through Linux's /proc")
+def test_the_pools_workers_end_when_the_indexer_is_killed(tmp_path):
+    """kill -9 of the indexer had left its two workers running for good, blocked writing
+    results nobody reads."""
+    lib = tmp_path / "lib"
+    lib.mkdir()
+    for copy in range(3):  # 720 files, 150 MB: the pool works for seconds
+        for p in sorted((need(BN2) / "data").glob("*.bvh")):
+            os.symlink(p, lib / f"{copy}_{p.name}")
+    proc = subprocess.Popen([sys.executable, "-c", _POOL_SCRIPT, str(lib), str(tmp_path / "i.h5")],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    workers = []
+    try:
+        deadline = time.monotonic() + 60
+        while len(workers) < 2 and time.monotonic() < deadline and proc.poll() is None:
+            time.sleep(0.05)
+            workers = _children(proc.pid)
+        assert len(workers) >= 2, "no pool workers seen"
+        time.sleep(0.5)  # at work
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+        deadline = time.monotonic() + 10
+        while any(map(_running, workers)) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert not [w for w in workers if _running(w)], "workers outlived their indexer"
+    finally:
+        for w in workers:
+            if _running(w):
+                os.kill(w, signal.SIGKILL)
+
+
+def _running(pid: int) -> bool:
+    """The process exists and is not a zombie (its state, after the parenthesised name)."""
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except (OSError, IndexError):
+        return False
+
+
 @contextlib.contextmanager
 def read_only(library):
     """``library`` and its index folder as on a read-only mount (their mode says so, which
@@ -405,6 +462,20 @@ def test_a_cache_path_that_is_not_an_index_is_never_replaced(small_library, tmp_
         index_library(small_library, index_path=other, jobs=1)
     with h5py.File(other, "r") as f:
         assert f["data"][2] == 2
+    # Another program's HDF5 file cut short: its mark cannot be read, so it may be anyone's.
+    # (It had been replaced as a damaged index, with no copy kept.)
+    with h5py.File(other, "w") as f:
+        f["experiment/data"] = np.random.default_rng(0).random(20000)
+    cut = other.read_bytes()[: other.stat().st_size // 2]
+    other.write_bytes(cut)
+    with pytest.raises(IndexFileError, match="cannot be read .damaged or cut short.*left alone: remove it"):
+        index_library(small_library, index_path=other, jobs=1)
+    assert other.read_bytes() == cut
+    # Ours cut short where only MocapSearch keeps its index: made anew.
+    mine = index_library(small_library, jobs=1).index_path
+    whole = open(mine, "rb").read()
+    open(mine, "wb").write(whole[: len(whole) // 2])
+    assert index_library(small_library, jobs=1).rebuilt == "the old index is damaged or truncated"
 
 
 def test_an_unwritable_index_location_names_the_index(small_library, tmp_path):
