@@ -614,6 +614,8 @@ class QtMainWindow(QMainWindow):
                             "in the library to see them and why.")
         if report.note:
             messages.append(report.note[:1].upper() + report.note[1:] + ".")
+        if report.rebuilt:  # (the command line says it too)
+            messages.append(f"The index was made anew: {report.rebuilt}.")
         if report.cancelled:
             messages.append(f"Indexing was cancelled: {len(lib)} clips are searchable now; the rest are "
                             "indexed the next time this library is opened.")
@@ -797,12 +799,18 @@ class QtMainWindow(QMainWindow):
             s.set_controls(method=method)  # O(N), a few milliseconds: here and now
             if s.query is not None:
                 self._say_ranked()
+                self._hide_query_message()
             return
         self._stop_worker("rescore")
         s.set_controls(method=method, rescore=False)  # t and L follow now; the ranking waits
         if s.awaiting_rescore and "query" not in self._workers:
             self._rescore_on_worker(s.query)
         # (A query still running arrives scored by the old method: _on_query_done rescores it.)
+
+    def _hide_query_message(self) -> None:
+        """Another ranking of the query: the last query's error or export was about another."""
+        if self.message_bar.about_query:
+            self.message_bar.hide()
 
     def _rescore_on_worker(self, query):
         lib, method = self.session.library, self.session.method
@@ -813,6 +821,7 @@ class QtMainWindow(QMainWindow):
     def _on_rescored(self, query):
         if query.method == self.session.method and self.session.set_query(query):
             self._say_ranked()
+            self._hide_query_message()
 
     def _on_query_failed(self, message):
         # The previous query, ranking and player stay as they were.
@@ -954,7 +963,7 @@ class QtMainWindow(QMainWindow):
         name = method_name(self.session.method)
         text = f"{len(rows)} of {n} clips shown, ranked by the {name} method" if rows else ""
         if rows and grouped:
-            text += f", in {len(groups)} rows (near-duplicates folded)"
+            text += f", in {len(groups)} row{'s' if len(groups) != 1 else ''} (near-duplicates folded)"
         if self.session.awaiting_rescore:
             text = f"Re-scoring {len(lib)} clips with the {name} method…"
         self.results_count.setText(text)
@@ -1123,6 +1132,7 @@ class QtMainWindow(QMainWindow):
             return []
         msg = export_summary(plan, lib.root)
         self.message_bar.show_message(msg, "ok")
+        self.message_bar.about_query = True  # about these results: the next query's answer replaces it
         self.status_label.setText(msg)
         return written
 
@@ -1155,6 +1165,10 @@ class QtMainWindow(QMainWindow):
         if not paths:
             return
         p = paths[0]
+        if len(paths) > 1:  # (shown first: the first file's own message, if any, replaces it)
+            self.message_bar.show_message(
+                f"{len(paths)} files or folders were dropped; MocapSearch opens one at a time: "
+                f"{os.path.basename(p.rstrip(os.sep)) or p}.", "info")
         if os.path.isdir(p) and not is_motion_file(p):
             self.open_library(p)
         elif os.path.isfile(p) or is_motion_file(p):

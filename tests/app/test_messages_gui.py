@@ -1,0 +1,48 @@
+"""The window's message bar says what happened, once: an export's summary is replaced by the
+next query's answer, a drop of many files says which one was opened, and a damaged index
+made anew says so as the command line does."""
+
+from __future__ import annotations
+
+from .test_window import WAIT, choose_method, open_library, run_query
+
+
+def test_an_exports_message_goes_with_the_results_it_was_about(qtbot, make_window, demo_lib, tmp_path):
+    w = make_window()
+    open_library(qtbot, w, demo_lib)
+    run_query(qtbot, w, demo_lib / "jump_fast-small.bvh")
+    w.select_results([0, 1])
+    w.export_selected(str(tmp_path / "out"))
+    assert w.message_bar.isVisible() and w.message_bar.label.text().startswith("Exported 2 clip(s)")
+    run_query(qtbot, w, demo_lib / "walk_fast-small.bvh")
+    assert not w.message_bar.isVisible()
+    # Nor does it outlive a change of method (another ranking of the query).
+    w.select_results([0])
+    w.export_selected(str(tmp_path / "out2"))
+    assert w.message_bar.isVisible()
+    choose_method(qtbot, w, "paper")
+    qtbot.waitUntil(lambda: not w.message_bar.isVisible(), timeout=WAIT)
+
+
+def test_a_drop_of_several_files_says_which_one_opens(qtbot, make_window, demo_lib):
+    w = make_window()
+    open_library(qtbot, w, demo_lib)
+    first, second = demo_lib / "jump_fast-small.bvh", demo_lib / "walk_fast-small.bvh"
+    with qtbot.waitSignal(w.ranking_shown, timeout=WAIT):
+        w.open_paths([str(first), str(second)])
+    assert w.session.query.path == str(first)
+    assert w.message_bar.isVisible()
+    assert w.message_bar.label.text() == ("2 files or folders were dropped; MocapSearch opens one at a time: "
+                                          "jump_fast-small.bvh.")
+
+
+def test_an_index_made_anew_says_why(qtbot, make_window, demo_lib):
+    w = make_window()
+    open_library(qtbot, w, demo_lib)
+    index = demo_lib / ".mocapsearch" / "index.h5"
+    data = index.read_bytes()
+    index.write_bytes(data[: len(data) // 2])  # cut short
+    open_library(qtbot, w, demo_lib)
+    assert w.message_bar.isVisible()
+    assert w.message_bar.label.text().startswith("The index was made anew: the old index is damaged")
+    assert len(w.session.library) == 44
