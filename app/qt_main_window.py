@@ -109,7 +109,7 @@ class QtMainWindow(QMainWindow):
         self.session = SearchSession()
         self._workers: dict[str, Worker] = {}
         self._pending_open_query: str | None = None
-        self._display_cache: OrderedDict[tuple, object] = OrderedDict()  # (path, frames or None) -> DisplayClip
+        self._display_cache: OrderedDict[tuple, object] = OrderedDict()  # (path, frames or None, label) -> DisplayClip
         self._play_request = 0
         self.tuning_dialog = None  # made on first use (Tools → Tuning…)
         self.rescore_on_worker_above = RESCORE_ON_WORKER_ABOVE
@@ -572,6 +572,7 @@ class QtMainWindow(QMainWindow):
             # what the scan could not use (a folder named x.bvh, a symlink loop): listed too.
             table, _ = read_index(report.index_path, on_disk=() if report.scan_errors else ON_DISK)
             lib = Library(root, with_scan_errors(table, report.scan_errors), report.index_path)
+            lib.short_names  # (made here, off the UI thread, as the list's texts below)
             # The library list's names, statuses and order are made here, off the UI thread.
             return lib, report, model.prepare(lib)
 
@@ -654,6 +655,7 @@ class QtMainWindow(QMainWindow):
         self._kept_selection = None
         self.library_model.set_library(lib)
         self._show_failure_columns(self.failed_only.isChecked())
+        self.results_model.set_clip_names(lib.short_names if lib is not None else None)
         self.results_model.set_rows([])
         self.explain_panel.clear()
         self.player.set_clips([])
@@ -739,7 +741,7 @@ class QtMainWindow(QMainWindow):
         self._stop_worker("query")
         self._stop_worker("rescore")
         self._run_query_worker(lambda worker: run_library_query(lib, row, rid, worker.cancelled, method),
-                               lib.paths[row])
+                               lib.short_names[row])
 
     def _run_query_worker(self, fn, name):
         def job(worker):
@@ -747,7 +749,7 @@ class QtMainWindow(QMainWindow):
             if q is None:
                 return None
             # The query's skeleton for the player is made here too, off the UI thread.
-            return q, display_clip(q.clip, q.features, os.path.basename(name))
+            return q, display_clip(q.clip, q.features, name)
 
         w = Worker(job, "query", self)
         self.status_label.setText(f"Searching for clips like {name}…")
@@ -838,8 +840,8 @@ class QtMainWindow(QMainWindow):
         if rescored_only:
             return  # the same clip scored by another method: label and player stay
         lib = self.session.library
-        name = lib.paths[query.library_row] if query.library_row is not None else query.path
-        self.query_label.setText(f"Query: <b>{os.path.basename(name)}</b> "
+        name = lib.short_names[query.library_row] if query.library_row is not None else query.path
+        self.query_label.setText(f"Query: <b>{os.path.basename(name) if query.library_row is None else name}</b> "
                                  f"<small>({query.clip.n_frames} frames, {query.clip.duration:.1f} s; "
                                  f"orange, leftmost in the player)</small>")
         if self.message_bar.about_query:  # a successful query answers the last query's error
@@ -1050,7 +1052,7 @@ class QtMainWindow(QMainWindow):
         r = self.results_model.row_at(idx)
         s = self.session
         span = format_range(r.start, r.end)
-        name = os.path.basename(r.path) + (f" {span}" if span else "")
+        name = self.results_model.clip_name(r) + (f" {span}" if span else "")
         if q.method == "enhanced":
             motion, ap = q.enhanced_inputs(lib)
             # The image that won the row (⇋) is the one explained, as it is the one ranked.
@@ -1071,8 +1073,9 @@ class QtMainWindow(QMainWindow):
         self._play_request += 1
         rid = self._play_request
         # A long take matched in part plays that stretch, from its start (looping with the others).
-        wanted = [(r.path, (os.path.join(lib.root, r.path), lib.window_frames(r.window) if r.window >= 0 else None))
-                  for r in rows]
+        # (The name is the player's label: the list's, with folders where names repeat.)
+        wanted = [(r.path, (os.path.join(lib.root, r.path), lib.window_frames(r.window) if r.window >= 0 else None,
+                            self.results_model.clip_name(r))) for r in rows]
         played = [(r.path, r.window) for r in rows]
         cache = self._display_cache
 
@@ -1081,9 +1084,9 @@ class QtMainWindow(QMainWindow):
             for rel, key in wanted:
                 d = cache.get(key)
                 if d is None:
-                    full, frames = key
+                    full, frames, name = key
                     clip = load_clip(full)
-                    d = display_clip(clip, compute_features(clip), os.path.basename(rel), frames)
+                    d = display_clip(clip, compute_features(clip), name, frames)
                 out.append((key, d))
             return rid, out
 

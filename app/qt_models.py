@@ -306,6 +306,19 @@ class ResultsTreeModel(QAbstractItemModel):
         # ranking, the first time a row is painted (only the rows in view ever are).
         self._text: dict[tuple[int, int], tuple] = {}
         self._names: dict[tuple, str] = {}  # (path, mirrored, start, end) -> the Clip column's text
+        self._short: list[str] | None = None  # the library's clip names (Library.short_names), by row
+
+    def set_clip_names(self, names: list[str] | None) -> None:
+        """The names the Clip column shows, by library row: a file name, with its folders where
+        other clips share it (None: file names). Set with the library, before its rankings."""
+        self._short = names
+        self._names.clear()
+        self._text.clear()
+
+    def clip_name(self, r) -> str:
+        """Result ``r``'s clip as the list names it."""
+        names = self._short
+        return names[r.row] if names is not None and 0 <= r.row < len(names) else os.path.basename(r.path)
 
     def set_method(self, method: str) -> None:
         """Which method's numbers the columns show (their tooltips say what they measure)."""
@@ -440,7 +453,7 @@ class ResultsTreeModel(QAbstractItemModel):
         if name is None:
             # The mirror mark first and the matched range last: the name is elided in the middle.
             span = format_range(r.start, r.end)
-            name = ("⇋ " if r.mirrored else "") + _display(os.path.basename(r.path)) + (f"  {span}" if span else "")
+            name = ("⇋ " if r.mirrored else "") + _display(self.clip_name(r)) + (f"  {span}" if span else "")
             self._names[key] = name
         return name
 
@@ -501,7 +514,7 @@ class ResultsTreeModel(QAbstractItemModel):
                     "collapsed, the whole group is exported and copied")
         elif group is None:
             g = self.groups[index.internalId() - 1]
-            leader = _display(os.path.basename(g.leader.path))
+            leader = _display(self.clip_name(g.leader))
             tip += f"\nSim {g.member_sims[index.row()]:.3f} to #{g.leader.rank} {leader}"
         return tip
 

@@ -20,7 +20,7 @@ from .enhanced import EnhancedParams, EnhancedScores, Embedding, default_params,
 from .methods import check_method
 from .subsequence import eligible_windows
 
-__all__ = ["Library", "ResultRow", "top_results"]
+__all__ = ["Library", "ResultRow", "top_results", "unique_tails"]
 
 
 class Library:
@@ -43,6 +43,7 @@ class Library:
         self.valid = table.valid
         self.tiebreak = np.arange(len(self.paths))
         self._row = {p: i for i, p in enumerate(self.paths)}
+        self._short_names: list[str] | None = None
 
     def __len__(self) -> int:
         return len(self.paths)
@@ -77,6 +78,14 @@ class Library:
             raise MocapSearchError(
                 f"{self.root}: the library holds no clip that could be indexed ({len(self)} file(s) failed)"
                 if len(self) else f"{self.root}: the library holds no .bvh or .amc file")
+
+    @property
+    def short_names(self) -> list[str]:
+        """Each clip's name as a list shows it: its file name, with as many of its folders as
+        tell it from the library's other clips of that name (:func:`unique_tails`)."""
+        if self._short_names is None:
+            self._short_names = unique_tails(self.paths)
+        return self._short_names
 
     def row_of(self, relpath: str) -> int | None:
         return self._row.get(relpath)
@@ -244,6 +253,33 @@ class ResultRow:
     start: float | None = None
     end: float | None = None
     window: int = -1
+
+
+def unique_tails(paths: list[str]) -> list[str]:
+    """For each ``/``-separated relative path, its shortest tail of whole parts that no other
+    path ends with: the file name where it is the only one of that name, else the name with
+    its folders back to the first that differs (``hero/walk.bvh``, ``villain/walk.bvh``)."""
+    parts = [p.split("/") for p in paths]
+    out = [q[-1] for q in parts]
+    by_name: dict[str, list[int]] = {}
+    for i, name in enumerate(out):
+        by_name.setdefault(name, []).append(i)
+    for rows in by_name.values():
+        depth = 1
+        left = rows if len(rows) > 1 else []
+        while left:
+            depth += 1
+            tails: dict[str, list[int]] = {}
+            for i in left:
+                tails.setdefault("/".join(parts[i][-depth:]), []).append(i)
+            left = []
+            for tail, same in tails.items():
+                if len(same) == 1 or all(len(parts[i]) <= depth for i in same):
+                    for i in same:
+                        out[i] = tail
+                else:
+                    left.extend(same)
+    return out
 
 
 def top_results(lib: Library, scores: QueryScores | EnhancedScores, t: float, level: int, mirror: bool = False,

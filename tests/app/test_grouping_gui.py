@@ -114,7 +114,7 @@ def test_a_selected_collapsed_group_exports_whole_and_a_member_plays(qtbot, make
     w.export_selected(str(dest))
     manifest = json.loads((dest / "mocapsearch-export.json").read_text())
     assert [c["path"] for c in manifest["clips"]] == [r.path for r in g.rows]
-    assert f"Exported {len(g)} file(s)" in w.message_bar.label.text()
+    assert f"Exported {len(g)} clip(s)" in w.message_bar.label.text()
     # Expanded, the row is the leader alone; a folded result is picked and played by itself.
     view.expand(model.index(k, 0))
     assert w.selected_result_paths() == [g.leader.path]

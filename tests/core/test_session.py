@@ -240,3 +240,13 @@ def test_a_query_of_a_library_with_nothing_searchable_is_one_typed_error(tmp_pat
         with pytest.raises(MocapSearchError) as info:
             run_query(lib, str(clip), method=method)
         assert str(info.value) == f"{folder}: {why}"
+
+
+def test_unique_tails_name_a_clip_by_as_few_folders_as_tell_it_apart():
+    from mocapsearch.core.library import unique_tails
+
+    paths = ["walk.bvh", "sub/walk.bvh", "a/x/run.bvh", "b/x/run.bvh", "x/run.bvh", "z/jump.bvh",
+             "hero/take/01.amc", "villain/take/01.amc"]
+    assert unique_tails(paths) == ["walk.bvh", "sub/walk.bvh", "a/x/run.bvh", "b/x/run.bvh", "x/run.bvh",
+                                   "jump.bvh", "hero/take/01.amc", "villain/take/01.amc"]
+    assert unique_tails([]) == []
