@@ -27,7 +27,7 @@ def _qt_app():
 
 
 def run_gui(library: str | None = None, query: str | None = None, screenshot: str | None = None,
-            screenshot_results: int = 3) -> int:
+            screenshot_results: int = 3, role_override: dict | None = None, up: str | None = None) -> int:
     """Open the window; returns the exit code.
 
     With ``screenshot``: open, load the library, run the query, select the first
@@ -48,7 +48,7 @@ def run_gui(library: str | None = None, query: str | None = None, screenshot: st
                              QSettings.IniFormat)
     else:
         settings = QSettings()
-    win = QtMainWindow(settings)
+    win = QtMainWindow(settings, role_override=role_override, up=up)
     icon = os.path.join(demo_library_path(), "..", "icon.svg")
     if os.path.exists(icon):
         app.setWindowIcon(QIcon(icon))

@@ -8,6 +8,7 @@ job of a kind cancels the older one and stale results are dropped by request id.
 
 from __future__ import annotations
 
+import html
 import os
 from collections import OrderedDict
 
@@ -22,9 +23,8 @@ from PySide6.QtWidgets import (
 from mocapsearch import __version__
 from mocapsearch.core.explain import explain_enhanced, explain_pair
 from mocapsearch.core.export import export_summary, plan_export, run_export
-from mocapsearch.core.features import compute_features
 from mocapsearch.core.grouping import default_group_threshold
-from mocapsearch.core.index import index_library, read_index, with_scan_errors
+from mocapsearch.core.index import index_library, options_index_path, read_index, with_scan_errors
 from mocapsearch.core.library import ON_DISK, Library
 from mocapsearch.core.loading import is_motion_file, load_clip
 from mocapsearch.core.methods import DEFAULT_METHOD, METHODS, default_controls, method_name, method_title
@@ -103,9 +103,14 @@ class QtMainWindow(QMainWindow):
     ranking_shown = Signal()
     players_loaded = Signal()
 
-    def __init__(self, settings: QSettings | None = None, parent=None):
+    def __init__(self, settings: QSettings | None = None, parent=None, role_override: dict | None = None,
+                 up: str | None = None):
         super().__init__(parent)
         self.settings = settings or QSettings()
+        #: Indexing options for every library this window opens and their queries
+        #: (``mocapsearch gui --roles FILE --up AXIS``): a role mapping, an up axis.
+        self.role_override = role_override
+        self.up = up
         self.session = SearchSession()
         self._workers: dict[str, Worker] = {}
         self._pending_open_query: str | None = None
@@ -566,12 +571,16 @@ class QtMainWindow(QMainWindow):
 
         model = self.library_model
 
+        override, up = self.role_override, self.up
+
         def job(worker):
-            report = index_library(root, progress=worker.report, cancel=worker.cancelled)
+            # Options of the user's: their own index file beside the library's main one.
+            report = index_library(root, index_path=options_index_path(root, override, up), progress=worker.report,
+                                   cancel=worker.cancelled, role_override=override, up=up)
             # The SDs and APs stay in the file (core.library.ON_DISK), unless rows must be added for
             # what the scan could not use (a folder named x.bvh, a symlink loop): listed too.
             table, _ = read_index(report.index_path, on_disk=() if report.scan_errors else ON_DISK)
-            lib = Library(root, with_scan_errors(table, report.scan_errors), report.index_path)
+            lib = Library(root, with_scan_errors(table, report.scan_errors), report.index_path, override, up)
             lib.short_names  # (made here, off the UI thread, as the list's texts below)
             # The library list's names, statuses and order are made here, off the UI thread.
             return lib, report, model.prepare(lib)
@@ -664,9 +673,12 @@ class QtMainWindow(QMainWindow):
             self.library_label.setText("No library open")
             return
         ok = int(lib.valid.sum())
+        options = ", ".join(x for x in (f"{len(lib.role_override)} role(s) mapped" if lib.role_override else "",
+                                        f"up {lib.up}" if lib.up else "") if x)
         self.library_label.setText(f"<b>{_library_name(lib.root)}</b> — {ok} clips"
-                                   f"{f', {len(lib) - ok} failed' if ok < len(lib) else ''}<br>"
-                                   f"<small>{lib.root}</small>")
+                                   f"{f', {len(lib) - ok} failed' if ok < len(lib) else ''}"
+                                   f"{f' ({options})' if options else ''}<br>"
+                                   f"<small>{html.escape(lib.root)}</small>")
         self.setWindowTitle(f"MocapSearch — {_library_name(lib.root)}")
 
     def _show_failure_columns(self, failed_only: bool) -> None:
@@ -831,6 +843,9 @@ class QtMainWindow(QMainWindow):
             self.status_label.setText("The query could not be run; the results of the last one stay")
         else:
             self.status_label.setText("The query could not be run")
+        # The command line's words for a role mapping, as the window takes one.
+        message = message.replace("a role mapping file: --roles FILE,", "a role mapping file (start the window "
+                                  "with mocapsearch gui --roles FILE),")
         self.show_error(message, about_query=True)
         self.query_failed.emit(message)
 
@@ -1086,7 +1101,7 @@ class QtMainWindow(QMainWindow):
                 if d is None:
                     full, frames, name = key
                     clip = load_clip(full)
-                    d = display_clip(clip, compute_features(clip), name, frames)
+                    d = display_clip(clip, lib.features(clip), name, frames)
                 out.append((key, d))
             return rid, out
 

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 import os
 import re
@@ -150,6 +149,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--query", metavar="CLIP", help="clip to search for once the library is open")
     s.add_argument("--screenshot", metavar="FILE",
                    help="open, load, run the query, let the player draw, save a PNG of the window and exit")
+    s.add_argument("--roles", metavar="FILE", help="role mapping file (JSON or TOML) for every library and query "
+                                                   "of the window (a rig whose joints are not found by name)")
+    s.add_argument("--up", choices=_UP_CHOICES, help="the world's up axis (default: detected)")
 
     s = sub.add_parser("info", help="frames, rate, joints, up axis and role mapping of a clip",
                        description="Read a clip and show what the search sees of it.")
@@ -244,14 +246,10 @@ def _open_library(args, quiet=False):
     bar = _ProgressBar(not (quiet or args.quiet))
     override = _override(args)
     index_path = args.cache
-    if index_path is None and (override or args.up):
-        # Other options, other features: their own index beside the default one, so trying
-        # --up or --roles never throws away (and rebuilds) the library's main index.
-        from .index import default_index_path
+    if index_path is None:
+        from .index import options_index_path
 
-        key = json.dumps({"roles": override or {}, "up": args.up or ""}, sort_keys=True)
-        base = default_index_path(args_dir(args))[0]
-        index_path = base[:-3] + "-" + hashlib.sha256(key.encode()).hexdigest()[:10] + ".h5"
+        index_path = options_index_path(args_dir(args), override, args.up)
     lib, report = Library.open(args_dir(args), index_path=index_path, jobs=args.jobs, progress=bar,
                                role_override=override, up=args.up)
     if report.note:
@@ -592,6 +590,7 @@ def _cmd_gui(args) -> int:
     for p, what in ((args.library, "library folder"), (args.query, "query clip")):
         if p and not os.path.exists(p):
             raise MocapSearchError(f"{p}: no such {what}")
+    override = _override(args)  # (a bad file is said here, before any window)
     why = _no_display()
     if why:
         raise MocapSearchError(f"cannot open the window: {why}. Run it on a desktop, or on a virtual "
@@ -602,7 +601,8 @@ def _cmd_gui(args) -> int:
         raise MocapSearchError(
             f"the window needs PySide6, vispy and pyqtgraph ({exc}); install them with "
             "pip install 'mocapsearch[gui]'") from None
-    return run_gui(library=args.library, query=args.query, screenshot=args.screenshot)
+    return run_gui(library=args.library, query=args.query, screenshot=args.screenshot, role_override=override,
+                   up=args.up)
 
 
 def main(argv=None) -> int:

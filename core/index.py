@@ -82,7 +82,7 @@ from .loading import find_asf_for, is_motion_file, load_clip_bytes
 from .bvh import read_bytes
 
 __all__ = [
-    "INDEX_FORMAT", "INDEX_FORMAT_VERSION", "IndexTable", "DiskColumn", "WindowTable", "WINDOW_COLUMNS",
+    "INDEX_FORMAT", "INDEX_FORMAT_VERSION", "IndexTable", "DiskColumn", "options_index_path", "WindowTable", "WINDOW_COLUMNS",
     "IndexReport", "Progress",
     "index_library", "scan_library", "read_index", "write_index", "default_index_path", "own_index_path",
     "read_only_own_index", "with_scan_errors",
@@ -803,6 +803,17 @@ def _user_cache_dir() -> str:
     elif os.name == "nt":
         base = os.environ.get("LOCALAPPDATA", base)
     return os.path.join(base, "mocapsearch")
+
+
+def options_index_path(root: str, role_override: dict | None = None, up: str | None = None) -> str | None:
+    """The index of ``root`` made with a role mapping or an up axis of the user's: its own file
+    beside the default one (:func:`default_index_path`), so that trying ``--roles`` or ``--up``
+    never throws away (and rebuilds) the library's main index. None for the defaults."""
+    if not role_override and not up:
+        return None
+    key = json.dumps({"roles": role_override or {}, "up": up or ""}, sort_keys=True)
+    base = default_index_path(root)[0]
+    return base[:-3] + "-" + hashlib.sha256(key.encode()).hexdigest()[:10] + ".h5"
 
 
 def own_index_path(root: str) -> str:

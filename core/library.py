@@ -31,8 +31,13 @@ class Library:
     features of each), see :mod:`.subsequence`.
     """
 
-    def __init__(self, root: str, table: IndexTable, index_path: str):
+    def __init__(self, root: str, table: IndexTable, index_path: str, role_override: dict | None = None,
+                 up: str | None = None):
         self.root = os.path.abspath(root)
+        #: The indexing options the clips' features were made with (a role mapping, an up
+        #: axis): a query's features are made with them too (:meth:`features`).
+        self.role_override = role_override
+        self.up = up
         self.table = table
         self.windows = table.windows
         self._params: EnhancedParams | None = None
@@ -70,7 +75,13 @@ class Library:
         # paper's queries read the PaperStore made from them (1.5 kB a clip), the enhanced method
         # its projection; a few rows are read when a result is explained or grouped.
         table, _ = read_index(index_path, on_disk=ON_DISK)
-        return cls(root, table, index_path), report
+        return cls(root, table, index_path, index_kwargs.get("role_override"), index_kwargs.get("up")), report
+
+    def features(self, clip) -> ClipFeatures:
+        """A clip's features as this library's were made (its role mapping and up axis)."""
+        from .features import compute_features
+
+        return compute_features(clip, role_override=self.role_override, up=self.up)
 
     def check_searchable(self) -> None:
         """Raise :class:`MocapSearchError` naming the folder if no clip of it can be ranked."""

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 from .errors import MocapSearchError
 from .events import EventGroup
-from .features import ClipFeatures, compute_features
+from .features import ClipFeatures
 from .grouping import ResultGroup, ResultPairs, group_results
 from .library import Library, ResultRow, top_results
 from .loading import load_clip
@@ -67,12 +67,13 @@ def rescored(library: Library, query: Query, method: str, request_id: int | None
                  query.library_row, query.request_id if request_id is None else request_id, method)
 
 
-def _read(path: str, cancelled):
-    """A clip and its features, or None when ``cancelled()`` turns True between the steps."""
+def _read(library: Library, path: str, cancelled):
+    """A clip and its features (as the library's were made), or None when ``cancelled()``
+    turns True between the steps."""
     clip = load_clip(path)
     if cancelled():
         return None
-    feats = compute_features(clip)
+    feats = library.features(clip)
     return None if cancelled() else (clip, feats)
 
 
@@ -88,7 +89,7 @@ def run_query(library: Library, path: str, request_id: int = 0,
         If the clip cannot be read or mapped.
     """
     path = os.path.abspath(os.fspath(path))
-    got = _read(path, cancelled)
+    got = _read(library, path, cancelled)
     if got is None:
         return None
     clip, feats = got
@@ -101,7 +102,7 @@ def run_library_query(library: Library, row: int, request_id: int = 0,
                       cancelled=lambda: False, method: str = DEFAULT_METHOD) -> Query | None:
     """Query with clip ``row`` of the library ("find similar"); its scores come from the index."""
     path = os.path.join(library.root, library.paths[row])
-    got = _read(path, cancelled)
+    got = _read(library, path, cancelled)
     if got is None:
         return None
     clip, feats = got

@@ -47,9 +47,9 @@ def make_window(qtbot, tmp_path, monkeypatch):
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
     made = []
 
-    def make():
+    def make(**options):
         settings = QSettings(str(tmp_path / "settings.ini"), QSettings.IniFormat)
-        w = QtMainWindow(settings)
+        w = QtMainWindow(settings, **options)
         qtbot.addWidget(w)
         w.show()
         qtbot.waitExposed(w)

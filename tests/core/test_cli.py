@@ -523,6 +523,13 @@ def test_info_says_an_amcs_rate_is_cmus_unless_the_file_states_it(capsys, tmp_pa
     assert f"at 120 fps ({clip.n_frames / 120:.2f} s) (CMU's rate: an AMC file does not state its own)" in out
 
 
+def test_gui_says_a_bad_roles_file_before_opening_any_window(capsys, tmp_path):
+    bad = tmp_path / "roles.json"
+    bad.write_text("{not json")
+    rc, out, err = run(capsys, "gui", "--roles", bad)
+    assert_one_error_line(rc, out, err, str(bad), "JSON")
+
+
 def test_info_with_a_bad_roles_file(capsys, lib, tmp_path):
     clip_path = sorted((lib / "data").glob("*.bvh"))[0]
     bad = tmp_path / "roles.json"
@@ -553,7 +560,17 @@ def test_no_command_opens_the_window(capsys, monkeypatch):
     monkeypatch.setattr(gui_main, "run_gui", lambda **kw: calls.append(kw) or 0)
     monkeypatch.setattr(cli_module, "_no_display", lambda env=None: None)
     rc, out, err = run(capsys)
-    assert rc == 0 and calls == [{"library": None, "query": None, "screenshot": None}]
+    assert rc == 0 and calls == [{"library": None, "query": None, "screenshot": None, "role_override": None,
+                                  "up": None}]
+    # A role mapping and an up axis go to the window, for its libraries and queries.
+    roles = {"left_hand": "L_Wrist"}
+    mapping = Path(os.environ.get("TMPDIR", "/tmp")) / f"roles-{os.getpid()}.json"
+    mapping.write_text(json.dumps(roles))
+    try:
+        rc, out, err = run(capsys, "gui", "--roles", mapping, "--up", "+z")
+    finally:
+        mapping.unlink()
+    assert rc == 0 and calls[-1]["role_override"] == roles and calls[-1]["up"] == "+z"
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="X and Wayland displays: Linux")
