@@ -788,6 +788,24 @@ def _looks_like_our_index(path: str) -> bool:
     return parent == INDEX_DIRNAME or os.path.abspath(path).startswith(_user_cache_dir())
 
 
+def _set_aside(path: str) -> str:
+    """Give the file at ``path`` a free name ``<path>.damaged`` (``.damaged-2``, ...) beside it,
+    never replacing a file; returns it. IndexFileError if the folder cannot be written."""
+    for k in range(1, 1000):
+        aside = f"{path}.damaged" + ("" if k == 1 else f"-{k}")
+        try:
+            os.link(path, aside)  # fails instead of replacing a file of that name
+        except FileExistsError:
+            continue
+        except OSError as exc:
+            raise IndexFileError(path, f"this HDF5 file cannot be read and cannot be set aside ({exc.strerror}); "
+                                 "it is left alone: remove it, or choose another --cache path") from None
+        os.unlink(path)
+        return aside
+    raise IndexFileError(path, "this HDF5 file cannot be read; it is left alone: remove it, or choose another "
+                         "--cache path")
+
+
 def _is_hdf5(path: str) -> bool:
     try:
         with open(path, "rb") as fh:
@@ -1451,12 +1469,15 @@ def index_library(root, index_path: str | None = None, jobs: int | None = None,
                 raise IndexFileError(index_path, "a folder, not an index file: give --cache a file "
                                      "path (e.g. index.h5 in that folder)") from None
             elif not _looks_like_our_index(index_path):
-                if _our_mark(index_path) is None and _is_hdf5(index_path):
-                    raise IndexFileError(index_path, "this HDF5 file cannot be read (damaged or cut short), so it "
-                                         "may not be a MocapSearch index; it is left alone: remove it, or "
-                                         "choose another --cache path") from None
-                raise IndexFileError(index_path, "this file is not a MocapSearch index; "
-                                     "it is left alone: choose another --cache path") from None
+                if not (_our_mark(index_path) is None and _is_hdf5(index_path)):
+                    raise IndexFileError(index_path, "this file is not a MocapSearch index; "
+                                         "it is left alone: choose another --cache path") from None
+                # HDF5 cut short or damaged: a MocapSearch index, or another program's file.
+                # Either way kept, under another name, and the index made anew.
+                aside = _set_aside(index_path)
+                report.rebuilt = (f"the old index is damaged or truncated; as it may be another program's "
+                                  f"file, it is kept as {os.path.basename(aside)}")
+                old = IndexTable()
             else:
                 reason = exc.reason
                 report.rebuilt = (reason.replace("the index file", "the old index", 1)

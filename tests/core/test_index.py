@@ -463,14 +463,18 @@ def test_a_cache_path_that_is_not_an_index_is_never_replaced(small_library, tmp_
     with h5py.File(other, "r") as f:
         assert f["data"][2] == 2
     # Another program's HDF5 file cut short: its mark cannot be read, so it may be anyone's.
-    # (It had been replaced as a damaged index, with no copy kept.)
+    # It had been replaced as a damaged index, with no copy kept: now it is set aside.
     with h5py.File(other, "w") as f:
         f["experiment/data"] = np.random.default_rng(0).random(20000)
     cut = other.read_bytes()[: other.stat().st_size // 2]
     other.write_bytes(cut)
-    with pytest.raises(IndexFileError, match="cannot be read .damaged or cut short.*left alone: remove it"):
-        index_library(small_library, index_path=other, jobs=1)
-    assert other.read_bytes() == cut
+    (tmp_path / "other.h5.damaged").write_text("an older one")  # never replaced either
+    rep = index_library(small_library, index_path=other, jobs=1)
+    assert rep.rebuilt == ("the old index is damaged or truncated; as it may be another program's file, "
+                           "it is kept as other.h5.damaged-2")
+    assert (tmp_path / "other.h5.damaged-2").read_bytes() == cut
+    assert (tmp_path / "other.h5.damaged").read_text() == "an older one"
+    assert read_index(other)[0]["path"].size == rep.clips
     # Ours cut short where only MocapSearch keeps its index: made anew.
     mine = index_library(small_library, jobs=1).index_path
     whole = open(mine, "rb").read()
