@@ -6,6 +6,7 @@ import argparse
 import json
 import os
 import re
+import shlex
 import sys
 import time
 
@@ -121,6 +122,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="enhanced method: parameter file from tools/fit_enhanced.py (default: the shipped one)")
     s.add_argument("--mirror", action="store_true", help="also match the left-right mirror image of the query")
     s.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
+    s.add_argument("--export", metavar="DEST",
+                   help="copy the listed results (the --top N) into folder DEST, under their own names "
+                        "(never overwriting: a taken name gets ' (2)'), with a manifest of their scores "
+                        "(mocapsearch-export.json)")
     library_opts(s)
 
     s = sub.add_parser("evaluate", help="retrieval quality on a labelled library (mAP, P@10, R-precision)",
@@ -325,14 +330,25 @@ def _cmd_query(args) -> int:
     rows = top_results(lib, scores, t, level, args.mirror, args.top, exclude=self_row)
     failed = len(lib) - int(lib.valid.sum())
     if failed:
+        cache = f" --cache {shlex.quote(args.cache)}" if args.cache else ""
         print(f"note: {failed} file(s) of the library could not be indexed and are not ranked "
-              f"(mocapsearch index {args.library} lists them and why)", file=sys.stderr)
+              f"(mocapsearch index {shlex.quote(args.library)}{cache} lists them and why)", file=sys.stderr)
+    exported = None
+    if args.export:
+        from .export import export_summary, plan_export, run_export
+
+        plan = plan_export(lib.root, rows, args.export, os.path.abspath(args.clip), t, level, args.mirror,
+                           method=args.method)
+        exported = run_export(plan)
+        print(export_summary(plan, lib.root), file=sys.stderr)
     if args.json:
         out = {
             "query": args.clip, "method": args.method, "t": t, "level": level, "mirror": args.mirror,
             "results": [{"rank": r.rank, "path": r.path, "sim": r.sim, "lsim": r.lsim, "csim": r.csim,
                          "mirrored": r.mirrored, "start": r.start, "end": r.end} for r in rows],
         }
+        if exported is not None:
+            out["exported"] = exported  # the written paths, the manifest last
         print(json.dumps(out, indent=1))
         return 0
     width = max([len(r.path) for r in rows] + [4])

@@ -166,6 +166,10 @@ def test_index_lists_broken_files_and_indexes_the_good_ones(capsys, fresh_lib):
     # A query says that some of the library is not searched.
     rc, out, err = run(capsys, "query", good, "--library", fresh_lib)
     assert rc == 0 and err.startswith("note: 2 file(s) of the library could not be indexed and are not ranked")
+    # ... and the command that lists them is the one of this index.
+    cache = fresh_lib.parent / "my index.h5"
+    rc, out, err = run(capsys, "query", good, "--library", fresh_lib, "--cache", cache)
+    assert f"(mocapsearch index {fresh_lib} --cache '{cache}' lists them and why)" in err
 
 
 def test_a_library_opened_through_a_symbolic_link_knows_its_own_clip(capsys, fresh_lib, tmp_path):
@@ -218,6 +222,29 @@ def test_query_json(capsys, lib):
     assert q.relative_to(lib).as_posix() not in [r["path"] for r in results]
     # The nearest clip is another run.
     assert "_run_" in results[0]["path"]
+
+
+def test_query_exports_the_listed_results(capsys, lib, tmp_path):
+    q = sorted((lib / "data").glob("dataset-2_run_*.bvh"))[0]
+    dest = tmp_path / "picked"
+    rc, out, err = run(capsys, "query", q, "-l", lib, "--top", "3", "--json", "--export", dest)
+    assert rc == 0, err
+    data = json.loads(out)
+    names = [os.path.basename(r["path"]) for r in data["results"]]
+    assert data["exported"] == [str(dest / n) for n in names] + [str(dest / "mocapsearch-export.json")]
+    for r, n in zip(data["results"], names):
+        assert (dest / n).read_bytes() == (lib / r["path"]).read_bytes()
+    manifest = json.loads((dest / "mocapsearch-export.json").read_text())
+    assert [c["path"] for c in manifest["clips"]] == [r["path"] for r in data["results"]]
+    assert manifest["method"] == "enhanced" and manifest["query"] == str(q.resolve())
+    assert err.strip() == f"Exported 3 clip(s) and mocapsearch-export.json to {dest}"
+    # Again into the same folder: nothing replaced, every name taken gets " (2)".
+    rc, out, err = run(capsys, "query", q, "-l", lib, "--top", "3", "--export", dest)
+    assert rc == 0 and "3 renamed to avoid overwriting" in err and (dest / "mocapsearch-export (2).json").is_file()
+    assert "rank" in out  # the table is printed as ever
+    # Into a file: one error, nothing written.
+    rc, out, err = run(capsys, "query", q, "-l", lib, "--export", dest / names[0])
+    assert_one_error_line(rc, out, err, "export failed (it is a file, not a folder)")
 
 
 def test_query_top_and_t_and_level(capsys, lib):
