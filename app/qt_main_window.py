@@ -49,6 +49,9 @@ _PLAYING_SOME = "Playing the best"
 #: query of 100,000 clips takes 0.5 s by the README's figures, so this many about 0.1 s: a
 #: smaller library is done at once, without the list emptying meanwhile).
 RESCORE_ON_WORKER_ABOVE = 20_000
+#: Exports of more files than this copy on a worker, with progress and Cancel (24,639 files
+#: took 10-12.5 s, the window frozen; a hundred small clips take a few tens of ms).
+EXPORT_ON_WORKER_ABOVE = 200
 _RECENT_MAX = 8
 #: Posted to the window when a control moves: the controls are applied once per burst.
 _APPLY_CONTROLS = QEvent.Type(QEvent.registerEventType())
@@ -95,6 +98,7 @@ class QtMainWindow(QMainWindow):
     library_loaded(object) : a library finished opening (the Library)
     query_failed(str) : a query could not be run (the message shown)
     ranking_shown() : the results list shows a new ranking
+    exported(list) : an export finished (the written paths, its manifest last)
     """
 
     library_loaded = Signal(object)
@@ -102,6 +106,7 @@ class QtMainWindow(QMainWindow):
     query_failed = Signal(str)
     ranking_shown = Signal()
     players_loaded = Signal()
+    exported = Signal(list)
 
     def __init__(self, settings: QSettings | None = None, parent=None, role_override: dict | None = None,
                  up: str | None = None):
@@ -118,6 +123,7 @@ class QtMainWindow(QMainWindow):
         self._play_request = 0
         self.tuning_dialog = None  # made on first use (Tools → Tuning…)
         self.rescore_on_worker_above = RESCORE_ON_WORKER_ABOVE
+        self.export_on_worker_above = EXPORT_ON_WORKER_ABOVE
         self._name_width = None  # the library's Name column width before “Failed only”
         self._shown_query = None  # the query the label and the player show
         self._kept_selection = None  # (paths, current) kept while a rescoring ranks nothing
@@ -341,7 +347,8 @@ class QtMainWindow(QMainWindow):
         self.progress_bar.setMaximumWidth(260)
         self.progress_bar.setTextVisible(True)
         self.cancel_button = QPushButton("Cancel")
-        self.cancel_button.setToolTip("Stop indexing; what is done so far is kept")
+        self.cancel_button.setToolTip("Stop indexing (what is done so far is kept), or an export (its files are "
+                                      "taken back)")
         self.cancel_button.clicked.connect(self.cancel_indexing)
         sb.addWidget(self.status_label, 1)
         sb.addPermanentWidget(self.progress_bar)
@@ -593,10 +600,14 @@ class QtMainWindow(QMainWindow):
         self.cancel_button.show()
 
     def cancel_indexing(self):
+        """The status bar's Cancel: the indexing, else an export (which takes back its files)."""
         w = self._workers.get("index")
         if w is not None:
             w.cancel()
             self.status_label.setText("Cancelling… (what is done is kept)")
+        elif self._workers.get("export") is not None:
+            self._workers["export"].cancel()
+            self.status_label.setText("Cancelling the export…")
 
     def _on_index_progress(self, ev):
         if ev.phase == "index" and ev.total:
@@ -1143,16 +1154,47 @@ class QtMainWindow(QMainWindow):
         lib = self.session.library
         plan = plan_export(lib.root, rows, destination, q.path, self.session.t, self.session.level,
                            self.session.mirror, method=self.session.method)
+        if len(plan.items) > self.export_on_worker_above:
+            # Thousands of files take seconds: copied on a worker, with progress and Cancel.
+            self._stop_worker("export")
+            w = Worker(lambda worker: (plan, run_export(
+                plan, lambda k, n, name: worker.report((k, n)), worker.cancelled)), "export", self)
+            self._start_worker("export", w, self._on_exported, self._on_export_failed, self._on_export_progress)
+            self.status_label.setText(f"Exporting {len(plan.items)} files to {destination}…")
+            self.progress_bar.setRange(0, len(plan.items))
+            self.progress_bar.setValue(0)
+            self.progress_bar.show()
+            self.cancel_button.show()
+            return []
         try:
             written = run_export(plan)
         except Exception as exc:  # noqa: BLE001 - ExportError or a surprise: say it, lose nothing
-            self.show_error(str(exc))
+            self._on_export_failed(str(exc))
             return []
-        msg = export_summary(plan, lib.root)
+        self._on_exported((plan, written))
+        return written
+
+    def _on_export_progress(self, ev) -> None:
+        done, total = ev
+        self.progress_bar.setRange(0, total)
+        self.progress_bar.setValue(done)
+        self.progress_bar.setFormat(f"{done}/{total}")
+
+    def _on_exported(self, result) -> None:
+        plan, written = result
+        if "index" not in self._workers:
+            self._hide_progress()
+        msg = export_summary(plan, self.session.library.root if self.session.library is not None else None)
         self.message_bar.show_message(msg, "ok")
         self.message_bar.about_query = True  # about these results: the next query's answer replaces it
         self.status_label.setText(msg)
-        return written
+        self.exported.emit(written)
+
+    def _on_export_failed(self, message: str) -> None:
+        if "index" not in self._workers:
+            self._hide_progress()
+        self.status_label.setText("The export was cancelled" if "export cancelled" in message else "The export failed")
+        self.show_error(message)
 
     def copy_selected_paths(self):
         from PySide6.QtWidgets import QApplication

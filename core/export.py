@@ -18,11 +18,16 @@ from dataclasses import dataclass, field
 
 from .errors import MocapSearchError
 
-__all__ = ["ExportItem", "ExportPlan", "ExportError", "plan_export", "run_export", "export_summary"]
+__all__ = ["ExportItem", "ExportPlan", "ExportError", "ExportCancelled", "plan_export", "run_export",
+           "export_summary"]
 
 
 class ExportError(MocapSearchError):
     """An export could not be completed; nothing it began is left behind."""
+
+
+class ExportCancelled(ExportError):
+    """The user stopped an export; nothing it began is left behind."""
 
 
 @dataclass
@@ -193,8 +198,10 @@ def _place(tmp: str, final: str) -> None:
             raise
 
 
-def run_export(plan: ExportPlan, progress=None) -> list[str]:
-    """Carry out ``plan``. Returns the written paths (manifest last).
+def run_export(plan: ExportPlan, progress=None, cancelled=None) -> list[str]:
+    """Carry out ``plan``. Returns the written paths (manifest last). ``progress(done, total,
+    name)`` is called after each file; ``cancelled()``, polled before each, stops the export
+    (ExportCancelled) and takes back what it wrote.
 
     Raises
     ------
@@ -209,6 +216,8 @@ def run_export(plan: ExportPlan, progress=None) -> list[str]:
     try:
         os.makedirs(plan.destination, exist_ok=True)
         for k, it in enumerate(plan.items):
+            if cancelled is not None and cancelled():
+                raise ExportCancelled(f"{plan.destination}: export cancelled; nothing was left behind")
             final = os.path.join(plan.destination, it.name)
             # (Not named after the clip: a name near the 255-byte limit must still export.)
             tmp = os.path.join(plan.destination, f".mocapsearch-export-{os.getpid()}-{k}.partial")

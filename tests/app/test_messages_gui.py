@@ -46,3 +46,39 @@ def test_an_index_made_anew_says_why(qtbot, make_window, demo_lib):
     assert w.message_bar.isVisible()
     assert w.message_bar.label.text().startswith("The index was made anew: the old index is damaged")
     assert len(w.session.library) == 44
+
+
+def test_a_big_export_copies_on_a_worker_with_progress_and_can_be_cancelled(qtbot, make_window, demo_lib,
+                                                                           tmp_path, monkeypatch):
+    """24,639 files took 12.5 s with the window frozen, and no way to stop it."""
+    import os
+    import shutil
+    import time
+
+    w = make_window()
+    w.export_on_worker_above = 2
+    open_library(qtbot, w, demo_lib)
+    run_query(qtbot, w, demo_lib / "jump_fast-small.bvh")
+    w.select_results(list(range(6)))
+    dest = tmp_path / "big"
+    with qtbot.waitSignal(w.exported, timeout=WAIT) as sig:
+        assert w.export_selected(str(dest)) == []  # (it runs on)
+    assert len(sig.args[0]) == 7 and all(os.path.isfile(p) for p in sig.args[0])
+    assert w.message_bar.label.text().startswith("Exported 6 clip(s)") and not w.progress_bar.isVisible()
+    # Slowed down, it shows its progress, and Cancel takes back what it had copied.
+    real = shutil.copyfile
+
+    def slow(src, dst, **kw):
+        time.sleep(0.3)
+        return real(src, dst, **kw)
+
+    monkeypatch.setattr(shutil, "copyfile", slow)
+    dest2 = tmp_path / "cancelled"
+    w.export_selected(str(dest2))
+    assert w.progress_bar.isVisible() and w.cancel_button.isVisible()
+    qtbot.waitUntil(lambda: w.progress_bar.value() >= 1, timeout=WAIT)
+    w.cancel_button.click()
+    qtbot.waitUntil(lambda: "export" not in w._workers, timeout=WAIT)
+    assert w.message_bar.label.text() == f"{dest2}: export cancelled; nothing was left behind"
+    assert os.listdir(dest2) == [] and not w.progress_bar.isVisible()
+    assert w.status_label.text() == "The export was cancelled"
