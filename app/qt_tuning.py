@@ -126,8 +126,15 @@ class QtTuningView(QWidget):
         if reason is not None:
             self._show_message(reason)
             return
-        self.message.hide()
-        self.plot_widget.show()
+        if self.grid is not None and self._grid_library is lib:
+            self.message.hide()
+            self.plot_widget.show()  # the grid shown stays until the new one replaces it
+        else:
+            # No grid yet: a note instead of an empty plot (axes of -500..500 "(x0.001)").
+            self.message.setText("The grid of mAP over t × L appears here when it is computed: each of "
+                                 "its cells ranks the library once for every query.")
+            self.message.show()
+            self.plot_widget.hide()
         max_queries = self.max_queries
         scorer = pair_scores_for(method)
 
@@ -156,6 +163,7 @@ class QtTuningView(QWidget):
             self._set_busy(False)
             if self.grid is None or self._grid_library is not self.session.library:
                 self.summary.setText("Cancelled. <i>Compute again</i> starts over.")
+                self.message.setText("No grid: its computing was cancelled.")
 
     def _on_progress(self, done, total):
         self.progress_bar.setRange(0, max(1, total))

@@ -120,14 +120,19 @@ def test_progress_and_cancel_then_compute_again(qtbot, make_window, demo_lib, mo
     qtbot.waitUntil(lambda: view.progress_bar.isVisible(), timeout=5000)
     assert view.cancel_button.isVisible() and view.is_computing() and view.grid is None
     assert "Computing" in view.summary.text()
+    # No empty plot meanwhile (a new user saw axes of -500..500 "(x0.001)" for a minute).
+    assert not view.plot_widget.isVisible() and view.message.isVisible()
+    assert "appears here when it is computed" in view.message.text()
     qtbot.mouseClick(view.cancel_button, Qt.LeftButton)
     gate.set()
     qtbot.waitUntil(lambda: not w.active_workers(), timeout=WAIT)
     assert view.grid is None and "Cancelled" in view.summary.text()
     assert not view.progress_bar.isVisible() and view.compute_button.isVisible()
+    assert not view.plot_widget.isVisible() and "cancelled" in view.message.text()
     with qtbot.waitSignal(view.grid_shown, timeout=WAIT):
         qtbot.mouseClick(view.compute_button, Qt.LeftButton)
     assert view.grid.map.shape == (11, 7) and not view.progress_bar.isVisible()
+    assert view.plot_widget.isVisible() and not view.message.isVisible()
 
 
 def test_an_unlabelled_library_gets_a_message_instead(qtbot, make_window, demo_lib, tmp_path):
