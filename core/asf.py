@@ -521,8 +521,9 @@ def parse_amc(data: bytes, path: str, asf: AsfSkeleton) -> np.ndarray:
     # one losing bones the frame before had, or having no values at all, is a cut.
     missing = [asf.skeleton.names[j] for j in previous if j not in seen]
     if fully_specified and (missing or (not seen and bool(np.any(n_values > 0)))):
-        what = (f"it has {len(seen)} of the {len(previous)} bones of frame {frame_number - 1}, "
-                f"{_q(missing[0])} and {len(missing) - 1} more missing" if missing else "it has no values")
+        more = f" and {len(missing) - 1} more" if len(missing) > 1 else ""
+        what = (f"it gives {len(seen)} bones where frame {frame_number - 1} gave {len(previous)}: "
+                f"{_q(missing[0])}{more} missing" if missing else "it has no values")
         raise MotionFileError(path, f"the file ends in the middle of frame {frame_number} (truncated?): {what}",
                               last)
 

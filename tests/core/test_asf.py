@@ -439,3 +439,22 @@ def test_frames_may_start_at_any_number(tmp_path):
     assert clip.n_frames == 2
     np.testing.assert_allclose(clip.positions()[1, 2], [-2, 0, 0], atol=1e-12)
     assert math.isclose(clip.motion[0, 0], 1.0)
+
+
+def test_an_amc_cut_at_a_line_end_says_which_bones_its_last_frame_lacks(tmp_path):
+    from ..conftest import DEMO
+
+    clip = read_bvh(sorted(DEMO.glob("*.bvh"))[0])
+    write_asf_amc(clip, tmp_path / "w.asf", tmp_path / "w.amc")
+    lines = (tmp_path / "w.amc").read_text().splitlines()
+    last = max(i for i, ln in enumerate(lines) if ln.strip().isdigit())  # the last frame's number
+    bones = len(lines) - last - 1
+    cut = lines[: last + 1 + 9]  # 9 of its bones
+    (tmp_path / "w.amc").write_text("\n".join(cut) + "\n")
+    with pytest.raises(MotionFileError) as err:
+        read_asf_amc(tmp_path / "w.asf", tmp_path / "w.amc")
+    n = int(lines[last])
+    missing = lines[last + 10].split()[0]
+    assert err.value.reason == (f"the file ends in the middle of frame {n} (truncated?): it gives 9 bones where "
+                                f"frame {n - 1} gave {bones}: '{missing}' and {bones - 10} more missing")
+    assert err.value.line == len(cut)

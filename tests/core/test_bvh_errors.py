@@ -290,6 +290,17 @@ def test_frame_times_at_the_bounds_and_cmus_are_read(tmp_path, layout, value):
     assert read_bvh(write(tmp_path, join(lines))).frame_time == float(value)
 
 
+def test_an_emptied_frame_line_is_named(tmp_path, layout):
+    """A frame's line emptied: the count falls one short, and the empty line is where."""
+    lines = lines_of(layout)
+    k = layout["data"][10]
+    lines[k] = b""
+    path = write(tmp_path, join(lines))
+    n = len(layout["data"])
+    expect_error(path, f"the header declares {n} frames but the file holds {n - 1}: this line between frames "
+                       "is empty (a frame lost?)", line=k + 1)
+
+
 def test_a_joint_without_offset(tmp_path, layout):
     """A joint with no OFFSET line would be read at its parent's place, the skeleton changed
     without a word."""
