@@ -233,10 +233,14 @@ class IndexTable:
         return IndexTable({k: v[rows] for k, v in self.columns.items()}, self.windows.for_rows(rows, len(self)))
 
     @staticmethod
-    def from_rows(rows: list[dict]) -> "IndexTable":
+    def from_rows(rows: list[dict], consume: bool = False) -> "IndexTable":
+        """A table of row dicts (in their order). ``consume``: each row's arrays are taken out
+        of it as they are copied, so that the rows and the table are never both held whole
+        (3,312 clips with 16,288 windows: 268 MB of rows)."""
         t = IndexTable()
         if not rows:
             return t
+        get = dict.pop if consume else dict.get
         cols = {}
         for c in _STR_COLUMNS:
             cols[c] = np.array([r[c] for r in rows], dtype=object)
@@ -248,17 +252,23 @@ class IndexTable:
         good = [k for k, r in enumerate(rows) if r.get("ap") is not None]
         for c, (shape, dt) in _FEATURE_COLUMNS.items():
             col = np.zeros((len(rows),) + shape, dtype=dt)
-            if good:
-                col[good] = np.array([rows[k][c] for k in good], dtype=dt).reshape((len(good),) + shape)
+            for k in good:  # (row by row: no second copy of the column)
+                col[k] = np.reshape(get(rows[k], c), shape)
             cols[c] = col
-        parts, offsets = [], []
-        for k, r in enumerate(rows):
-            w = r.get("windows")
-            if w is not None:
-                n = len(w["start"])
-                parts.append(WindowTable({"parent": np.zeros(n, dtype=np.int64), **w}))
-                offsets.append(k)
-        return IndexTable(cols, WindowTable.concat(parts, offsets).in_order())
+            if consume:
+                _give_back_freed_memory()
+        with_windows = [k for k, r in enumerate(rows) if r.get("windows") is not None]
+        if not with_windows:
+            return IndexTable(cols)
+        counts = np.array([len(rows[k]["windows"]["start"]) for k in with_windows], dtype=np.int64)
+        wcols = {"parent": np.repeat(np.array(with_windows, dtype=np.int64), counts)}
+        for c in list(rows[with_windows[0]]["windows"]):
+            wcols[c] = np.concatenate([rows[k]["windows"][c] for k in with_windows])
+            if consume:
+                for k in with_windows:
+                    del rows[k]["windows"][c]
+                _give_back_freed_memory()
+        return IndexTable(cols, WindowTable(wcols).in_order())
 
     @staticmethod
     def concat(tables: list["IndexTable"]) -> "IndexTable":
@@ -277,6 +287,27 @@ class IndexTable:
         if all(i == k for k, i in enumerate(order)):
             return self
         return self.take(order)
+
+
+def _give_back_freed_memory() -> None:
+    """Return the C heap's free pages to the system (glibc's malloc_trim), so that the rows a
+    table was made of count no more once freed: a row's arrays, of a few kB each, come from the
+    heap, which otherwise keeps their pages. Nothing elsewhere."""
+    global _malloc_trim
+    if _malloc_trim is None:
+        _malloc_trim = False
+        if sys.platform.startswith("linux"):
+            try:
+                import ctypes
+
+                _malloc_trim = ctypes.CDLL("libc.so.6").malloc_trim
+            except (OSError, AttributeError):
+                pass
+    if _malloc_trim:
+        _malloc_trim(0)
+
+
+_malloc_trim = None
 
 
 def _now() -> float:
@@ -1510,7 +1541,7 @@ def index_library(root, index_path: str | None = None, jobs: int | None = None,
     entry_of = {e.relpath: e for e in todo}
     last_checkpoint = time.monotonic()
 
-    def assemble() -> IndexTable:
+    def assemble(final: bool = False) -> IndexTable:
         # Unchanged content under a new mtime keeps its row with the new mtime.
         rows = list(keep_rows)
         refreshed = []
@@ -1522,7 +1553,9 @@ def index_library(root, index_path: str | None = None, jobs: int | None = None,
             e = entry_of[rel]
             base.columns["mtime_ns"][len(rows) + k] = e.mtime_ns
             base.columns["size"][len(rows) + k] = e.size
-        table = IndexTable.concat([base, IndexTable.from_rows(new_rows)]).sorted()
+        if final:
+            new_rows.sort(key=lambda r: r["path"])  # (then a fresh index needs no sorting copy)
+        table = IndexTable.concat([base, IndexTable.from_rows(new_rows, consume=final)]).sorted()
         # Labels: a sidecar's, else the file name's (the same rule ``evaluate`` uses).
         labels = ContentLabels(root)
         table.columns["label"] = np.array(
@@ -1590,7 +1623,7 @@ def index_library(root, index_path: str | None = None, jobs: int | None = None,
             labels = ContentLabels(root)
             unchanged = not any(labels.label(os.path.join(root, p)) or label_from_name(p) for p in unlabelled)
     # (An index that is up to date is taken as read: copying its rows costs more than reading it.)
-    table = old.sorted() if unchanged else assemble()
+    table = old.sorted() if unchanged else assemble(final=True)
     _close_disk_columns(old)  # (the rows kept are read; the file may be written in place below)
     if unchanged and seed is not None:
         # A read-only library's own index, up to date: used where it is.
