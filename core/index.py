@@ -161,6 +161,14 @@ class WindowTable:
         rows = np.asarray(rows, dtype=np.int64)
         if not len(self) or not len(rows):
             return WindowTable()
+        which, parent = self.select(rows)
+        out = self.take(which)
+        out.columns["parent"] = parent
+        return out.in_order()
+
+    def select(self, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`for_rows` without the copy: (which windows, their renumbered parents)."""
+        rows = np.asarray(rows, dtype=np.int64)
         order = np.argsort(rows, kind="stable")
         ranked = rows[order]
         parent = self.columns["parent"]
@@ -168,9 +176,7 @@ class WindowTable:
         counts = np.searchsorted(ranked, parent, "right") - lo
         which = np.repeat(np.arange(len(parent)), counts)  # each window once per copy of its row
         nth = np.arange(len(which)) - np.repeat(np.cumsum(counts) - counts, counts)
-        out = self.take(which)
-        out.columns["parent"] = order[np.repeat(lo, counts) + nth]
-        return out.in_order()
+        return which, order[np.repeat(lo, counts) + nth]
 
     @staticmethod
     def concat(tables: list["WindowTable"], offsets) -> "WindowTable":
@@ -280,6 +286,54 @@ class IndexTable:
         offsets = np.cumsum([0] + [len(t) for t in tables[:-1]])
         return IndexTable({k: np.concatenate([t.columns[k] for t in tables]) for k in tables[0].columns},
                           WindowTable.concat([t.windows for t in tables], offsets))
+
+    @staticmethod
+    def merged(old: "IndexTable", rows, new: "IndexTable") -> "IndexTable":
+        """Rows ``rows`` of ``old`` and all of ``new`` as one table sorted by path (what
+        ``concat([old.take(rows), new]).sorted()`` gives), each column made once: ``old``'s
+        columns may be left in their file (DiskColumn), which is read in row order, a block
+        at a time. An update of 3,312 clips had held the kept rows three times over."""
+        rows = np.asarray(rows, dtype=np.int64)
+        n_a, n_b = len(rows), len(new)
+        if not n_a:
+            return new.sorted()
+        paths = list(old.columns["path"][rows]) + list(new.columns["path"])
+        order = sorted(range(n_a + n_b), key=paths.__getitem__)
+        pos = np.empty(n_a + n_b, dtype=np.int64)
+        pos[order] = np.arange(n_a + n_b)  # each source row's place in the result
+        pos_a, pos_b = pos[:n_a], pos[n_a:]
+        by_row = np.argsort(rows, kind="stable")  # old's rows read in file order
+        cols = {}
+        for c, src in old.columns.items():
+            first = src[rows[:1]]
+            out = np.empty((n_a + n_b,) + first.shape[1:], dtype=first.dtype)
+            for a in range(0, n_a, _CHUNK_ROWS):
+                k = by_row[a:a + _CHUNK_ROWS]
+                out[pos_a[k]] = src[rows[k]]
+            if n_b:
+                out[pos_b] = new.columns[c]
+            cols[c] = out
+        # Windows: old's of the rows kept and new's, by their parents' new places; each column
+        # gathered a block at a time into its result (no copy of the kept windows first).
+        wa, wb = old.windows, new.windows
+        which, par_a = wa.select(rows) if len(wa) else (np.zeros(0, np.int64), np.zeros(0, np.int64))
+        parent = np.concatenate([pos_a[par_a], pos_b[wb.columns["parent"]]])
+        start = np.concatenate([wa.columns["start"][which], wb.columns["start"]])
+        stop = np.concatenate([wa.columns["stop"][which], wb.columns["stop"]])
+        w_order = np.lexsort((stop, start, parent))
+        src = np.concatenate([which, -1 - np.arange(len(wb))])[w_order]  # >= 0: old's window, < 0: new's
+        wcols = {"parent": parent[w_order], "start": start[w_order], "stop": stop[w_order]}
+        for c in WINDOW_COLUMNS:
+            x, y = wa.columns[c], wb.columns[c]
+            out = np.empty((len(src),) + x.shape[1:], dtype=x.dtype)
+            for a in range(0, len(src), _CHUNK_ROWS):
+                k = src[a:a + _CHUNK_ROWS]
+                mine = k >= 0
+                block = out[a:a + _CHUNK_ROWS]
+                block[mine] = x[k[mine]]
+                block[~mine] = y[-1 - k[~mine]]
+            wcols[c] = out
+        return IndexTable(cols, WindowTable(wcols))
 
     def sorted(self) -> "IndexTable":
         paths = self.columns["path"]
@@ -1543,19 +1597,15 @@ def index_library(root, index_path: str | None = None, jobs: int | None = None,
 
     def assemble(final: bool = False) -> IndexTable:
         # Unchanged content under a new mtime keeps its row with the new mtime.
-        rows = list(keep_rows)
-        refreshed = []
-        for rel in same:
-            i = old_pos[rel]
-            refreshed.append(i)
-        base = old.take(rows + refreshed)
-        for k, rel in enumerate(same):
-            e = entry_of[rel]
-            base.columns["mtime_ns"][len(rows) + k] = e.mtime_ns
-            base.columns["size"][len(rows) + k] = e.size
         if final:
             new_rows.sort(key=lambda r: r["path"])  # (then a fresh index needs no sorting copy)
-        table = IndexTable.concat([base, IndexTable.from_rows(new_rows, consume=final)]).sorted()
+        table = IndexTable.merged(old, keep_rows + [old_pos[rel] for rel in same],
+                                  IndexTable.from_rows(new_rows, consume=final))
+        where = {p: i for i, p in enumerate(table["path"])} if same else {}
+        for rel in same:
+            e = entry_of[rel]
+            table.columns["mtime_ns"][where[rel]] = e.mtime_ns
+            table.columns["size"][where[rel]] = e.size
         # Labels: a sidecar's, else the file name's (the same rule ``evaluate`` uses).
         labels = ContentLabels(root)
         table.columns["label"] = np.array(
