@@ -868,7 +868,7 @@ class QtMainWindow(QMainWindow):
         lib = self.session.library
         name = lib.short_names[query.library_row] if query.library_row is not None else query.path
         self.query_label.setText(f"Query: <b>{os.path.basename(name) if query.library_row is None else name}</b> "
-                                 f"<small>({query.clip.n_frames} frames, {query.clip.duration:.1f} s; "
+                                 f"<small>({query.clip.n_frames}&nbsp;frames, {query.clip.duration:.1f}&nbsp;s; "
                                  f"orange, leftmost in the player)</small>")
         if self.message_bar.about_query:  # a successful query answers the last query's error
             self.message_bar.hide()

@@ -316,7 +316,7 @@ def _cmd_query(args) -> int:
     t, level = _controls(args)
     if args.params and args.method != "enhanced":
         raise MocapSearchError("--params goes with --method enhanced")
-    lib, _ = _open_library(args, quiet=args.json)
+    lib, report = _open_library(args, quiet=args.json)
     lib.check_searchable()
     if args.params:
         from .enhanced import load_params
@@ -328,7 +328,7 @@ def _cmd_query(args) -> int:
     scores = lib.score(feats, mirror=args.mirror, duration=clip.duration, method=args.method)
     self_row = lib.row_of(lib.relpath_of(args.clip) or "")
     rows = top_results(lib, scores, t, level, args.mirror, args.top, exclude=self_row)
-    failed = len(lib) - int(lib.valid.sum())
+    failed = len(lib) - int(lib.valid.sum()) + len(report.scan_errors)  # (as index counts them)
     if failed:
         cache = f" --cache {shlex.quote(args.cache)}" if args.cache else ""
         print(f"note: {failed} file(s) of the library could not be indexed and are not ranked "

@@ -166,6 +166,12 @@ def test_index_lists_broken_files_and_indexes_the_good_ones(capsys, fresh_lib):
     # A query says that some of the library is not searched.
     rc, out, err = run(capsys, "query", good, "--library", fresh_lib)
     assert rc == 0 and err.startswith("note: 2 file(s) of the library could not be indexed and are not ranked")
+    # A folder named like a clip counts as a failed file for both commands.
+    (fresh_lib / "data" / "folder.bvh").mkdir()
+    rc, out, err = run(capsys, "index", fresh_lib)
+    assert "3 failed" in out.splitlines()[0]
+    rc, out, err = run(capsys, "query", good, "--library", fresh_lib)
+    assert err.startswith("note: 3 file(s) of the library could not be indexed")
     # ... and the command that lists them is the one of this index.
     cache = fresh_lib.parent / "my index.h5"
     rc, out, err = run(capsys, "query", good, "--library", fresh_lib, "--cache", cache)
