@@ -940,7 +940,8 @@ class QtMainWindow(QMainWindow):
 
     def _on_ranking_change(self, rows):
         view, model = self.results_view, self.results_model
-        selected = {model.row_at(i).path for i in view.selectionModel().selectedRows()}
+        selected = {(model.groups[g].leader if m < 0 else model.groups[g].members[m]).path
+                    for g, m in view.selected_positions()}
         current = model.row_at(view.currentIndex())
         current = current.path if current is not None else None
         if self.session.awaiting_rescore:  # the list empties until the rescored query comes
@@ -1000,7 +1001,8 @@ class QtMainWindow(QMainWindow):
 
     def selected_result_rows(self):
         """The results of the selected rows in rank order (a group's row: its leader)."""
-        rows = [self.results_model.row_at(i) for i in self.results_view.selectionModel().selectedRows()]
+        groups = self.results_model.groups
+        rows = [groups[g].leader if m < 0 else groups[g].members[m] for g, m in self.results_view.selected_positions()]
         return sorted(rows, key=lambda r: r.rank)
 
     def selected_clip_rows(self):
@@ -1008,10 +1010,10 @@ class QtMainWindow(QMainWindow):
         every member included, in rank order."""
         view, model = self.results_view, self.results_model
         out = {}
-        for i in view.selectionModel().selectedRows():
-            g = model.group_at(i)
-            whole = g is not None and g.members and not view.isExpanded(i.siblingAtColumn(0))
-            for r in (g.rows if whole else [model.row_at(i)]):
+        for k, m in view.selected_positions():
+            g = model.groups[k]
+            whole = m < 0 and g.members and not view.isExpanded(model.index(k, 0))
+            for r in (g.rows if whole else [g.leader if m < 0 else g.members[m]]):
                 out[r.path] = r
         return sorted(out.values(), key=lambda r: r.rank)
 

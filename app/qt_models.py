@@ -7,9 +7,10 @@ from typing import NamedTuple
 
 import numpy as np
 from PySide6.QtCore import (QAbstractItemModel, QAbstractTableModel, QCoreApplication, QEvent, QIdentityProxyModel,
-                            QModelIndex, QPointF, QRect, QRectF, Qt)
+                            QItemSelection, QItemSelectionModel, QModelIndex, QPointF, QRect, QRectF, Qt)
 from PySide6.QtGui import QBrush, QColor, QPalette, QStaticText, QTextOption
-from PySide6.QtWidgets import QHeaderView, QStyle, QStyledItemDelegate, QStyleOptionFocusRect, QTreeView
+from PySide6.QtWidgets import (QAbstractItemView, QHeaderView, QStyle, QStyledItemDelegate, QStyleOptionFocusRect,
+                               QTreeView)
 
 from mocapsearch.core.grouping import ResultGroup
 from mocapsearch.core.subsequence import format_range
@@ -620,6 +621,45 @@ class ResultsTreeView(QTreeView):
                 self._own_style = bool(style.styleHint(QStyle.SH_ItemView_ShowDecorationSelected, None, self))
             self._plan = None if self._qt_paints() else self._row_plan()
         return super().viewportEvent(event)
+
+    def selectAll(self) -> None:
+        """Every shown row, as one range per level: Qt's own walks the rows index by index
+        through the model (1.0 s for 24,639 results). As Qt's, a collapsed group's members are
+        not selected (export and copy take a selected collapsed group whole)."""
+        model, sm = self.model(), self.selectionModel()
+        if not isinstance(model, ResultsTreeModel) or sm is None or self.selectionMode() in (
+                QAbstractItemView.SingleSelection, QAbstractItemView.NoSelection):
+            return super().selectAll()
+        n = model.rowCount()
+        if not n:
+            return
+        last = model.columnCount() - 1
+        sel = QItemSelection(model.index(0, 0), model.index(n - 1, last))
+        for k, g in enumerate(model.groups):
+            if g.members:
+                parent = model.index(k, 0)
+                if self.isExpanded(parent):
+                    sel.select(model.index(0, 0, parent), model.index(len(g.members) - 1, last, parent))
+        sm.select(sel, QItemSelectionModel.ClearAndSelect)
+
+    def selected_positions(self) -> list[tuple[int, int]]:
+        """The selected rows as (group, member) places, member -1 for a group's own row, in
+        the list's order: ``selectionModel().selectedRows()`` without a model index per row
+        (0.6 s for 24,639 selected results)."""
+        sm = self.selectionModel()
+        if sm is None:
+            return []
+        last = self.model().columnCount() - 1 if self.model() is not None else 0
+        seen = set()
+        for rng in sm.selection():
+            if rng.left() > 0 or rng.right() < last:  # part of a row: selectedRows' own rule decides
+                return sorted((i.row(), -1) if not i.parent().isValid() else (i.parent().row(), i.row())
+                              for i in sm.selectedRows())
+            parent = rng.parent()
+            g = parent.row() if parent.isValid() else -1
+            for r in range(rng.top(), rng.bottom() + 1):
+                seen.add((r, -1) if g < 0 else (g, r))
+        return sorted(seen)
 
     def layout_now(self) -> None:
         """Do the layout a model change left pending. Done by the next paint instead, the

@@ -147,3 +147,31 @@ def test_grouping_is_remembered(qtbot, make_window, demo_lib):
     w2 = make_window()
     assert w2.group_check.isChecked() and w2.group_spin.value() == 0.85
     assert w2.session.group_threshold == 0.85
+
+
+def test_select_all_selects_what_qts_does_in_one_range(qtbot, make_window, bn2_dir):
+    """Ctrl+A on 24,639 results took 1.5 s, Qt walking every row through the model: the view
+    selects the rows shown as one range (and the members of open groups), as Qt's does, and
+    reads the selection back from its ranges."""
+    from PySide6.QtWidgets import QTreeView
+
+    w = make_window()
+    open_library(qtbot, w, bn2_dir)
+    run_query(qtbot, w, bn2_dir / "dataset-2_run_normal_001.bvh")
+    group_on(qtbot, w, 0.80)
+    view, model = w.results_view, w.results_model
+    grouped = [j for j in range(model.rowCount()) if model.group_at(model.index(j, 0)).members]
+    assert len(grouped) >= 2
+    view.expand(model.index(grouped[0], 0))  # one group open, the others folded
+    view.selectAll()
+    ours = sorted((i.row(), -1) if not i.parent().isValid() else (i.parent().row(), i.row())
+                  for i in view.selectionModel().selectedRows())
+    assert view.selected_positions() == ours
+    QTreeView.selectAll(view)  # Qt's own
+    theirs = sorted((i.row(), -1) if not i.parent().isValid() else (i.parent().row(), i.row())
+                    for i in view.selectionModel().selectedRows())
+    assert ours == theirs
+    open_members = len(model.group_at(model.index(grouped[0], 0)).members)
+    assert len(ours) == model.rowCount() + open_members
+    # What export takes: every result (the folded groups whole, the open one by its rows).
+    assert len(w.selected_clip_rows()) == len(w.session.rows)
