@@ -24,7 +24,7 @@ from mocapsearch import __version__
 from mocapsearch.core.explain import explain_enhanced, explain_pair
 from mocapsearch.core.export import export_summary, plan_export, run_export
 from mocapsearch.core.grouping import default_group_threshold
-from mocapsearch.core.index import index_library, options_index_path, read_index, with_scan_errors
+from mocapsearch.core.index import index_library, read_index, with_scan_errors
 from mocapsearch.core.library import ON_DISK, Library
 from mocapsearch.core.loading import is_motion_file, load_clip
 from mocapsearch.core.methods import DEFAULT_METHOD, METHODS, default_controls, method_name, method_title
@@ -582,8 +582,8 @@ class QtMainWindow(QMainWindow):
 
         def job(worker):
             # Options of the user's: their own index file beside the library's main one.
-            report = index_library(root, index_path=options_index_path(root, override, up), progress=worker.report,
-                                   cancel=worker.cancelled, role_override=override, up=up)
+            report = index_library(root, progress=worker.report, cancel=worker.cancelled, role_override=override,
+                                   up=up)
             # The SDs and APs stay in the file (core.library.ON_DISK), unless rows must be added for
             # what the scan could not use (a folder named x.bvh, a symlink loop): listed too.
             table, _ = read_index(report.index_path, on_disk=() if report.scan_errors else ON_DISK)
@@ -620,7 +620,8 @@ class QtMainWindow(QMainWindow):
     def _on_library_opened(self, result):
         lib, report, prepared = result
         self.library_model.expect(prepared)
-        self._hide_progress()
+        if "export" not in self._workers:  # (an export's bar stays)
+            self._hide_progress()
         previous = self.session.query.path if self.session.query is not None else None
         self.session.set_library(lib)
         self._remember_library(lib.root)
@@ -1147,6 +1148,10 @@ class QtMainWindow(QMainWindow):
         if q is None or not rows:
             self.show_error("Select the results to export first (Ctrl+A selects them all).")
             return []
+        if "export" in self._workers:  # (one at a time: a second would plan names the first is taking)
+            self.show_error("An export is running (its progress is in the status bar): wait for it, or "
+                            "cancel it, before the next.")
+            return []
         if destination is None:
             destination = QFileDialog.getExistingDirectory(
                 self, f"Export {len(rows)} clip(s) to…", self.settings.value("export/last", os.path.expanduser("~")))
@@ -1156,15 +1161,16 @@ class QtMainWindow(QMainWindow):
         lib = self.session.library
         plan = plan_export(lib.root, rows, destination, q.path, self.session.t, self.session.level,
                            self.session.mirror, method=self.session.method)
+        root = lib.root
         if len(plan.items) > self.export_on_worker_above:
             # Thousands of files take seconds: copied on a worker, with progress and Cancel.
-            self._stop_worker("export")
-            w = Worker(lambda worker: (plan, run_export(
+            w = Worker(lambda worker: (plan, root, run_export(
                 plan, lambda k, n, name: worker.report((k, n)), worker.cancelled)), "export", self)
             self._start_worker("export", w, self._on_exported, self._on_export_failed, self._on_export_progress)
             self.status_label.setText(f"Exporting {len(plan.items)} files to {destination}…")
             self.progress_bar.setRange(0, len(plan.items))
             self.progress_bar.setValue(0)
+            self.progress_bar.setFormat(f"0/{len(plan.items)}")
             self.progress_bar.show()
             self.cancel_button.show()
             return []
@@ -1173,7 +1179,7 @@ class QtMainWindow(QMainWindow):
         except Exception as exc:  # noqa: BLE001 - ExportError or a surprise: say it, lose nothing
             self._on_export_failed(str(exc))
             return []
-        self._on_exported((plan, written))
+        self._on_exported((plan, root, written))
         return written
 
     def _on_export_progress(self, ev) -> None:
@@ -1183,10 +1189,10 @@ class QtMainWindow(QMainWindow):
         self.progress_bar.setFormat(f"{done}/{total}")
 
     def _on_exported(self, result) -> None:
-        plan, written = result
+        plan, root, written = result
         if "index" not in self._workers:
             self._hide_progress()
-        msg = export_summary(plan, self.session.library.root if self.session.library is not None else None)
+        msg = export_summary(plan, root)
         self.message_bar.show_message(msg, "ok")
         self.message_bar.about_query = True  # about these results: the next query's answer replaces it
         self.status_label.setText(msg)

@@ -403,13 +403,14 @@ def _diagnose_motion(block: bytes, n_frames, n_channels, path, first_line, frame
     last_data_line = lineno
     lines = block.split(b"\n")
     last = max((k for k, raw in enumerate(lines) if raw.strip()), default=-1)
-    blank = None  # the first empty line between data lines (where a frame may have been lost)
+    blank, blanks = None, 0  # empty lines between data lines (where frames may have been lost)
     for k, raw in enumerate(lines):
         lineno += 1
         tokens = raw.split()
         if not tokens:
-            if blank is None and frame > frame_offset and k < last:
-                blank = lineno
+            if frame > frame_offset and k < last:
+                blank = lineno if blank is None else blank
+                blanks += 1
             continue
         frame += 1
         last_data_line = lineno
@@ -430,7 +431,7 @@ def _diagnose_motion(block: bytes, n_frames, n_channels, path, first_line, frame
                 raise MotionFileError(path, f"frame {frame}: {_text(t)[:40]!r} is not a number", lineno)
             if not np.isfinite(v):
                 raise MotionFileError(path, f"frame {frame}: value {_text(t)} is not finite", lineno)
-    if frame < n_frames and blank is not None:
+    if frame < n_frames and blank is not None and n_frames - frame <= blanks:  # (more missing: cut short)
         raise MotionFileError(
             path, f"the header declares {n_frames} frames but the file holds {frame}: this line between "
                   "frames is empty (a frame lost?)", blank)

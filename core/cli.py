@@ -250,11 +250,7 @@ def _open_library(args, quiet=False):
                                if os.path.exists(d) else f"{d}: no such library folder")
     bar = _ProgressBar(not (quiet or args.quiet))
     override = _override(args)
-    index_path = args.cache
-    if index_path is None:
-        from .index import options_index_path
-
-        index_path = options_index_path(args_dir(args), override, args.up)
+    index_path = args.cache  # (None: the library's own; with --roles or --up, that option set's own)
     lib, report = Library.open(args_dir(args), index_path=index_path, jobs=args.jobs, progress=bar,
                                role_override=override, up=args.up)
     if report.note:
@@ -330,26 +326,39 @@ def _cmd_query(args) -> int:
     rows = top_results(lib, scores, t, level, args.mirror, args.top, exclude=self_row)
     failed = len(lib) - int(lib.valid.sum()) + len(report.scan_errors)  # (as index counts them)
     if failed:
-        cache = f" --cache {shlex.quote(args.cache)}" if args.cache else ""
+        same = "".join(f" {flag} {shlex.quote(str(v))}" for flag, v in (
+            ("--cache", args.cache), ("--roles", args.roles), ("--up", args.up)) if v)  # (this index's)
         print(f"note: {failed} file(s) of the library could not be indexed and are not ranked "
-              f"(mocapsearch index {shlex.quote(args.library)}{cache} lists them and why)", file=sys.stderr)
-    exported = None
-    if args.export:
-        from .export import export_summary, plan_export, run_export
+              f"(mocapsearch index {shlex.quote(args.library)}{same} lists them and why)", file=sys.stderr)
+    def export():
+        """Copy the results listed; (written paths, None) or (None, the error). Done after the
+        ranking is printed, so a failed export does not hide it."""
+        from .export import ExportError, export_summary, plan_export, run_export
 
         plan = plan_export(lib.root, rows, args.export, os.path.abspath(args.clip), t, level, args.mirror,
                            method=args.method)
-        exported = run_export(plan)
+        try:
+            written = run_export(plan)
+        except ExportError as exc:
+            return None, exc
         print(export_summary(plan, lib.root), file=sys.stderr)
+        return written, None
+
     if args.json:
         out = {
             "query": args.clip, "method": args.method, "t": t, "level": level, "mirror": args.mirror,
             "results": [{"rank": r.rank, "path": r.path, "sim": r.sim, "lsim": r.lsim, "csim": r.csim,
                          "mirrored": r.mirrored, "start": r.start, "end": r.end} for r in rows],
         }
-        if exported is not None:
-            out["exported"] = exported  # the written paths, the manifest last
+        failed_export = None
+        if args.export:
+            written, failed_export = export()
+            out["exported"] = written or []  # the written paths, the manifest last
+            if failed_export is not None:
+                out["export_error"] = str(failed_export)
         print(json.dumps(out, indent=1))
+        if failed_export is not None:
+            raise failed_export
         return 0
     width = max([len(r.path) for r in rows] + [4])
     ranges = [format_range(r.start, r.end) for r in rows]
@@ -369,6 +378,11 @@ def _cmd_query(args) -> int:
         print(line + f"{r.sim:6.3f}  {r.lsim:6.3f}  {r.csim:6.3f}{mark}")
     if self_row is not None:
         print("(the query itself, a clip of this library, is left out)")
+    if args.export:
+        sys.stdout.flush()
+        _, failed_export = export()
+        if failed_export is not None:
+            raise failed_export
     return 0
 
 

@@ -14,6 +14,7 @@ import json
 import os
 import shutil
 import time
+import uuid
 from dataclasses import dataclass, field
 
 from .errors import MocapSearchError
@@ -49,7 +50,21 @@ class ExportPlan:
     method: str | None = None  # the similarity method that ranked the clips (None: not said)
 
 
-def _free_name(name: str, taken: set[str]) -> str:
+class _Taken:
+    """File names of a folder, compared without case: on macOS' and Windows' file systems
+    ``Walk.bvh`` is ``walk.bvh``, and an AMC's reader finds ``S01.ASF`` as ``s01.asf``."""
+
+    def __init__(self, names=()):
+        self._folded = {n.casefold() for n in names}
+
+    def __contains__(self, name: str) -> bool:
+        return name.casefold() in self._folded
+
+    def add(self, name: str) -> None:
+        self._folded.add(name.casefold())
+
+
+def _free_name(name: str, taken: _Taken) -> str:
     """``name``, or ``stem (2).ext``, ``stem (3).ext``... the first not in ``taken``."""
     if name not in taken:
         return name
@@ -60,14 +75,14 @@ def _free_name(name: str, taken: set[str]) -> str:
     return f"{stem} ({k}){ext}"
 
 
-def _free_pair(name: str, taken: set[str]) -> tuple[str, str]:
+def _free_pair(name: str, taken: _Taken) -> tuple[str, str]:
     """An AMC's name and its skeleton's (``stem.amc``, ``stem.asf``), both free: ``name`` or
     ``stem (k).amc`` with ``stem (k).asf``."""
     stem, ext = os.path.splitext(name)
     k = 1
     while True:
         s = stem if k == 1 else f"{stem} ({k})"
-        if s + ext not in taken and not {s + ".asf", s + ".ASF"} & taken:
+        if s + ext not in taken and s + ".asf" not in taken:
             return s + ext, s + ".asf"
         k += 1
 
@@ -83,15 +98,17 @@ def plan_export(library_root: str, rows, destination: str, query: str, t: float,
     under a name that the AMC reader (:func:`~.loading.find_asf_for`) finds from the AMC's:
     CMU's ``<subject>.asf`` for ``<subject>_<trial>.amc`` when that name is free or is this
     export's copy of the same skeleton, else the AMC's own stem (the AMC renamed too when
-    that is taken). So an exported AMC never pairs with another skeleton that was there.
+    that is taken). So an exported AMC never pairs with another skeleton that was there (one
+    whose skeleton the library lacks is copied alone). Names are compared without case, as
+    macOS' and Windows' file systems do.
     """
     from .loading import find_asf_for
 
     destination = os.path.abspath(destination)
-    taken = set(os.listdir(destination)) if os.path.isdir(destination) else set()
+    taken = _Taken(os.listdir(destination) if os.path.isdir(destination) else ())
     items = []
     seen_sources = set()
-    copied_asf: dict[str, str] = {}  # destination name -> source of the skeletons this export copies
+    copied_asf: dict[str, str] = {}  # destination name (case-folded) -> source of the skeletons copied
     for r in rows:
         src = os.path.join(library_root, r.path)
         if src in seen_sources:
@@ -114,10 +131,12 @@ def plan_export(library_root: str, rows, destination: str, query: str, t: float,
         if asf is not None:
             stem = os.path.splitext(name)[0]
             cmu = stem.split("_")[0] + ".asf"
-            own = {stem + ".asf", stem + ".ASF"} & taken  # the reader would take that one first
-            if not own and cmu != stem + ".asf" and copied_asf.get(cmu) == asf:
+            own = stem + ".asf" in taken  # the reader would take that one first
+            if own and copied_asf.get((stem + ".asf").casefold()) == asf:
+                pass  # it is this export's copy of the same skeleton
+            elif not own and cmu != stem + ".asf" and copied_asf.get(cmu.casefold()) == asf:
                 pass  # the copy this export already makes serves this AMC too
-            elif not own and cmu != stem + ".asf" and cmu not in taken and cmu.upper() not in taken \
+            elif not own and cmu != stem + ".asf" and cmu not in taken \
                     and os.path.basename(asf).lower() == cmu.lower():
                 aname = cmu
             else:
@@ -126,7 +145,7 @@ def plan_export(library_root: str, rows, destination: str, query: str, t: float,
         items.append(ExportItem(src, name, scores))
         if aname is not None:
             taken.add(aname)
-            copied_asf[aname] = asf
+            copied_asf[aname.casefold()] = asf
             items.append(ExportItem(asf, aname, {"skeleton_of": name}))
     manifest = _free_name(manifest_name, taken)
     return ExportPlan(destination, items, manifest, query, t, level, mirror, method)
@@ -211,6 +230,7 @@ def run_export(plan: ExportPlan, progress=None, cancelled=None) -> list[str]:
     """
     written: list[str] = []
     tmp_files: list[str] = []
+    token = f"{os.getpid()}-{uuid.uuid4().hex[:12]}"  # (two exports at once never share a temporary file)
     if os.path.exists(plan.destination) and not os.path.isdir(plan.destination):
         raise ExportError(f"{plan.destination}: export failed (it is a file, not a folder); nothing was written")
     try:
@@ -220,7 +240,7 @@ def run_export(plan: ExportPlan, progress=None, cancelled=None) -> list[str]:
                 raise ExportCancelled(f"{plan.destination}: export cancelled; nothing was left behind")
             final = os.path.join(plan.destination, it.name)
             # (Not named after the clip: a name near the 255-byte limit must still export.)
-            tmp = os.path.join(plan.destination, f".mocapsearch-export-{os.getpid()}-{k}.partial")
+            tmp = os.path.join(plan.destination, f".mocapsearch-export-{token}-{k}.partial")
             tmp_files.append(tmp)
             shutil.copyfile(it.source, tmp)
             shutil.copystat(it.source, tmp)
@@ -230,7 +250,7 @@ def run_export(plan: ExportPlan, progress=None, cancelled=None) -> list[str]:
             if progress:
                 progress(k + 1, len(plan.items), it.name)
         manifest = os.path.join(plan.destination, plan.manifest_name)
-        tmp = os.path.join(plan.destination, f".mocapsearch-export-{os.getpid()}-manifest.partial")
+        tmp = os.path.join(plan.destination, f".mocapsearch-export-{token}-manifest.partial")
         tmp_files.append(tmp)
         with open(tmp, "wb") as fh:
             fh.write(_manifest(plan))

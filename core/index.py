@@ -870,7 +870,7 @@ def _looks_like_our_index(path: str) -> bool:
     # cut short too, and a --cache path can name any file): replaced only where only
     # MocapSearch keeps its index.
     parent = os.path.basename(os.path.dirname(os.path.abspath(path)))
-    return parent == INDEX_DIRNAME or os.path.abspath(path).startswith(_user_cache_dir())
+    return parent == INDEX_DIRNAME or os.path.abspath(path).startswith(os.path.join(_user_cache_dir(), ""))
 
 
 def _set_aside(path: str) -> str:
@@ -879,13 +879,23 @@ def _set_aside(path: str) -> str:
     for k in range(1, 1000):
         aside = f"{path}.damaged" + ("" if k == 1 else f"-{k}")
         try:
-            os.link(path, aside)  # fails instead of replacing a file of that name
+            try:
+                os.link(path, aside)  # fails instead of replacing a file of that name
+                linked = True
+            except FileExistsError:
+                raise
+            except OSError:  # no hard links here (FAT, some network mounts): claim the name, then move
+                os.close(os.open(aside, os.O_CREAT | os.O_EXCL | os.O_WRONLY))
+                linked = False
+            if linked:
+                os.unlink(path)
+            else:
+                os.replace(path, aside)
         except FileExistsError:
             continue
         except OSError as exc:
             raise IndexFileError(path, f"this HDF5 file cannot be read and cannot be set aside ({exc.strerror}); "
                                  "it is left alone: remove it, or choose another --cache path") from None
-        os.unlink(path)
         return aside
     raise IndexFileError(path, "this HDF5 file cannot be read; it is left alone: remove it, or choose another "
                          "--cache path")
@@ -911,7 +921,8 @@ def _user_cache_dir() -> str:
 def options_index_path(root: str, role_override: dict | None = None, up: str | None = None) -> str | None:
     """The index of ``root`` made with a role mapping or an up axis of the user's: its own file
     beside the default one (:func:`default_index_path`), so that trying ``--roles`` or ``--up``
-    never throws away (and rebuilds) the library's main index. None for the defaults."""
+    never throws away (and rebuilds) the library's main index. None for the defaults.
+    :func:`index_library` given no index path and such options uses it."""
     if not role_override and not up:
         return None
     key = json.dumps({"roles": role_override or {}, "up": up or ""}, sort_keys=True)
@@ -1411,7 +1422,8 @@ def _plan_batches(sizes, jobs: int) -> tuple[np.ndarray, list[int]]:
 
 
 def _worker_watches_its_parent(period: float = 0.5) -> None:
-    """A pool worker ends when the process that started it is gone (its parent changes).
+    """A pool worker ends when the process that started it is gone (its parent changes; POSIX:
+    on Windows getppid does not change and this does nothing).
 
     Killed with SIGKILL, the indexer cannot stop its workers: they were left running forever,
     blocked writing results nobody reads (about 100 MB each). (By forkserver the parent is the
@@ -1506,7 +1518,11 @@ def index_library(root, index_path: str | None = None, jobs: int | None = None,
     chosen = index_path is not None  # a --cache path: it may be another library's by mistake
     if index_path is None:
         index_path, note = default_index_path(root)
-        seed = read_only_own_index(root, index_path)  # (the cache's own, when it reads, is newer)
+        other = options_index_path(root, role_override, up)
+        if other is not None:
+            index_path = other  # (ours as the default one is: a copied library keeps it)
+        else:
+            seed = read_only_own_index(root, index_path)  # (the cache's own, when it reads, is newer)
     index_path = os.path.abspath(index_path)
     options = {}
     if role_override:

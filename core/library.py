@@ -10,7 +10,8 @@ import numpy as np
 
 from .errors import MocapSearchError
 from .features import ClipFeatures
-from .index import IndexTable, default_index_path, index_library, read_index, read_only_own_index
+from .index import (IndexTable, default_index_path, index_library, options_index_path, read_index,
+                    read_only_own_index)
 
 #: Feature columns a library opened for searching leaves in its index file (see DiskColumn).
 #: POSIX only: there a re-index can rename a new file over one that is open; Windows refuses.
@@ -69,8 +70,10 @@ class Library:
             report = index_library(root, index_path, **index_kwargs)
             index_path = report.index_path
         elif index_path is None:
-            index_path = default_index_path(root)[0]
-            index_path = read_only_own_index(root, index_path) or index_path
+            index_path = options_index_path(root, index_kwargs.get("role_override"), index_kwargs.get("up"))
+            if index_path is None:
+                index_path = default_index_path(root)[0]
+                index_path = read_only_own_index(root, index_path) or index_path
         # The clips' SDs and APs (10.3 of an index's 10.8 kB a clip) stay in the file: the
         # paper's queries read the PaperStore made from them (1.5 kB a clip), the enhanced method
         # its projection; a few rows are read when a result is explained or grouped.

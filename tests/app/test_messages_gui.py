@@ -77,6 +77,10 @@ def test_a_big_export_copies_on_a_worker_with_progress_and_can_be_cancelled(qtbo
     w.export_selected(str(dest2))
     assert w.progress_bar.isVisible() and w.cancel_button.isVisible()
     qtbot.waitUntil(lambda: w.progress_bar.value() >= 1, timeout=WAIT)
+    # One at a time: a second export while it runs is refused (it would plan the names the
+    # first is taking), and the first goes on.
+    assert w.export_selected(str(dest2)) == [] and "An export is running" in w.message_bar.label.text()
+    assert "export" in w._workers
     w.cancel_button.click()
     qtbot.waitUntil(lambda: "export" not in w._workers, timeout=WAIT)
     assert w.message_bar.label.text() == f"{dest2}: export cancelled; nothing was left behind"

@@ -299,6 +299,12 @@ def test_an_emptied_frame_line_is_named(tmp_path, layout):
     n = len(layout["data"])
     expect_error(path, f"the header declares {n} frames but the file holds {n - 1}: this line between frames "
                        "is empty (a frame lost?)", line=k + 1)
+    # Cut short as well, with a harmless empty line: more frames are missing than lines are
+    # empty, so it is the cut that is named.
+    short = lines_of(layout)[: layout["data"][30]]
+    short.insert(layout["data"][2] + 1, b"")
+    path = write(tmp_path, join(short), "short.bvh")
+    expect_error(path, "the file ends after", line=ANY)
 
 
 def test_a_joint_without_offset(tmp_path, layout):

@@ -248,9 +248,13 @@ def test_query_exports_the_listed_results(capsys, lib, tmp_path):
     rc, out, err = run(capsys, "query", q, "-l", lib, "--top", "3", "--export", dest)
     assert rc == 0 and "3 renamed to avoid overwriting" in err and (dest / "mocapsearch-export (2).json").is_file()
     assert "rank" in out  # the table is printed as ever
-    # Into a file: one error, nothing written.
+    # Into a file: one error, nothing written; the ranking is printed all the same.
     rc, out, err = run(capsys, "query", q, "-l", lib, "--export", dest / names[0])
-    assert_one_error_line(rc, out, err, "export failed (it is a file, not a folder)")
+    assert rc == 2 and "rank" in out
+    assert err.strip().splitlines() == [f"mocapsearch: error: {dest / names[0]}: export failed (it is a file, "
+                                        "not a folder); nothing was written"]
+    rc, out, err = run(capsys, "query", q, "-l", lib, "--json", "--export", dest / names[0])
+    assert rc == 2 and json.loads(out)["exported"] == [] and "it is a file" in json.loads(out)["export_error"]
 
 
 def test_query_top_and_t_and_level(capsys, lib):

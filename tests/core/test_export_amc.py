@@ -134,3 +134,52 @@ def test_a_failed_export_names_the_folder_not_its_temporary_file(tmp_path, monke
         run_export(plan_export(str(lib), _rows(["a.bvh"]), str(dest), "q.bvh", 0.5, 4))
     assert str(err.value) == f"{dest}: export failed (Operation not permitted); nothing was left behind"
     assert os.listdir(dest) == []
+
+
+def test_names_are_compared_without_case_and_trials_share_their_skeleton(amc_library, tmp_path, monkeypatch):
+    """On a case-insensitive file system Walk.bvh is walk.bvh (the export failed: "a file of
+    that name appeared meanwhile"), and an AMC's reader finds S01_01.ASF as s01_01.asf."""
+    dest = tmp_path / "ci"
+    dest.mkdir()
+    (dest / "S01_01.ASF").write_text("the user's")     # the reader, ignoring case, would take it
+    (dest / "TAKE1.AMC").write_text("the user's")
+    plan = plan_export(str(amc_library), _rows(["s01/s01_01.amc", "x/take1.amc"]), str(dest), "q.bvh", 0.5, 4)
+    names = [it.name for it in plan.items]
+    assert names == ["s01_01 (2).amc", "s01_01 (2).asf", "take1 (2).amc", "take1 (2).asf"]
+    # Two trials of one subject: one skeleton for both, under CMU's name.
+    plan = plan_export(str(amc_library), _rows(["s01/s01_01.amc", "s01/s01_02.amc"]), str(tmp_path / "two"),
+                       "q.bvh", 0.5, 4)
+    assert [it.name for it in plan.items] == ["s01_01.amc", "s01.asf", "s01_02.amc"]
+
+
+def test_two_exports_at_once_into_one_folder_keep_each_its_own_bytes(tmp_path):
+    """Their temporary files had the same names (pid and position): one export's clip came
+    out with the other's bytes."""
+    import threading
+
+    lib = tmp_path / "lib"
+    lib.mkdir()
+    (lib / "big.bvh").write_bytes(b"A" * (8 << 20))
+    (lib / "small.bvh").write_bytes(b"B" * (8 << 20))
+    dest = tmp_path / "dest"
+    dest.mkdir()
+    # (Each its own manifest: planned at once, they would both take the same free name, and
+    # the second to place it fails cleanly, taking its files back.)
+    plans = [plan_export(str(lib), _rows([n]), str(dest), "q.bvh", 0.5, 4, manifest_name=f"{n}.json")
+             for n in ("big.bvh", "small.bvh")]
+    errors = []
+
+    def go(p):
+        try:
+            run_export(p)
+        except Exception as exc:  # noqa: BLE001
+            errors.append(exc)
+
+    threads = [threading.Thread(target=go, args=(p,)) for p in plans]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert not errors
+    assert (dest / "big.bvh").read_bytes() == b"A" * (8 << 20)
+    assert (dest / "small.bvh").read_bytes() == b"B" * (8 << 20)

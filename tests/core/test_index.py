@@ -777,7 +777,7 @@ def test_pool_batches_put_big_files_first_alone_and_keep_short_clips_together():
 
 
 @pytest.mark.skipif(os.name != "posix", reason="the SDs stay in the file on POSIX only")
-def test_the_indexer_leaves_the_old_sds_in_the_file(small_library, monkeypatch):
+def test_the_indexer_leaves_the_old_sds_and_aps_in_the_file(small_library, monkeypatch):
     """Nineteen twentieths of an index are SDs and APs: an up-to-date library's indexing reads
     none of them (at 100k clips the SDs were 760 MB held while a library opened), an update
     reads the rows it keeps, and they come out as they went in."""
@@ -798,3 +798,29 @@ def test_the_indexer_leaves_the_old_sds_in_the_file(small_library, monkeypatch):
         j = list(before["path"]).index(p)
         np.testing.assert_array_equal(after["sd"][k], before["sd"][j])
         np.testing.assert_array_equal(after["ap"][k], before["ap"][j])
+
+
+def test_an_options_index_is_the_librarys_own_when_the_library_is_copied(small_library, tmp_path):
+    """--up or --roles has its own index beside the main one; a copy of the library takes it
+    along, as it does the main one (it had been refused as "the index of another library")."""
+    from mocapsearch.core.index import options_index_path
+
+    first = index_library(small_library, jobs=1, up="+y")
+    assert first.index_path == options_index_path(str(small_library), None, "+y")
+    copy = tmp_path / "copy"
+    shutil.copytree(small_library, copy)
+    rep = index_library(copy, jobs=1, up="+y")
+    assert rep.index_path == options_index_path(str(copy), None, "+y") and rep.reused == first.clips
+    assert Library.open(copy, update=False, up="+y")[0].index_path == rep.index_path
+
+
+def test_a_file_in_a_folder_named_like_the_cache_is_not_taken_for_ours(small_library, tmp_path, monkeypatch):
+    """~/.cache/mocapsearch-notes/data.h5 matched the cache folder ~/.cache/mocapsearch by its
+    prefix, and was replaced by an index."""
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    notes = tmp_path / "cache" / "mocapsearch-notes" / "data.h5"
+    notes.parent.mkdir(parents=True)
+    notes.write_text("my notes")
+    with pytest.raises(IndexFileError, match="not a MocapSearch index"):
+        index_library(small_library, index_path=notes, jobs=1)
+    assert notes.read_text() == "my notes"
