@@ -40,7 +40,12 @@ def test_a_role_mapping_reaches_the_index_the_query_and_the_player(qtbot, make_w
     np.testing.assert_array_equal(lib.table["ap"][row], swapped.ap.astype(np.float32))
     with qtbot.waitSignal(w.players_loaded, timeout=WAIT):
         w.select_results([0, 1])
-    assert len(w.player.canvas.clips) == 3
+    shown = w.player.canvas.clips
+    assert len(shown) == 3
+    # The player's skeletons mark their effectors by the mapping: the "left hand" is RightHand.
+    sk = clip.skeleton
+    for d in shown:  # (every demo clip has the same rig)
+        assert [int(j) for j in d.effectors[1:3]] == [sk.index("RightHand"), sk.index("LeftHand")]
 
 
 def test_a_rig_without_roles_is_told_how_the_window_takes_a_mapping(qtbot, make_window, demo_lib, tmp_path):

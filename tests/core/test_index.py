@@ -824,3 +824,55 @@ def test_a_file_in_a_folder_named_like_the_cache_is_not_taken_for_ours(small_lib
     with pytest.raises(IndexFileError, match="not a MocapSearch index"):
         index_library(small_library, index_path=notes, jobs=1)
     assert notes.read_text() == "my notes"
+
+
+def test_merged_is_the_kept_rows_and_the_new_ones_sorted(tmp_path):
+    """IndexTable.merged (an update's table, each column made once) against what it replaces,
+    concat([old.take(rows), new]).sorted(): random tables with failed rows, windows that tie
+    on their start, rows kept in any order, the old one read back with SDs and APs left in its
+    file. (After the review's property check.)"""
+    from mocapsearch.core.index import _FEATURE_COLUMNS, WINDOW_COLUMNS, IndexTable, _column_spec, write_index
+
+    rng = np.random.default_rng(1)
+
+    def rows_of(names):
+        rows = []
+        for p in names:
+            r = {"path": p, "roles": "{}", "label": "", "error": "", "size": int(rng.integers(1e6)),
+                 "mtime_ns": int(rng.integers(1e9)), "frames": 100, "frame_time": 0.01, "duration": 1.0,
+                 "joints": 20, "hash": b"ab" * 16, "up": b"+y"}
+            if rng.random() < 0.2:
+                r["error"] = "bad"
+                for c in _FEATURE_COLUMNS:
+                    r[c] = None
+            else:
+                for c, (shape, dt) in _FEATURE_COLUMNS.items():
+                    r[c] = rng.random(shape).astype(dt)
+                if rng.random() < 0.5:
+                    n = int(rng.integers(1, 5))
+                    start = np.sort(rng.integers(0, 50, n)).astype(np.int64)
+                    w = {"start": start, "stop": (start + rng.integers(1, 3, n)).astype(np.int64)}
+                    for c in WINDOW_COLUMNS:
+                        shape, dt = _column_spec(c)
+                        w[c] = (rng.random((n,) + shape) * 100).astype(dt)
+                    r["windows"] = w
+            rows.append(r)
+        return rows
+
+    def same(a, b):
+        assert a.columns.keys() == b.columns.keys() and a.windows.columns.keys() == b.windows.columns.keys()
+        for x, y in ((a.columns, b.columns), (a.windows.columns, b.windows.columns)):
+            for k in x:
+                u, v = np.asarray(x[k]), np.asarray(y[k])
+                assert u.dtype == v.dtype and u.shape == v.shape and (u == v).all(), k
+
+    for trial in range(60):
+        n_old, n_new = int(rng.integers(0, 12)), int(rng.integers(0, 8))
+        names = [f"{c}{i}.bvh" for i, c in enumerate(rng.choice(list("abcdefg"), n_old + n_new))]
+        old = IndexTable.from_rows(rows_of(names[:n_old])).sorted()
+        if trial % 2 and len(old):
+            write_index(tmp_path / f"i{trial}.h5", old, {}, str(tmp_path))
+            old, _ = read_index(tmp_path / f"i{trial}.h5", on_disk=("sd", "ap"))
+        keep = [int(k) for k in rng.permutation(n_old)[: int(rng.integers(0, n_old + 1))]]
+        new = IndexTable.from_rows(rows_of(names[n_old:]))
+        same(IndexTable.merged(old, keep, new), IndexTable.concat([old.take(keep), new]).sorted())

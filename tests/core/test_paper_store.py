@@ -223,3 +223,36 @@ def test_a_top_k_rank_equals_the_full_sort_with_near_ties():
         for top in (1, 3, 10, None):
             got = scores.rank(top=top, exclude=exclude)
             np.testing.assert_array_equal(got, full if top is None else full[:top])
+
+
+def test_the_store_and_the_projection_from_columns_left_in_the_index_file(real_rows, tmp_path, monkeypatch):
+    """A library leaves its SDs and APs in the index file: the store and the enhanced
+    projection read them in blocks through one reused buffer (block_reader); what they build
+    is what the arrays in memory give, at any block size."""
+    from mocapsearch.core import enhanced as E
+    from mocapsearch.core.index import IndexTable, read_index, write_index
+
+    ap, sd, gsd = real_rows
+    n = len(ap)
+    rows = [{"path": f"c{i:03d}.bvh", "roles": "{}", "label": "", "error": "", "size": 1, "mtime_ns": 1,
+             "frames": 10, "frame_time": 0.01, "duration": 0.1, "joints": 20, "hash": b"a" * 32, "up": b"+y",
+             "ap": ap[i], "sd": sd[i], "gsd": gsd[i], "radii": np.ones(5), "scale": 1.0,
+             "motion": np.random.default_rng(i).random(E.DESCRIPTOR_DIM)} for i in range(n)]
+    table = IndexTable.from_rows(rows)
+    write_index(tmp_path / "i.h5", table, {}, str(tmp_path))
+    disk, _ = read_index(tmp_path / "i.h5", on_disk=("sd", "ap"))
+    assert not isinstance(disk["ap"], np.ndarray) and not isinstance(disk["sd"], np.ndarray)
+    for block in (7, 8192):
+        a = PaperStore.from_arrays(table["ap"], table["sd"], table["gsd"], block=block)
+        b = PaperStore.from_arrays(disk["ap"], disk["sd"], disk["gsd"], block=block)
+        for name in ("dense_cells", "dense_ap", "dense_sd", "sparse_cells", "sparse_ptr", "sparse_rows",
+                     "sparse_ap", "sparse_sd", "gsd"):
+            np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+    params = E.default_params()
+    for chunk in (7, E._EMBED_CHUNK):  # (7: blocks that cut the rows unevenly)
+        monkeypatch.setattr(E, "_EMBED_CHUNK", chunk)
+        want = E.embed(params, table["motion"], table["ap"])
+        got = E.embed(params, disk["motion"], disk["ap"])
+        np.testing.assert_array_equal(got.local, want.local)
+        np.testing.assert_array_equal(got.glob, want.glob)
+        np.testing.assert_array_equal(got.sq, want.sq)
