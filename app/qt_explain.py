@@ -214,7 +214,8 @@ class QtExplainPanel(QWidget):
         self.stack.show()
         mirrored = " (matched by the query's mirror image)" if e.mirrored else ""
         order = np.argsort(-e.block_difference, kind="stable")[:2]
-        most = " and ".join(BLOCK_TITLES[e.blocks[k][0]] for k in order if e.block_difference[k] > 0)
+        # (Below what the bars show, 0.00, a difference is rounding: an identical clip differs in nothing.)
+        most = " and ".join(BLOCK_TITLES[e.blocks[k][0]] for k in order if e.block_difference[k] >= 0.005)
         differ = f"; they differ most in {most}" if most else "; their motion features are the same"
         self.title.setText(f"<b>{name}</b>{mirrored}: Sim {e.sim:.3f} at t = {e.t:.2f}, L = {e.level} "
                            f"(local only {e.local_sim:.3f}, global only {e.global_sim:.3f}){differ}.")

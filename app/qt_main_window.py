@@ -634,6 +634,9 @@ class QtMainWindow(QMainWindow):
         if failed:
             messages.append(f"{failed} file(s) of this library could not be indexed; tick “Failed only” "
                             "in the library to see them and why.")
+            if lib.role_override and failed == len(lib):
+                messages.append("Not one clip fits the role mapping this window was started with "
+                                "(mocapsearch gui --roles): does it name this library's joints?")
         if report.note:
             messages.append(report.note[:1].upper() + report.note[1:] + ".")
         if report.rebuilt:  # (the command line says it too)
@@ -867,10 +870,14 @@ class QtMainWindow(QMainWindow):
         if rescored_only:
             return  # the same clip scored by another method: label and player stay
         lib = self.session.library
-        name = lib.short_names[query.library_row] if query.library_row is not None else query.path
-        self.query_label.setText(f"Query: <b>{os.path.basename(name) if query.library_row is None else name}</b> "
+        if query.library_row is not None:
+            name, where = lib.short_names[query.library_row], ""
+        else:  # (a library clip of its name is then told apart from it)
+            name = os.path.basename(query.path)
+            where = f"outside the library, in {html.escape(os.path.dirname(query.path))}; "
+        self.query_label.setText(f"Query: <b>{html.escape(name)}</b> "
                                  f"<small>({query.clip.n_frames}&nbsp;frames, {query.clip.duration:.1f}&nbsp;s; "
-                                 f"orange, leftmost in the player)</small>")
+                                 f"{where}orange, leftmost in the player)</small>")
         if self.message_bar.about_query:  # a successful query answers the last query's error
             self.message_bar.hide()
         self._play([])
@@ -1146,7 +1153,8 @@ class QtMainWindow(QMainWindow):
         rows = self.selected_clip_rows()
         q = self.session.query
         if q is None or not rows:
-            self.show_error("Select the results to export first (Ctrl+A selects them all).")
+            self.show_error("Select the results to export first (Edit → Select All Results, or Ctrl+A in the "
+                            "results list, selects them all).")
             return []
         if "export" in self._workers:  # (one at a time: a second would plan names the first is taking)
             self.show_error("An export is running (its progress is in the status bar): wait for it, or "
@@ -1168,6 +1176,9 @@ class QtMainWindow(QMainWindow):
                 plan, lambda k, n, name: worker.report((k, n)), worker.cancelled)), "export", self)
             self._start_worker("export", w, self._on_exported, self._on_export_failed, self._on_export_progress)
             self.status_label.setText(f"Exporting {len(plan.items)} files to {destination}…")
+            self.message_bar.show_message(f"Exporting {len(plan.items)} files to {destination}… (progress and "
+                                          "Cancel in the status bar)", "info")
+            self.message_bar.about_query = True
             self.progress_bar.setRange(0, len(plan.items))
             self.progress_bar.setValue(0)
             self.progress_bar.setFormat(f"0/{len(plan.items)}")

@@ -327,7 +327,8 @@ def _frame_lines(next_line, where, path):
     except ValueError:
         raise MotionFileError(path, f"frame count {m.group(1)!r} is not a whole number", lineno) from None
     if n_frames <= 0:
-        raise MotionFileError(path, f"the clip has {n_frames} frames: nothing to search", lineno)
+        raise MotionFileError(path, "the clip has no frames: nothing to search" if n_frames == 0 else
+                              f"the header declares {n_frames} frames: a frame count cannot be negative", lineno)
     line = next_line()
     lineno = where()[1]
     m = re.match(r"(?i)^frame\s*time\s*:?\s*(\S+)\s*$", line or "")
@@ -337,7 +338,9 @@ def _frame_lines(next_line, where, path):
     if frame_time is None:
         raise MotionFileError(path, f"frame time {m.group(1)!r} is not a number", lineno)
     if not np.isfinite(frame_time) or frame_time <= 0:
-        raise MotionFileError(path, f"frame time {m.group(1)} must be a positive number of seconds", lineno)
+        raise MotionFileError(path, f"frame time {m.group(1)} must be a positive number of seconds"
+                              if np.isfinite(frame_time) or np.isnan(frame_time) else
+                              f"frame time {m.group(1)} is not a finite number of seconds", lineno)
     if not MIN_FRAME_TIME <= frame_time <= MAX_FRAME_TIME:
         raise MotionFileError(
             path, f"frame time {m.group(1)} s is not that of a motion capture: it must lie between "

@@ -13,6 +13,7 @@ import io
 import json
 import os
 import shutil
+import stat
 import time
 import uuid
 from dataclasses import dataclass, field
@@ -75,16 +76,29 @@ def _free_name(name: str, taken: _Taken) -> str:
     return f"{stem} ({k}){ext}"
 
 
-def _free_pair(name: str, taken: _Taken) -> tuple[str, str]:
-    """An AMC's name and its skeleton's (``stem.amc``, ``stem.asf``), both free: ``name`` or
-    ``stem (k).amc`` with ``stem (k).asf``."""
+def _free_pair(name: str, taken: _Taken, claimed: _Taken) -> tuple[str, str]:
+    """An AMC's name and its skeleton's (``stem.amc``, ``stem.asf``), both free and the ASF
+    not one an AMC already there is named after: ``name`` or ``stem (k).amc`` with
+    ``stem (k).asf``."""
     stem, ext = os.path.splitext(name)
     k = 1
     while True:
         s = stem if k == 1 else f"{stem} ({k})"
-        if s + ext not in taken and s + ".asf" not in taken:
+        if s + ext not in taken and s + ".asf" not in taken and s not in claimed:
             return s + ext, s + ".asf"
         k += 1
+
+
+def _claimed_stems(names) -> "_Taken":
+    """The ASF stems the AMCs among ``names`` are named after (find_asf_for's first two rules):
+    a skeleton copied in under one of them would be theirs to the reader."""
+    out = _Taken()
+    for n in names:
+        stem, ext = os.path.splitext(n)
+        if ext.lower() == ".amc":
+            out.add(stem)
+            out.add(stem.split("_")[0])
+    return out
 
 
 def plan_export(library_root: str, rows, destination: str, query: str, t: float, level: int,
@@ -105,7 +119,9 @@ def plan_export(library_root: str, rows, destination: str, query: str, t: float,
     from .loading import find_asf_for
 
     destination = os.path.abspath(destination)
-    taken = _Taken(os.listdir(destination) if os.path.isdir(destination) else ())
+    there = os.listdir(destination) if os.path.isdir(destination) else []
+    taken = _Taken(there)
+    claimed = _claimed_stems(there)  # (the AMCs already there keep their skeletons)
     items = []
     seen_sources = set()
     copied_asf: dict[str, str] = {}  # destination name (case-folded) -> source of the skeletons copied
@@ -136,11 +152,11 @@ def plan_export(library_root: str, rows, destination: str, query: str, t: float,
                 pass  # it is this export's copy of the same skeleton
             elif not own and cmu != stem + ".asf" and copied_asf.get(cmu.casefold()) == asf:
                 pass  # the copy this export already makes serves this AMC too
-            elif not own and cmu != stem + ".asf" and cmu not in taken \
+            elif not own and cmu != stem + ".asf" and cmu not in taken and cmu[:-4] not in claimed \
                     and os.path.basename(asf).lower() == cmu.lower():
                 aname = cmu
             else:
-                name, aname = _free_pair(name, taken)
+                name, aname = _free_pair(name, taken, claimed)
         taken.add(name)
         items.append(ExportItem(src, name, scores))
         if aname is not None:
@@ -233,6 +249,11 @@ def run_export(plan: ExportPlan, progress=None, cancelled=None) -> list[str]:
     token = f"{os.getpid()}-{uuid.uuid4().hex[:12]}"  # (two exports at once never share a temporary file)
     if os.path.exists(plan.destination) and not os.path.isdir(plan.destination):
         raise ExportError(f"{plan.destination}: export failed (it is a file, not a folder); nothing was written")
+    made = []  # the folders this export creates (taken back with its files)
+    d = plan.destination
+    while not os.path.exists(d) and os.path.dirname(d) != d:
+        made.append(d)
+        d = os.path.dirname(d)
     try:
         os.makedirs(plan.destination, exist_ok=True)
         for k, it in enumerate(plan.items):
@@ -244,6 +265,9 @@ def run_export(plan: ExportPlan, progress=None, cancelled=None) -> list[str]:
             tmp_files.append(tmp)
             shutil.copyfile(it.source, tmp)
             shutil.copystat(it.source, tmp)
+            mode = os.stat(tmp).st_mode
+            if not mode & stat.S_IWUSR:  # a copy from read-only media is the user's to edit
+                os.chmod(tmp, mode | stat.S_IWUSR)
             _place(tmp, final)
             tmp_files.remove(tmp)
             written.append(final)
@@ -264,6 +288,11 @@ def run_export(plan: ExportPlan, progress=None, cancelled=None) -> list[str]:
                 os.unlink(p)
             except OSError:
                 pass
+        for d in made:  # deepest first; only if empty (rmdir refuses otherwise)
+            try:
+                os.rmdir(d)
+            except OSError:
+                break
         if not isinstance(exc, OSError):
             raise
         where = exc.filename or plan.destination

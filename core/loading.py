@@ -21,18 +21,35 @@ def is_motion_file(name: str) -> bool:
     return name.lower().endswith(MOTION_EXTENSIONS)
 
 
-def find_asf_for(amc_path: str) -> str:
-    """The ASF skeleton of an AMC motion: same stem, CMU's ``<subject>.asf`` for
-    ``<subject>_<trial>.amc``, or the only ASF in the folder."""
-    folder, name = os.path.split(amc_path)
-    stem = os.path.splitext(name)[0]
-    candidates = [stem, stem.split("_")[0]]
-    for c in candidates:
+def _named_asf(folder: str, stem: str) -> str | None:
+    """The ASF an AMC of ``stem`` is named after: the same stem, else CMU's ``<subject>.asf``
+    for ``<subject>_<trial>.amc``."""
+    for c in (stem, stem.split("_")[0]):
         for ext in (".asf", ".ASF"):
             p = os.path.join(folder, c + ext)
             if os.path.isfile(p):
                 return p
-    others = [p for p in glob.glob(os.path.join(glob.escape(folder or "."), "*")) if p.lower().endswith(".asf")]
+    return None
+
+
+def find_asf_for(amc_path: str) -> str:
+    """The ASF skeleton of an AMC motion: same stem, CMU's ``<subject>.asf`` for
+    ``<subject>_<trial>.amc``, or else the only ASF in the folder that no other AMC there is
+    named after (so a skeleton copied in beside an AMC for another AMC, as an export does,
+    does not take away the one it used)."""
+    folder, name = os.path.split(amc_path)
+    stem = os.path.splitext(name)[0]
+    named = _named_asf(folder, stem)
+    if named is not None:
+        return named
+    listed = glob.glob(os.path.join(glob.escape(folder or "."), "*"))
+    others = [p for p in listed if p.lower().endswith(".asf")]
+    if len(others) > 1:
+        claimed = {os.path.normcase(q) for q in (_named_asf(folder, os.path.splitext(os.path.basename(a))[0])
+                                                 for a in listed if a.lower().endswith(".amc")) if q}
+        free = [p for p in others if os.path.normcase(p) not in claimed]
+        if len(free) == 1:
+            return free[0]
     if len(others) == 1:
         return others[0]
     why = "no .asf file beside it" if not others else f"{len(others)} .asf files beside it and none named after it"

@@ -183,10 +183,11 @@ class _FKPlan:
 
     def __init__(self, sk: Skeleton, wanted: tuple[int, ...]):
         need = set()
+        parents = sk.parents.tolist()
         for j in wanted:
-            if j not in need:
+            while j >= 0 and j not in need:  # up to the first joint already needed: linear in joints
                 need.add(j)
-                need.update(sk.ancestors(j))
+                j = parents[j]
         order = sorted(need)  # parents come first (parents[i] < i)
         compact = {j: k for k, j in enumerate(order)}
         K = len(order)
@@ -200,7 +201,9 @@ class _FKPlan:
         for k in range(K):
             if self.parent[k] >= 0:
                 depth[k] = depth[self.parent[k]] + 1
-        self.levels = [np.flatnonzero(depth == d) for d in range(int(depth.max()) + 1)] if K else []
+        # The joints of each depth, ascending (one pass: a 20,000-joint chain has as many depths).
+        by_depth = np.argsort(depth, kind="stable")
+        self.levels = np.split(by_depth, np.cumsum(np.bincount(depth))[:-1]) if K else []
         # Position channels replace the OFFSET component they name.
         pos_joint, pos_axis, pos_col = [], [], []
         # Rotation channels (their order and columns) of the joints whose children are needed.

@@ -76,6 +76,7 @@ def test_a_big_export_copies_on_a_worker_with_progress_and_can_be_cancelled(qtbo
     dest2 = tmp_path / "cancelled"
     w.export_selected(str(dest2))
     assert w.progress_bar.isVisible() and w.cancel_button.isVisible()
+    assert w.message_bar.label.text().startswith("Exporting 6 files to")  # (not the last export's summary)
     qtbot.waitUntil(lambda: w.progress_bar.value() >= 1, timeout=WAIT)
     # One at a time: a second export while it runs is refused (it would plan the names the
     # first is taking), and the first goes on.
@@ -84,5 +85,5 @@ def test_a_big_export_copies_on_a_worker_with_progress_and_can_be_cancelled(qtbo
     w.cancel_button.click()
     qtbot.waitUntil(lambda: "export" not in w._workers, timeout=WAIT)
     assert w.message_bar.label.text() == f"{dest2}: export cancelled; nothing was left behind"
-    assert os.listdir(dest2) == [] and not w.progress_bar.isVisible()
+    assert not dest2.exists() and not w.progress_bar.isVisible()  # (the folder it made goes too)
     assert w.status_label.text() == "The export was cancelled"

@@ -30,10 +30,23 @@ def test_same_names_in_two_folders_read_apart(qtbot, make_window, demo_lib):
     # Find similar with the copy: the query line names its folder, and so do the player's labels.
     with qtbot.waitSignal(w.ranking_shown, timeout=WAIT):
         w.find_similar(lib.row_of("sub/walk_fast-large.bvh"))
-    assert "<b>sub/walk_fast-large.bvh</b>" in w.query_label.text()
+    assert "<b>sub/walk_fast-large.bvh</b>" in w.query_label.text() and "outside" not in w.query_label.text()
     rows = [r for r in w.session.rows if r.path.startswith("walk_fast-") or r.path.startswith("sub/")][:2]
     with qtbot.waitSignal(w.players_loaded, timeout=WAIT):
         w._play(rows)
     labels = [c.name for c in w.player.canvas.clips]
     assert labels[0] == "sub/walk_fast-large.bvh"
     assert {model.clip_name(r) for r in rows} <= set(labels[1:])
+
+
+def test_a_query_from_outside_says_so(qtbot, make_window, demo_lib, tmp_path):
+    """An outside walk.bvh beside a library's walk.bvh: the query line read the same name."""
+    outside = tmp_path / "elsewhere"
+    outside.mkdir()
+    shutil.copy(demo_lib / "walk_fast-large.bvh", outside / "walk_fast-large.bvh")
+    w = make_window()
+    open_library(qtbot, w, demo_lib)
+    run_query(qtbot, w, outside / "walk_fast-large.bvh")
+    assert f"outside the library, in {outside}" in w.query_label.text()
+    # The library's own copy is not left out: it ranks first, equal to the query.
+    assert w.session.rows[0].path == "walk_fast-large.bvh"

@@ -242,7 +242,7 @@ def test_zero_frames(tmp_path, layout, with_data):
     if not with_data:
         lines = lines[: m + 3] + [b""]
     path = write(tmp_path, join(lines))
-    expect_error(path, "0 frames", line=m + 2)
+    expect_error(path, "the clip has no frames", line=m + 2)
 
 
 def test_negative_frame_count(tmp_path, layout):
@@ -250,7 +250,7 @@ def test_negative_frame_count(tmp_path, layout):
     m = layout["motion"]
     lines[m + 1] = b"Frames: -5"
     path = write(tmp_path, join(lines))
-    expect_error(path, "-5 frames", line=m + 2)
+    expect_error(path, "declares -5 frames: a frame count cannot be negative", line=m + 2)
 
 
 def test_fractional_frame_count(tmp_path, layout):
@@ -261,13 +261,15 @@ def test_fractional_frame_count(tmp_path, layout):
     expect_error(path, "not a whole number", line=m + 2)
 
 
-@pytest.mark.parametrize("value", [b"0", b"0.0", b"-0.0333333", b"nan", b"inf"])
+@pytest.mark.parametrize("value", [b"0", b"0.0", b"-0.0333333", b"nan", b"inf", b"-inf"])
 def test_bad_frame_time(tmp_path, layout, value):
     lines = lines_of(layout)
     m = layout["motion"]
     lines[m + 2] = b"Frame Time: " + value
     path = write(tmp_path, join(lines))
-    expect_error(path, "must be a positive number of seconds", line=m + 3)
+    # (inf is positive: it is said to be not finite)
+    expect_error(path, "is not a finite number of seconds" if b"inf" in value else
+                 "must be a positive number of seconds", line=m + 3)
 
 
 @pytest.mark.parametrize("value", [b"1e5", b"1e300", b"2", b"1e-300", b"0.00005"])

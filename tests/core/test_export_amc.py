@@ -76,8 +76,9 @@ def test_an_exported_amc_never_pairs_with_a_skeleton_that_was_there(amc_library,
     assert (dest / "s01.asf").read_bytes() == theirs.read_bytes()
     assert (dest / "s02_14.amc").read_text() == "the user's file"
     _same_motion(dest / "s01_01.amc", amc_library / "s01/s01_01.amc")       # with s01_01.asf
-    _same_motion(dest / "s02_14 (2).amc", amc_library / "s02/s02_14.amc")   # with s02.asf, CMU's name
-    assert {n for n in os.listdir(dest) if n.endswith(".asf")} == {"s01.asf", "s01_01.asf", "s02.asf"}
+    # With its own skeleton: the user's s02_14.amc is named after s02.asf, CMU's name.
+    _same_motion(dest / "s02_14 (2).amc", amc_library / "s02/s02_14.amc")
+    assert {n for n in os.listdir(dest) if n.endswith(".asf")} == {"s01.asf", "s01_01.asf", "s02_14 (2).asf"}
     msg = export_summary(plan)
     assert msg.startswith(f"Exported 2 clip(s), 2 skeleton file(s) and mocapsearch-export.json to {dest}")
     assert msg.endswith("; 1 renamed to avoid overwriting: s02_14 (2).amc")
@@ -134,6 +135,20 @@ def test_a_failed_export_names_the_folder_not_its_temporary_file(tmp_path, monke
         run_export(plan_export(str(lib), _rows(["a.bvh"]), str(dest), "q.bvh", 0.5, 4))
     assert str(err.value) == f"{dest}: export failed (Operation not permitted); nothing was left behind"
     assert os.listdir(dest) == []
+    # Folders it made for itself go too; the one that was there stays.
+    with pytest.raises(ExportError):
+        run_export(plan_export(str(lib), _rows(["a.bvh"]), str(dest / "new" / "deeper"), "q.bvh", 0.5, 4))
+    assert os.listdir(dest) == []
+
+
+def test_a_copy_of_a_read_only_clip_is_the_users_to_edit(tmp_path):
+    lib = tmp_path / "lib"
+    lib.mkdir()
+    (lib / "a.bvh").write_text("clip")
+    os.chmod(lib / "a.bvh", 0o444)
+    run_export(plan_export(str(lib), _rows(["a.bvh"]), str(tmp_path / "d"), "q.bvh", 0.5, 4))
+    assert os.stat(tmp_path / "d" / "a.bvh").st_mode & 0o200
+    assert (tmp_path / "d" / "a.bvh").read_text() == "clip"
 
 
 def test_names_are_compared_without_case_and_trials_share_their_skeleton(amc_library, tmp_path, monkeypatch):
@@ -183,3 +198,25 @@ def test_two_exports_at_once_into_one_folder_keep_each_its_own_bytes(tmp_path):
     assert not errors
     assert (dest / "big.bvh").read_bytes() == b"A" * (8 << 20)
     assert (dest / "small.bvh").read_bytes() == b"B" * (8 << 20)
+
+
+def test_the_amcs_already_in_the_destination_keep_their_skeletons(amc_library, tmp_path):
+    """An AMC there that used the folder's only ASF lost it once an export added another
+    (the library's own take1.amc, exported into its own folder, among them)."""
+    dest = tmp_path / "dest"
+    dest.mkdir()
+    for n in ("skel.asf", "take1.amc"):
+        (dest / n).write_bytes((amc_library / "x" / n).read_bytes())
+    # A user's AMC named for CMU's s01.asf: a copy of another skeleton under that name would be its.
+    (dest / "s01_77.amc").write_bytes((amc_library / "x" / "take2.amc").read_bytes())
+    (dest / "s01_77.asf").write_bytes((amc_library / "x" / "skel.asf").read_bytes())
+    plan = _export(amc_library, ["s01/s01_01.amc", "x/take2.amc"], dest)
+    _same_motion(dest / "take1.amc", amc_library / "x/take1.amc")       # still with skel.asf
+    _same_motion(dest / "s01_77.amc", amc_library / "x/take2.amc")      # still with s01_77.asf
+    for it in plan.items:
+        if "skeleton_of" not in it.scores:
+            _same_motion(dest / it.name, amc_library / it.scores["path"])
+    # Into the library's own folder: its clips all still open.
+    _export(amc_library, ["s01/s01_02.amc"], amc_library / "x")
+    for n in ("take1.amc", "take2.amc"):
+        load_clip(amc_library / "x" / n)

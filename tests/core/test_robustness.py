@@ -184,7 +184,7 @@ def build_corpus(root: Path, truncations: int = 30) -> Corpus:
     c.add("bvh/no MOTION.bvh", edited(lambda ls: ls.__delitem__(m)), "expected MOTION")
     c.add("bvh/MOTION twice.bvh", edited(lambda ls: ls.insert(m, b"MOTION")), "expected 'Frames")
     c.add("bvh/motion block twice.bvh", real + b"\n".join(lines[m:]), "more data lines")
-    c.add("bvh/zero frames.bvh", edited(lambda ls: ls.__setitem__(m + 1, b"Frames: 0")), "0 frames")
+    c.add("bvh/zero frames.bvh", edited(lambda ls: ls.__setitem__(m + 1, b"Frames: 0")), "no frames")
     c.add("bvh/negative frame time.bvh", edited(lambda ls: ls.__setitem__(m + 2, b"Frame Time: -0.0333")),
           "must be a positive number")
     c.add("bvh/zero frame time.bvh", edited(lambda ls: ls.__setitem__(m + 2, b"Frame Time: 0")),
@@ -751,7 +751,7 @@ def test_a_full_disk_while_writing_the_manifest_leaves_nothing(tmp_path, monkeyp
                         raising=False)
     with pytest.raises(ExportError, match="No space left on device"):
         run_export(plan_export(str(lib), _rows(names), str(dest), "q.bvh", 0.5, 4))
-    assert os.listdir(dest) == []
+    assert not dest.exists()  # (it made the folder: that goes too)
 
 
 def test_an_export_to_a_file_says_it_is_a_file(tmp_path):
@@ -784,7 +784,7 @@ def test_an_interrupted_export_leaves_nothing(tmp_path, monkeypatch):
     monkeypatch.setattr(export_module.shutil, "copyfile", interrupted)
     with pytest.raises(KeyboardInterrupt):
         run_export(plan_export(str(lib), _rows(names), str(dest), "q.bvh", 0.5, 4))
-    assert os.listdir(dest) == []
+    assert not dest.exists()  # (it made the folder: that goes too)
 
 
 def test_a_read_only_target_gives_a_clear_error_simulated(tmp_path, monkeypatch):

@@ -157,7 +157,7 @@ def test_a_failed_export_leaves_nothing(session, tmp_path):
     plan.items[2].source = str(tmp_path / "vanished.bvh")
     with pytest.raises(ExportError, match="nothing was left behind"):
         run_export(plan)
-    assert os.listdir(dest) == []
+    assert not dest.exists()  # (it made the folder: that goes too)
 
 
 def test_explanation_adds_up(session):
