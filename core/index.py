@@ -1097,6 +1097,7 @@ def scan_library(root: str) -> tuple[list[ScanEntry], list[tuple[str, str]]]:
 
     for folder, dirs, files in os.walk(root, onerror=onerror, followlinks=False):
         dirs[:] = sorted(d for d in dirs if not d.startswith("."))
+        names = set(files)
         for name in files:
             if not is_motion_file(name) or name.startswith("."):
                 continue
@@ -1122,6 +1123,14 @@ def scan_library(root: str) -> tuple[list[ScanEntry], list[tuple[str, str]]]:
                     size, mtime = size + ast.st_size, max(mtime, ast.st_mtime_ns)
                 except (MotionFileError, OSError):
                     pass  # indexing it will say what is wrong
+            side = os.path.splitext(name)[0] + ".json"
+            if side in names:
+                # A label sidecar edited since: the clip is looked at again (its content is
+                # unchanged, so it keeps its row) and takes the sidecar's new label.
+                try:
+                    mtime = max(mtime, os.stat(os.path.join(folder, side)).st_mtime_ns)
+                except OSError:
+                    pass
             entries.append(ScanEntry(rel, size, mtime))
         for d in list(dirs):
             if is_motion_file(d):
@@ -1622,6 +1631,7 @@ def index_library(root, index_path: str | None = None, jobs: int | None = None,
             e = entry_of[rel]
             table.columns["mtime_ns"][where[rel]] = e.mtime_ns
             table.columns["size"][where[rel]] = e.size
+            table.columns["label"][where[rel]] = ""  # (read again below: its sidecar may have changed)
         # Labels: a sidecar's, else the file name's (the same rule ``evaluate`` uses).
         labels = ContentLabels(root)
         table.columns["label"] = np.array(

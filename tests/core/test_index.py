@@ -444,9 +444,33 @@ def test_an_up_to_date_index_is_written_when_a_file_or_a_label_comes(small_libra
     ino = os.stat(first.index_path).st_ino
     (small_library / "data" / "nolabel.json").write_text('{"label": "walk"}')
     rep = index_library(small_library, jobs=1)
-    assert rep.indexed == 0 and os.stat(first.index_path).st_ino != ino  # the new label is written
+    assert rep.reused == len(lib) - 1 and os.stat(first.index_path).st_ino != ino  # the new label is written
     lib = Library.open(small_library, update=False)[0]
     assert lib.table["label"][lib.row_of("data/nolabel.bvh")] == "walk"
+
+
+def test_an_edited_label_sidecar_gives_its_clip_the_new_label(small_library):
+    src = sorted((small_library / "data").glob("*.bvh"))[0]
+    shutil.copy(src, small_library / "data" / "nolabel.bvh")
+    side = small_library / "data" / "nolabel.json"
+    side.write_text('{"label": "walk"}')
+    index_library(small_library, jobs=1)
+    lib = Library.open(small_library, update=False)[0]
+    assert lib.table["label"][lib.row_of("data/nolabel.bvh")] == "walk"
+    features = lib.table["ap"][lib.row_of("data/nolabel.bvh")].copy()
+    side.write_text('{"label": "run"}')
+    st = os.stat(side)
+    os.utime(side, ns=(st.st_atime_ns, st.st_mtime_ns + 2_000_000_000))  # (a later edit, whatever the clock's grain)
+    rep = index_library(small_library, jobs=1)
+    assert rep.reused == len(lib) - 1  # the others are not looked at again
+    lib = Library.open(small_library, update=False)[0]
+    row = lib.row_of("data/nolabel.bvh")
+    assert lib.table["label"][row] == "run"
+    np.testing.assert_array_equal(lib.table["ap"][row], features)  # the same content keeps its row
+    side.unlink()  # no sidecar: the name's label (none for this name)
+    index_library(small_library, jobs=1)
+    lib = Library.open(small_library, update=False)[0]
+    assert lib.table["label"][lib.row_of("data/nolabel.bvh")] == ""
 
 
 def test_a_cache_path_that_is_not_an_index_is_never_replaced(small_library, tmp_path):
