@@ -24,8 +24,8 @@ from mocapsearch import __version__
 from mocapsearch.core.explain import explain_enhanced, explain_pair
 from mocapsearch.core.export import export_summary, plan_export, run_export
 from mocapsearch.core.grouping import default_group_threshold
-from mocapsearch.core.index import index_library, read_index, with_scan_errors
-from mocapsearch.core.library import ON_DISK, Library
+from mocapsearch.core.index import index_library, with_scan_errors
+from mocapsearch.core.library import ON_DISK, Library, indexed_table
 from mocapsearch.core.loading import is_motion_file, load_clip
 from mocapsearch.core.methods import DEFAULT_METHOD, METHODS, default_controls, method_name, method_title
 from mocapsearch.core.playback import display_clip
@@ -586,7 +586,7 @@ class QtMainWindow(QMainWindow):
                                    up=up)
             # The SDs and APs stay in the file (core.library.ON_DISK), unless rows must be added for
             # what the scan could not use (a folder named x.bvh, a symlink loop): listed too.
-            table, _ = read_index(report.index_path, on_disk=() if report.scan_errors else ON_DISK)
+            table = indexed_table(report.index_path, report, on_disk=() if report.scan_errors else ON_DISK)
             lib = Library(root, with_scan_errors(table, report.scan_errors), report.index_path, override, up)
             lib.short_names  # (made here, off the UI thread, as the list's texts below)
             # The library list's names, statuses and order are made here, off the UI thread.

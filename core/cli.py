@@ -268,6 +268,9 @@ def _cmd_index(args) -> int:
     lib, r = _open_library(args)
     ok = r.clips - len(r.failures)
     problems = r.failures + r.scan_errors
+    if not problems and ok == 0 and not r.cancelled:  # (nothing to report but that; no index is written)
+        print(f"{PROG}: error: {args.dir}: the library holds no .bvh or .amc file", file=sys.stderr)
+        return 2
     motion = float(lib.table["duration"].sum())
     print(f"{r.clips + len(r.scan_errors)} files: {ok} indexed, {len(problems)} failed; {r.frames} frames, "
           f"{motion:.1f} s of motion; {r.indexed} read, {r.reused} unchanged, {r.removed} removed, "
@@ -283,9 +286,6 @@ def _cmd_index(args) -> int:
             print(f"  {why if why.startswith(path) else path + ': ' + why}")
     if problems and ok == 0:
         print(f"{PROG}: error: no file of {args.dir} could be indexed", file=sys.stderr)
-        return 2
-    if not problems and ok == 0 and not r.cancelled:
-        print(f"{PROG}: error: {args.dir}: the library holds no .bvh or .amc file", file=sys.stderr)
         return 2
     # 3: the index is written and searchable, but some files are not in it (a script can tell;
     # 1 is Python's own for a crash).

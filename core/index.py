@@ -1707,7 +1707,9 @@ def index_library(root, index_path: str | None = None, jobs: int | None = None,
         report.note = f"the library folder {root} is read-only; its index is used as it is"
     elif unchanged and (old_root is None or not _same_folder(old_root, root)):
         _set_stored_root(index_path, root)  # (an index from before, or of the library moved here)
-    if not unchanged:  # (an index that is up to date is not written again: it may be on read-only media)
+    # An index that is up to date is not written again (it may be on read-only media); nor is
+    # a first one of a folder holding nothing to index (it would leave .mocapsearch/ in it).
+    if not unchanged and (len(table) or os.path.exists(index_path)):
         report_progress(Progress("write", report.indexed, total))
         write_index(index_path, table, options, root)
     report.clips = len(table)

@@ -24,6 +24,14 @@ from .subsequence import eligible_windows
 __all__ = ["Library", "ResultRow", "top_results", "unique_tails"]
 
 
+def indexed_table(index_path: str, report=None, on_disk=ON_DISK) -> IndexTable:
+    """The table of the index at ``index_path`` (columns ``on_disk`` left in the file), or an
+    empty one if ``report``'s run found nothing to index and so wrote no index."""
+    if report is not None and not report.clips and not os.path.exists(index_path):
+        return IndexTable()
+    return read_index(index_path, on_disk=on_disk)[0]
+
+
 class Library:
     """The clips of an indexed library folder and their features.
 
@@ -77,7 +85,7 @@ class Library:
         # The clips' SDs and APs (10.3 of an index's 10.8 kB a clip) stay in the file: the
         # paper's queries read the PaperStore made from them (1.5 kB a clip), the enhanced method
         # its projection; a few rows are read when a result is explained or grouped.
-        table, _ = read_index(index_path, on_disk=ON_DISK)
+        table = indexed_table(index_path, report)
         return cls(root, table, index_path, index_kwargs.get("role_override"), index_kwargs.get("up")), report
 
     def features(self, clip) -> ClipFeatures:

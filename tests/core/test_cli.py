@@ -423,7 +423,11 @@ def test_evaluate_and_index_of_an_empty_folder_or_a_folder_as_cache(capsys, tmp_
     rc, out, err = run(capsys, "evaluate", empty)
     assert_one_error_line(rc, out, err, f"{empty}: the library holds no .bvh or .amc file")
     rc, out, err = run(capsys, "index", empty, "--cache", tmp_path / "idx.h5")
-    assert rc == 2 and err.strip().endswith("the library holds no .bvh or .amc file")
+    assert_one_error_line(rc, out, err, f"{empty}: the library holds no .bvh or .amc file")
+    assert not (tmp_path / "idx.h5").exists()  # (nothing to index: no index is written)
+    rc, out, err = run(capsys, "index", empty)
+    assert_one_error_line(rc, out, err, f"{empty}: the library holds no .bvh or .amc file")
+    assert os.listdir(empty) == []  # (and nothing is left in the folder)
     folder = tmp_path / "a-folder"
     folder.mkdir()
     rc, out, err = run(capsys, "index", empty, "--cache", folder)
