@@ -583,7 +583,7 @@ class QtMainWindow(QMainWindow):
         def job(worker):
             # Options of the user's: their own index file beside the library's main one.
             report = index_library(root, progress=worker.report, cancel=worker.cancelled, role_override=override,
-                                   up=up)
+                                   up=up, unwritable_ok=True)
             # The SDs and APs stay in the file (core.library.ON_DISK), unless rows must be added for
             # what the scan could not use (a folder named x.bvh, a symlink loop): listed too.
             table = indexed_table(report.index_path, report, on_disk=() if report.scan_errors else ON_DISK)

@@ -241,7 +241,10 @@ def _override(args):
     return None
 
 
-def _open_library(args, quiet=False):
+def _open_library(args, quiet=False, searching=True):
+    """The library of ``args``, indexed. ``searching``: an index that cannot be written does
+    not stop the search (the updated rows are kept in memory for this run, with a note);
+    ``index`` itself fails then."""
     from .library import Library
 
     d = args_dir(args)
@@ -252,7 +255,7 @@ def _open_library(args, quiet=False):
     override = _override(args)
     index_path = args.cache  # (None: the library's own; with --roles or --up, that option set's own)
     lib, report = Library.open(args_dir(args), index_path=index_path, jobs=args.jobs, progress=bar,
-                               role_override=override, up=args.up)
+                               role_override=override, up=args.up, unwritable_ok=searching)
     if report.note:
         print(f"note: {report.note}", file=sys.stderr)
     if report.rebuilt:
@@ -265,7 +268,7 @@ def args_dir(args) -> str:
 
 
 def _cmd_index(args) -> int:
-    lib, r = _open_library(args)
+    lib, r = _open_library(args, searching=False)
     ok = r.clips - len(r.failures)
     problems = r.failures + r.scan_errors
     if not problems and ok == 0 and not r.cancelled:  # (nothing to report but that; no index is written)

@@ -1078,6 +1078,8 @@ class IndexReport:
     rebuilt: str = ""
     note: str | None = None
     scan_errors: list[tuple[str, str]] = field(default_factory=list)
+    #: The updated table when it could not be written (``unwritable_ok``), else None.
+    table: "IndexTable | None" = field(default=None, repr=False)
 
 
 def scan_library(root: str) -> tuple[list[ScanEntry], list[tuple[str, str]]]:
@@ -1502,7 +1504,7 @@ def index_library(root, index_path: str | None = None, jobs: int | None = None,
                   progress: Callable[[Progress], None] | None = None,
                   cancel: Callable[[], bool] | None = None,
                   role_override: dict | None = None, up: str | None = None,
-                  checkpoint_seconds: float = 30.0) -> IndexReport:
+                  checkpoint_seconds: float = 30.0, unwritable_ok: bool = False) -> IndexReport:
     """Bring the index of the library at ``root`` up to date.
 
     Only new or changed files are read (same size and mtime, or same content hash, reuse
@@ -1519,6 +1521,10 @@ def index_library(root, index_path: str | None = None, jobs: int | None = None,
         Polled between files (on a process pool: between batches); when it returns True the
         run stops, keeps what it has done (written as a complete index; short clips already
         read are finished first) and returns with ``cancelled=True``.
+    unwritable_ok : bool
+        If the index cannot be written (a read-only or full disk, no permission), keep the
+        updated table in memory, in ``report.table``, with a note, instead of failing: a
+        query can still search the library (the old index is left as it was).
     """
     t0 = time.perf_counter()
     root = os.path.abspath(os.fspath(root))
@@ -1711,7 +1717,17 @@ def index_library(root, index_path: str | None = None, jobs: int | None = None,
     # a first one of a folder holding nothing to index (it would leave .mocapsearch/ in it).
     if not unchanged and (len(table) or os.path.exists(index_path)):
         report_progress(Progress("write", report.indexed, total))
-        write_index(index_path, table, options, root)
+        try:
+            write_index(index_path, table, options, root)
+        except IndexFileError as exc:
+            if not unwritable_ok:
+                raise
+            report.table = table
+            cause = exc.reason.split(": ", 1)[-1]  # (after "cannot write the index: ")
+            files = "file is" if report.indexed == 1 else "files are"
+            report.note = (f"{report.note}; " if report.note else "") + (
+                f"the index {index_path} cannot be updated ({cause}): the {report.indexed} new or changed "
+                f"{files} indexed for this run only, and will be read again next time")
     report.clips = len(table)
     report.frames = int(table["frames"].sum())
     report.failures = [(p, e) for p, e in zip(table["path"], table["error"]) if e]

@@ -27,6 +27,8 @@ __all__ = ["Library", "ResultRow", "top_results", "unique_tails"]
 def indexed_table(index_path: str, report=None, on_disk=ON_DISK) -> IndexTable:
     """The table of the index at ``index_path`` (columns ``on_disk`` left in the file), or an
     empty one if ``report``'s run found nothing to index and so wrote no index."""
+    if report is not None and report.table is not None:
+        return report.table  # (it could not be written: kept in memory for this run)
     if report is not None and not report.clips and not os.path.exists(index_path):
         return IndexTable()
     return read_index(index_path, on_disk=on_disk)[0]

@@ -695,3 +695,19 @@ def test_long_work_is_not_silent_in_a_log(capsys, lib, monkeypatch):
     assert any(re.fullmatch(r".+: \d+ %", ln) for ln in lines), lines[:5]
     rc, out, err = run(capsys, "evaluate", lib, "--method", "dtw", "-q")
     assert rc == 0 and err == ""
+
+
+def test_query_with_a_cache_that_cannot_be_written_still_searches(capsys, fresh_lib, outside_query, tmp_path):
+    """A --cache where no index can be written (here under a regular file): the query ranks
+    the library with a note; index says it cannot write, and exits 2."""
+    blocker = tmp_path / "a-file"
+    blocker.write_text("x")
+    cache = blocker / "sub" / "index.h5"
+    rc, out, err = run(capsys, "query", "-l", fresh_lib, "--cache", cache, outside_query, "--top", "3")
+    assert rc == 0 and "Traceback" not in err
+    notes = [ln for ln in err.splitlines() if ln.startswith("note:")]
+    assert any(f"the index {cache} cannot be updated" in n and "indexed for this run only" in n for n in notes), err
+    ranked = [ln for ln in out.splitlines() if re.match(r"\s+\d+\s", ln)]
+    assert len(ranked) == 3 and "walk" in ranked[0]
+    rc, out, err = run(capsys, "index", fresh_lib, "--cache", cache)
+    assert_one_error_line(rc, out, err, str(cache), "cannot write the index here")

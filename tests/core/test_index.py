@@ -900,3 +900,27 @@ def test_merged_is_the_kept_rows_and_the_new_ones_sorted(tmp_path):
         keep = [int(k) for k in rng.permutation(n_old)[: int(rng.integers(0, n_old + 1))]]
         new = IndexTable.from_rows(rows_of(names[n_old:]))
         same(IndexTable.merged(old, keep, new), IndexTable.concat([old.take(keep), new]).sorted())
+
+
+def test_an_index_that_cannot_be_updated_keeps_the_search_going_and_the_old_index(small_library, monkeypatch):
+    """A --cache file on a read-only or full disk: the query used to be refused. The updated
+    rows are kept in memory, with a note; the old index is left as it was; ``index`` itself
+    (unwritable_ok=False) still fails."""
+    first = index_library(small_library, jobs=1)
+    before = open(first.index_path, "rb").read()
+    src = sorted((small_library / "data").glob("*.bvh"))[0]
+    shutil.copy(src, small_library / "data" / "added_take.bvh")
+
+    def refuse(*a, **k):
+        raise PermissionError(13, "Permission denied")
+
+    monkeypatch.setattr(index_module.tempfile, "mkstemp", refuse)
+    with pytest.raises(IndexFileError, match="Permission denied"):
+        index_library(small_library, jobs=1)
+    lib, rep = Library.open(small_library, jobs=1, unwritable_ok=True)
+    assert rep.note == (f"the index {first.index_path} cannot be updated (Permission denied): the 1 new or "
+                        "changed file is indexed for this run only, and will be read again next time")
+    assert lib.row_of("data/added_take.bvh") is not None and len(lib) == first.clips + 1
+    np.testing.assert_array_equal(lib.table["ap"][lib.row_of("data/added_take.bvh")],
+                                  lib.table["ap"][lib.row_of("data/" + src.name)])  # (its copy: the same features)
+    assert open(first.index_path, "rb").read() == before
