@@ -35,6 +35,9 @@ class DisplayClip:
     name : str
     first_frame : int
         The clip's frame shown as frame 0: the start of the range shown (0 for a whole clip).
+    joints : (J,) int ndarray or None
+        The skeleton's joint each shown joint is (a dummy root that only carries the body's
+        travel is not shown); None: all of them, in order.
     """
 
     positions: np.ndarray
@@ -43,6 +46,7 @@ class DisplayClip:
     frame_time: float
     name: str
     first_frame: int = 0
+    joints: np.ndarray | None = None
 
     @property
     def n_frames(self) -> int:
@@ -76,10 +80,34 @@ def display_clip(clip: Clip, features: ClipFeatures, name: str = "",
     e = np.cross(h, U)
     rel = pos - pelvis[0]
     out = np.stack([rel @ e, rel @ h, pos @ U], axis=-1) / features.scale
-    out[..., 2] -= out[..., 2].min()  # lowest point of the clip on the floor
-    bones = np.array([(int(p), j) for j, p in enumerate(clip.skeleton.parents) if p >= 0], dtype=np.int64)
+    bones = np.array([(int(p), j) for j, p in enumerate(clip.skeleton.parents) if p >= 0],
+                     dtype=np.int64).reshape(-1, 2)
     eff = np.array([features.roles.joints[r] for r in EFFECTORS], dtype=np.int64)
-    return DisplayClip(out.astype(np.float32), bones.reshape(-1, 2), eff, clip.frame_time, name, start)
+    out, bones, eff, joints = _body_only(out, bones, eff, features.roles.joints["pelvis"])
+    out[..., 2] -= out[..., 2].min()  # lowest point of the clip on the floor
+    return DisplayClip(out.astype(np.float32), bones, eff, clip.frame_time, name, start, joints)
+
+
+def _body_only(out, bones, eff, pelvis):
+    """Leave out the joints above the pelvis that lead only to it: a dummy root (Bandai-Namco's
+    joint_Root, a MotionBuilder Reference, an Unreal root) that stays on the floor while the
+    body travels drew a line from the hips to it and widened the framing. ``out`` (F, J, 3);
+    returns (positions, bones, effectors) renumbered, and the joints kept (None: all)."""
+    parent = np.full(out.shape[1], -1, dtype=np.int64)
+    parent[bones[:, 1]] = bones[:, 0]
+    children = np.bincount(bones[:, 0], minlength=out.shape[1])
+    drop = []
+    j = parent[pelvis]
+    while j >= 0 and children[j] == 1:
+        drop.append(j)
+        j = parent[j]
+    if not drop:
+        return out, bones, eff, None
+    used = np.ones(out.shape[1], dtype=bool)
+    used[drop] = False
+    bones = bones[used[bones[:, 0]]]
+    new = np.cumsum(used) - 1
+    return out[:, used], new[bones], new[eff], np.flatnonzero(used)
 
 
 def _upper_frame(p0: np.ndarray, features: ClipFeatures):

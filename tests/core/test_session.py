@@ -113,12 +113,23 @@ def test_display_positions_are_normalised(session):
     clip = load_clip(os.path.join(lib.root, lib.paths[0]))
     f = compute_features(clip)
     d = display_clip(clip, f)
-    pelvis = d.positions[:, f.roles.joints["pelvis"]]
+    # Bandai-Namco's joint_Root stays on the floor at the origin while the hips travel: it is
+    # not shown (it drew a line from the hips to the origin and widened the framing).
+    assert clip.skeleton.names[0] == "joint_Root" and d.joints is not None
+    assert [clip.skeleton.names[j] for j in d.joints] == clip.skeleton.names[1:]
+    pelvis = d.positions[:, list(d.joints).index(f.roles.joints["pelvis"])]
     np.testing.assert_allclose(pelvis[0, :2], 0, atol=1e-6)  # starts over the origin
     assert d.positions[..., 2].min() == pytest.approx(0, abs=1e-6)  # on the floor
-    head = d.positions[:, f.roles.joints["head"], 2]
+    head = d.positions[:, d.effectors[0], 2]
+    assert d.joints[d.effectors[0]] == f.roles.joints["head"]
     assert 1.5 < head.mean() < 3.0  # z up, in leg lengths
-    assert d.bones.shape == (clip.skeleton.n_joints - 1, 2)
+    assert d.bones.shape == (clip.skeleton.n_joints - 2, 2)  # (a tree of the joints shown)
+    length = np.linalg.norm(d.positions[:, d.bones[:, 1]] - d.positions[:, d.bones[:, 0]], axis=-1)
+    assert (length.max(0) - length.min(0)).max() < 1e-3  # every bone drawn is rigid (the root-hips link was not)
+    # A clip whose root is its pelvis (the demo's, CMU's) shows every joint.
+    demo = load_clip(os.path.join(SPEC, "clips", "wave_left_cmu.bvh"))
+    dd = display_clip(demo, compute_features(demo))
+    assert dd.joints is None and dd.bones.shape == (demo.skeleton.n_joints - 1, 2)
 
 
 def test_export_copies_keeps_names_never_overwrites_and_writes_a_manifest(session, tmp_path):
