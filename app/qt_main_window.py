@@ -299,6 +299,9 @@ class QtMainWindow(QMainWindow):
         self.results_view.installEventFilter(self)
         self.results_view.selectionModel().selectionChanged.connect(self._on_result_selection_change)
         self.results_count = QLabel("")
+        # Wrapped: a longer count (grouping on) must not set the panel's least width, which a
+        # dock keeps after the text shortens again (the player lost 100 px for good).
+        self.results_count.setWordWrap(True)
         lay.addWidget(self.results_view, 1)
         lay.addWidget(self.results_count)
         dock.setWidget(w)
@@ -1000,7 +1003,9 @@ class QtMainWindow(QMainWindow):
         name = method_name(self.session.method)
         text = f"{len(rows)} of {n} clips shown, ranked by the {name} method" if rows else ""
         if rows and grouped:
-            text += f", in {len(groups)} row{'s' if len(groups) != 1 else ''} (near-duplicates folded)"
+            text += (f", in {len(groups)} row{'s' if len(groups) != 1 else ''} (near-duplicates folded)"
+                     if len(groups) < len(rows) else
+                     f"; none is a near-duplicate of another at Sim ≥ {self.group_spin.value():.2f}")
         if self.session.awaiting_rescore:
             text = f"Re-scoring {len(lib)} clips with the {name} method…"
         self.results_count.setText(text)

@@ -175,3 +175,34 @@ def test_select_all_selects_what_qts_does_in_one_range(qtbot, make_window, bn2_d
     assert len(ours) == model.rowCount() + open_members
     # What export takes: every result (the folded groups whole, the open one by its rows).
     assert len(w.selected_clip_rows()) == len(w.session.rows)
+
+
+def test_grouping_on_and_off_leaves_the_panels_their_widths(qtbot, make_window, bn2_dir):
+    """At 1280×720 the count under the list ("…, in 23 rows (near-duplicates folded)") set the
+    results panel's least width: the panel grew by 100 px and kept it when grouping went off."""
+    w = make_window()
+    w.resize(1280, 720)
+    choose_method(qtbot, w, "paper")
+    open_library(qtbot, w, bn2_dir)
+    run_query(qtbot, w, bn2_dir / "dataset-2_wave-both-hands_active_001.bvh")
+    qtbot.wait(200)
+    before = (w.results_dock.width(), w.player.width())
+    group_on(qtbot, w, 0.80)
+    qtbot.wait(200)
+    assert "near-duplicates folded" in w.results_count.text()
+    assert (w.results_dock.width(), w.player.width()) == before
+    with qtbot.waitSignal(w.ranking_shown, timeout=WAIT):
+        w.group_check.setChecked(False)
+    qtbot.wait(200)
+    assert (w.results_dock.width(), w.player.width()) == before
+
+
+def test_the_count_says_when_nothing_was_folded(qtbot, make_window, bn2_dir):
+    w = make_window()
+    choose_method(qtbot, w, "paper")
+    open_library(qtbot, w, bn2_dir)
+    run_query(qtbot, w, bn2_dir / "dataset-2_walk_active_001.bvh")
+    group_on(qtbot, w, 0.99)
+    assert w.results_model.rowCount() == 100  # (no two of these are as alike as that)
+    assert w.results_count.text() == ("100 of 239 clips shown, ranked by the Paper (Takebayashi et al.) method; "
+                                      "none is a near-duplicate of another at Sim ≥ 0.99")
