@@ -258,10 +258,18 @@ class QtTuningView(QWidget):
         now = g.value(s.t, s.level)
         current = (f"current t = {s.t:.2f}, L = {s.level}: mAP <b>{now:.3f}</b>" if now is not None
                    else f"current t = {s.t:.2f}, L = {s.level} lies between rows (dashed)")
+        trained = None
+        if self.grid_method == "enhanced" and s.library is not None:
+            from mocapsearch.core.enhanced import default_params, trained_on
+
+            trained = trained_on(default_params(), s.library.root, s.library.paths)
+        caveat = (f"<br><b>Training figures:</b> the {method}'s parameters were fitted on {trained}, which this "
+                  "library is, so these are not held-out figures (<tt>mocapsearch evaluate --protocol loso</tt> "
+                  "gives those)." if trained else "")
         self.summary.setText(f"mAP of this library over t × L, ranked by the {method}. {who}<br>"
                              f"Best: t = {best[0]:.1f}, L = {best[1]}: mAP <b>{best[2]:.3f}</b> (bold); "
                              f"{current} (<span style='color:{_MARK}'>red frame</span>). "
-                             "Click a cell to search with its t and L.")
+                             f"Click a cell to search with its t and L.{caveat}")
 
     def current_cell(self) -> tuple[int, int, bool] | None:
         """The marked cell (row, column, exact) or None."""

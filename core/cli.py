@@ -453,7 +453,7 @@ def _evaluate_paper(args, lib, labels, grid_t, grid_levels) -> int:
 def _evaluate_enhanced(args, lib, labels, grid_t, grid_levels) -> int:
     import numpy as np
 
-    from .enhanced import load_params
+    from .enhanced import load_params, trained_on
     from .evaluate import evaluate_enhanced, evaluate_enhanced_loso
     from .labels import style_labels
 
@@ -490,8 +490,8 @@ def _evaluate_enhanced(args, lib, labels, grid_t, grid_levels) -> int:
     where = args.params or f"shipped, fitted on {params.meta.get('fitted_on', '?')}"
     m = evaluate_enhanced(lib, labels, params, t, level, mirror=args.mirror)
     print(f"parameters {where}")
-    fitted_on = params.meta.get("fitted_on")
-    if not args.params and fitted_on and fitted_on in os.path.abspath(lib.root).split(os.sep):
+    fitted_on = trained_on(params, lib.root, lib.paths)
+    if not args.params and fitted_on:
         print(f"note: the shipped parameters were fitted on {fitted_on}: these are training figures, "
               "not held-out ones (use --protocol loso)")
     if args.grid:

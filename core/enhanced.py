@@ -44,6 +44,7 @@ from __future__ import annotations
 import functools
 import json
 import math
+import os
 import zipfile
 from dataclasses import dataclass, field
 
@@ -136,6 +137,19 @@ def load_params(path: str | None = None) -> EnhancedParams:
     if path is not None:
         return EnhancedParams.load(path)
     return default_params()
+
+
+def trained_on(params: "EnhancedParams", root: str, paths=()) -> str | None:
+    """The name of the data ``params`` were fitted on if the library at ``root`` is (or links
+    to) it, else None: its mAP there is a training figure, not a held-out one. Told by the
+    folder's name, on the library's path or on the real path of its first clip."""
+    name = params.meta.get("fitted_on")
+    if not name:
+        return None
+    candidates = [os.path.abspath(root), os.path.realpath(root)]
+    if len(paths):
+        candidates.append(os.path.realpath(os.path.join(root, str(paths[0]))))
+    return name if any(name in c.split(os.sep) for c in candidates) else None
 
 
 _DEFAULT: EnhancedParams | None = None

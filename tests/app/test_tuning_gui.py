@@ -199,3 +199,33 @@ def test_a_method_switch_while_the_tuning_window_is_closed_recomputes_on_opening
     view = open_tuning(qtbot, w)
     assert view.grid_method == "paper"
     np.testing.assert_allclose(view.grid.map, map_grid(lib).map)
+
+
+@pytest.mark.realdata
+def test_the_enhanced_method_s_training_data_is_said_to_be_so(qtbot, make_window, demo_lib, tmp_path):
+    """On bandai-namco-2 (here 24 of its clips, as links) the Enhanced grid read mAP 1.000 with
+    nothing to say it is the data its parameters were fitted on; evaluate says so."""
+    from ..conftest import BN2, need
+
+    lib_dir = tmp_path / "my-copy"
+    lib_dir.mkdir()
+    for p in sorted((need(BN2) / "data").glob("dataset-2_*_00[12].bvh"))[:24]:
+        (lib_dir / p.name).symlink_to(p)
+    w = make_window()
+    open_library(qtbot, w, lib_dir)
+    choose_method(qtbot, w, "enhanced")
+    view = open_tuning(qtbot, w)
+    assert "<b>Training figures:</b> the <b>Enhanced</b> method's parameters were fitted on bandai-namco-2" \
+        in view.summary.text()
+    w.tuning_dialog.close()
+    choose_method(qtbot, w, "paper")  # (the paper's method fits nothing)
+    view = open_tuning(qtbot, w)
+    qtbot.waitUntil(lambda: view.grid_method == "paper", timeout=WAIT)
+    assert "Training figures" not in view.summary.text()
+    w.tuning_dialog.close()
+    open_library(qtbot, w, demo_lib)  # the demo library is not bandai-namco-2
+    choose_method(qtbot, w, "enhanced")
+    view = open_tuning(qtbot, w)
+    qtbot.waitUntil(lambda: view.grid_method == "enhanced" and view.grid is not None, timeout=WAIT)
+    qtbot.waitUntil(lambda: "All <b>44</b> labelled clips" in view.summary.text(), timeout=WAIT)
+    assert "Training figures" not in view.summary.text()
