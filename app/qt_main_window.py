@@ -955,11 +955,13 @@ class QtMainWindow(QMainWindow):
                     for g, m in view.selected_positions()}
         current = model.row_at(view.currentIndex())
         current = current.path if current is not None else None
+        current_shown = current is not None and view.viewport().rect().intersects(view.visualRect(view.currentIndex()))
         if self.session.awaiting_rescore:  # the list empties until the rescored query comes
             if self._kept_selection is None:
                 self._kept_selection = (selected, current)
         elif self._kept_selection is not None:
             (selected, current), self._kept_selection = self._kept_selection, None
+            current_shown = current is not None
         expanded = {g.leader.path for k, g in enumerate(model.groups)
                     if g.members and view.isExpanded(model.index(k, 0))}
         groups = self.session.groups
@@ -995,6 +997,12 @@ class QtMainWindow(QMainWindow):
         sm.blockSignals(False)
         # Lay the list out now: left to its paint, the layout asks for a second paint.
         view.layout_now()
+        if current and current_shown:
+            # The clip the user was on, shown before the move, stays in sight (it played and was
+            # explained off-screen, and Export took it, with no row to be seen).
+            idx = model.index_of(current)
+            if idx.isValid():
+                view.scrollTo(idx, QAbstractItemView.EnsureVisible)
         if len(selected) > MAX_PLAYED_RESULTS and not self.session.awaiting_rescore:
             # The best-ranked of the selection may be others now: the player follows.
             self._play_selection(only_if_changed=True)

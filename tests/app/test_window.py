@@ -406,3 +406,27 @@ def test_double_click_plays_that_result_beside_the_query(qtbot, make_window, dem
     qtbot.waitUntil(lambda: w.player.playback.playing, timeout=5000)
     names = [c.name for c in w.player.playback.clips]
     assert names == ["kick_slow-small.bvh", os.path.basename(w.results_model.rows[2].path)]
+
+
+def test_the_row_the_user_is_on_stays_in_sight_after_a_re_rank(qtbot, make_window, demo_lib):
+    """After a t move the selected clip fell to a place off-screen: the player and the
+    explanation showed a clip with no row to be seen, and Export took it."""
+    w = make_window()
+    open_library(qtbot, w, demo_lib)
+    run_query(qtbot, w, demo_lib / "wave-right-hand_slow-large.bvh")
+    view, q = w.results_view, w.session.query
+    top = w.session.top
+    # The clip shown near the top at t = 0.5 that falls furthest by t = 0 (global only).
+    now = [w.session.library.paths[i] for i in q.scores.rank(w.session.t, w.session.level, top=top,
+                                                             exclude=q.library_row)]
+    later = [w.session.library.paths[i] for i in q.scores.rank(0.0, w.session.level, top=top,
+                                                               exclude=q.library_row)]
+    k = max(range(5), key=lambda i: later.index(now[i]))
+    assert later.index(now[k]) >= 20  # (far below the rows in view)
+    w.select_results([k])
+    assert view.viewport().rect().intersects(view.visualRect(view.currentIndex()))
+    with qtbot.waitSignal(w.ranking_shown, timeout=5000):
+        w.t_slider.setValue(0)
+    idx = view.currentIndex()
+    assert w.results_model.row_at(idx).path == now[k] and idx.row() == later.index(now[k])
+    assert view.viewport().rect().intersects(view.visualRect(idx))  # scrolled to it
