@@ -124,7 +124,8 @@ def plan_export(library_root: str, rows, destination: str, query: str, t: float,
     claimed = _claimed_stems(there)  # (the AMCs already there keep their skeletons)
     items = []
     seen_sources = set()
-    copied_asf: dict[str, str] = {}  # destination name (case-folded) -> source of the skeletons copied
+    copied_asf: dict[str, str] = {}  # destination name -> source of the skeletons copied (reused only
+    # under the very name the reader looks for: on Linux S01_02.amc finds S01.asf, never s01.asf)
     for r in rows:
         src = os.path.join(library_root, r.path)
         if src in seen_sources:
@@ -148,9 +149,9 @@ def plan_export(library_root: str, rows, destination: str, query: str, t: float,
             stem = os.path.splitext(name)[0]
             cmu = stem.split("_")[0] + ".asf"
             own = stem + ".asf" in taken  # the reader would take that one first
-            if own and copied_asf.get((stem + ".asf").casefold()) == asf:
+            if own and copied_asf.get(stem + ".asf") == asf:
                 pass  # it is this export's copy of the same skeleton
-            elif not own and cmu != stem + ".asf" and copied_asf.get(cmu.casefold()) == asf:
+            elif not own and cmu != stem + ".asf" and copied_asf.get(cmu) == asf:
                 pass  # the copy this export already makes serves this AMC too
             elif not own and cmu != stem + ".asf" and cmu not in taken and cmu[:-4] not in claimed \
                     and os.path.basename(asf).lower() == cmu.lower():
@@ -161,7 +162,7 @@ def plan_export(library_root: str, rows, destination: str, query: str, t: float,
         items.append(ExportItem(src, name, scores))
         if aname is not None:
             taken.add(aname)
-            copied_asf[aname.casefold()] = asf
+            copied_asf[aname] = asf
             items.append(ExportItem(asf, aname, {"skeleton_of": name}))
     manifest = _free_name(manifest_name, taken)
     return ExportPlan(destination, items, manifest, query, t, level, mirror, method)
@@ -249,13 +250,21 @@ def run_export(plan: ExportPlan, progress=None, cancelled=None) -> list[str]:
     token = f"{os.getpid()}-{uuid.uuid4().hex[:12]}"  # (two exports at once never share a temporary file)
     if os.path.exists(plan.destination) and not os.path.isdir(plan.destination):
         raise ExportError(f"{plan.destination}: export failed (it is a file, not a folder); nothing was written")
-    made = []  # the folders this export creates (taken back with its files)
+    missing = []  # the folders to create, deepest first
     d = plan.destination
     while not os.path.exists(d) and os.path.dirname(d) != d:
-        made.append(d)
+        missing.append(d)
         d = os.path.dirname(d)
+    made = []  # the folders this export created (taken back with its files), deepest first
     try:
-        os.makedirs(plan.destination, exist_ok=True)
+        for d in reversed(missing):
+            try:
+                os.mkdir(d)
+            except FileExistsError:
+                if not os.path.isdir(d):
+                    raise
+                continue  # (made meanwhile by another program: not ours to take back)
+            made.insert(0, d)
         for k, it in enumerate(plan.items):
             if cancelled is not None and cancelled():
                 raise ExportCancelled(f"{plan.destination}: export cancelled; nothing was left behind")
@@ -292,7 +301,7 @@ def run_export(plan: ExportPlan, progress=None, cancelled=None) -> list[str]:
             try:
                 os.rmdir(d)
             except OSError:
-                break
+                break  # (not empty: what is above it is not empty either)
         if not isinstance(exc, OSError):
             raise
         where = exc.filename or plan.destination

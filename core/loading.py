@@ -45,9 +45,16 @@ def find_asf_for(amc_path: str) -> str:
     listed = glob.glob(os.path.join(glob.escape(folder or "."), "*"))
     others = [p for p in listed if p.lower().endswith(".asf")]
     if len(others) > 1:
-        claimed = {os.path.normcase(q) for q in (_named_asf(folder, os.path.splitext(os.path.basename(a))[0])
-                                                 for a in listed if a.lower().endswith(".amc")) if q}
-        free = [p for p in others if os.path.normcase(p) not in claimed]
+        # The ASFs the folder's other AMCs are named after, from this one listing (a file
+        # lookup per AMC made a folder of 1,000 AMCs take 20 s to scan). Names are compared
+        # case-folded: on a case-insensitive disk S02_01.amc is named after s02.asf.
+        stems = {os.path.splitext(os.path.basename(p))[0].casefold() for p in others}
+        claimed = set()
+        for a in listed:
+            if a.lower().endswith(".amc"):
+                st = os.path.splitext(os.path.basename(a))[0].casefold()
+                claimed.add(st if st in stems else st.split("_")[0])
+        free = [p for p in others if os.path.splitext(os.path.basename(p))[0].casefold() not in claimed]
         if len(free) == 1:
             return free[0]
     if len(others) == 1:

@@ -2,6 +2,7 @@
 destination already holds, and the export's summary says what was copied and renamed."""
 
 import os
+import shutil
 from types import SimpleNamespace
 
 import numpy as np
@@ -220,3 +221,69 @@ def test_the_amcs_already_in_the_destination_keep_their_skeletons(amc_library, t
     _export(amc_library, ["s01/s01_02.amc"], amc_library / "x")
     for n in ("take1.amc", "take2.amc"):
         load_clip(amc_library / "x" / n)
+
+
+def _skeleton(p):
+    from mocapsearch.core.errors import MocapSearchError
+    from mocapsearch.core.loading import find_asf_for
+
+    try:
+        return os.path.basename(find_asf_for(str(p)))
+    except MocapSearchError:
+        return None
+
+
+def test_a_new_skeleton_is_not_named_after_an_amc_there(amc_library, tmp_path):
+    """take1.asf would be take1_9.amc's skeleton by the CMU rule (take1_9 -> take1.asf)."""
+    dest = tmp_path / "dest"
+    dest.mkdir()
+    shutil.copy(amc_library / "s02/s02.asf", dest / "other.asf")
+    shutil.copy(amc_library / "s02/s02_14.amc", dest / "take1_9.amc")
+    plan = _export(amc_library, ["x/take1.amc"], dest)
+    assert "take1.asf" not in [it.name for it in plan.items]
+    _same_motion(dest / "take1_9.amc", amc_library / "s02/s02_14.amc")
+    _same_motion(dest / plan.items[0].name, amc_library / "x/take1.amc")
+
+
+@pytest.mark.skipif(os.path.normcase("A") == "a", reason="needs a case-sensitive file system")
+def test_trials_differing_in_case_each_find_their_skeleton(amc_library, tmp_path):
+    """S01_03.amc finds S01.asf on Linux, never the s01.asf this export copies for s01_01.amc."""
+    if (amc_library / "s01" / "S01.ASF").exists() or os.path.exists(str(tmp_path / "A").lower()):
+        pytest.skip("this disk folds case")
+    shutil.copy(amc_library / "s01/s01_02.amc", amc_library / "s01/S01_03.amc")
+    dest = tmp_path / "dest"
+    plan = _export(amc_library, ["s01/s01_01.amc", "s01/S01_03.amc", "x/take1.amc"], dest)
+    for it in plan.items:
+        if "skeleton_of" not in it.scores:
+            _same_motion(dest / it.name, amc_library / it.scores["path"])
+
+
+def test_a_failed_export_takes_back_every_folder_it_made(tmp_path):
+    """A name too long for the disk at the deepest folder: out/ and out/new/ were left."""
+    lib = tmp_path / "lib"
+    lib.mkdir()
+    (lib / "a.bvh").write_text("clip")
+    dest = tmp_path / "out" / "new" / ("x" * 300)
+    with pytest.raises(ExportError, match="nothing was left behind"):
+        run_export(plan_export(str(lib), _rows(["a.bvh"]), str(dest), "q.bvh", 0.5, 4))
+    assert not (tmp_path / "out").exists()
+
+
+def test_the_only_unclaimed_skeleton_rule_reads_one_listing(amc_library, tmp_path, monkeypatch):
+    """With several ASFs, each AMC of the folder was looked up on disk for every lookup: a
+    folder of 1,000 AMCs took 20 s to scan. The rule's answer is the same from the listing."""
+    from mocapsearch.core import loading
+
+    folder = tmp_path / "many"
+    folder.mkdir()
+    shutil.copy(amc_library / "x/skel.asf", folder / "skel.asf")
+    shutil.copy(amc_library / "s02/s02.asf", folder / "s02.asf")
+    shutil.copy(amc_library / "s02/s02_14.amc", folder / "s02_14.amc")
+    for k in range(300):
+        shutil.copy(amc_library / "x/take1.amc", folder / f"take{k}.amc")
+    calls = []
+    real = os.path.isfile
+    monkeypatch.setattr(loading.os.path, "isfile", lambda p: calls.append(p) or real(p))
+    assert _skeleton(folder / "take7.amc") == "skel.asf"
+    assert len(calls) <= 8  # (its own name's lookups; none per other AMC)
+    assert _skeleton(folder / "s02_14.amc") == "s02.asf"
