@@ -78,7 +78,7 @@ from .motion import DESCRIPTOR_DIM
 from .subsequence import TakeFrames, is_long_take, window_ranges, window_rows, window_scheme
 from .labels import ContentLabels, label_from_name
 from .streaming import STREAM_BYTES, stream_bvh_features
-from .loading import find_asf_for, is_motion_file, load_clip_bytes
+from .loading import FolderSkeletons, find_asf_for, is_motion_file, load_clip_bytes
 from .bvh import read_bytes
 
 __all__ = [
@@ -1049,6 +1049,8 @@ class ScanEntry:
     relpath: str
     size: int
     mtime_ns: int
+    #: An AMC's skeleton as the scan found it (None: not an AMC, or none found).
+    asf: str | None = None
 
 
 @dataclass
@@ -1100,6 +1102,7 @@ def scan_library(root: str) -> tuple[list[ScanEntry], list[tuple[str, str]]]:
     for folder, dirs, files in os.walk(root, onerror=onerror, followlinks=False):
         dirs[:] = sorted(d for d in dirs if not d.startswith("."))
         names = set(files)
+        skeletons = None  # the folder's FolderSkeletons, made for its first AMC
         for name in files:
             if not is_motion_file(name) or name.startswith("."):
                 continue
@@ -1118,13 +1121,16 @@ def scan_library(root: str) -> tuple[list[ScanEntry], list[tuple[str, str]]]:
                 problems.append((rel, "not a regular file (a pipe, socket or device)"))
                 continue
             size, mtime = st.st_size, st.st_mtime_ns
+            asf = None
             if name.lower().endswith(".amc"):
                 # An AMC's features depend on its ASF skeleton too: a changed ASF re-indexes it.
+                skeletons = skeletons or FolderSkeletons(folder, files)
                 try:
-                    ast = os.stat(find_asf_for(full))
+                    asf = skeletons.asf_for(name)
+                    ast = os.stat(asf)
                     size, mtime = size + ast.st_size, max(mtime, ast.st_mtime_ns)
                 except (MotionFileError, OSError):
-                    pass  # indexing it will say what is wrong
+                    asf = None  # indexing it will say what is wrong
             side = os.path.splitext(name)[0] + ".json"
             if side in names:
                 # A label sidecar edited since: the clip is looked at again (its content is
@@ -1133,7 +1139,7 @@ def scan_library(root: str) -> tuple[list[ScanEntry], list[tuple[str, str]]]:
                     mtime = max(mtime, os.stat(os.path.join(folder, side)).st_mtime_ns)
                 except OSError:
                     pass
-            entries.append(ScanEntry(rel, size, mtime))
+            entries.append(ScanEntry(rel, size, mtime, asf))
         for d in list(dirs):
             if is_motion_file(d):
                 problems.append((os.path.relpath(os.path.join(folder, d), root).replace(os.sep, "/"),
@@ -1293,7 +1299,7 @@ def _read_entry(root: str, entry: ScanEntry, options: dict, old_hash: bytes | No
     h = hashlib.sha256(data)
     if full.lower().endswith(".amc"):
         try:  # the skeleton is part of the content of an AMC clip
-            with open(find_asf_for(full), "rb") as fh:
+            with open(entry.asf or find_asf_for(full), "rb") as fh:
                 h.update(fh.read())
         except (MotionFileError, OSError):
             pass
@@ -1303,7 +1309,7 @@ def _read_entry(root: str, entry: ScanEntry, options: dict, old_hash: bytes | No
     file_row = {"path": entry.relpath, "size": entry.size, "mtime_ns": entry.mtime_ns, "hash": digest,
                 "label": "", "error": ""}
     try:
-        clip = load_clip_bytes(full, data)
+        clip = load_clip_bytes(full, data, asf=entry.asf)
     except Exception as exc:  # noqa: BLE001 - one odd file must not end a library's indexing
         return _error_row(root, entry, digest, exc)
     return "clip", file_row, clip

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import glob
 import os
 import re
 import stat
@@ -32,35 +31,62 @@ def _named_asf(folder: str, stem: str) -> str | None:
     return None
 
 
+class FolderSkeletons:
+    """The ASF skeletons of the AMCs of one folder, from one listing of it (``names``: the
+    folder's entries; a library scan has them), so that a folder of many AMCs is not listed
+    again for each (a folder of 1,000 took 20 s to scan)."""
+
+    def __init__(self, folder: str, names=None):
+        self.folder = folder
+        if names is None:  # (its files, as os.walk gives a scan: a folder named x.asf is no skeleton)
+            try:
+                with os.scandir(folder or ".") as it:
+                    names = [e.name for e in it if not e.is_dir()]
+            except OSError:
+                names = []
+        self.names = names
+        # (Hidden files are not skeletons: macOS's ._walk.asf beside walk.asf.)
+        self.asfs = sorted(n for n in names if n.lower().endswith(".asf") and not n.startswith("."))
+        self._free = None
+
+    def free(self) -> list[str]:
+        """The ASFs no AMC of the folder is named after (names compared case-folded: on a
+        case-insensitive disk S02_01.amc is named after s02.asf)."""
+        if self._free is None:
+            stems = {os.path.splitext(n)[0].casefold() for n in self.asfs}
+            claimed = set()
+            for n in self.names:
+                if n.lower().endswith(".amc"):
+                    st = os.path.splitext(n)[0].casefold()
+                    claimed.add(st if st in stems else st.split("_")[0])
+            self._free = [n for n in self.asfs if os.path.splitext(n)[0].casefold() not in claimed]
+        return self._free
+
+    def asf_for(self, amc_name: str) -> str:
+        """The skeleton of the AMC ``amc_name`` of this folder: see :func:`find_asf_for`."""
+        named = _named_asf(self.folder, os.path.splitext(amc_name)[0])
+        if named is not None:
+            return named
+        if len(self.asfs) > 1 and len(self.free()) == 1:
+            return os.path.join(self.folder, self.free()[0])
+        if len(self.asfs) == 1:
+            return os.path.join(self.folder, self.asfs[0])
+        n = len(self.asfs)
+        why = "no .asf file beside it" if not n else f"{n} .asf files beside it and none named after it"
+        raise MotionFileError(os.path.join(self.folder, amc_name),
+                              f"cannot find the skeleton (.asf) of this AMC motion: {why}")
+
+
 def find_asf_for(amc_path: str) -> str:
     """The ASF skeleton of an AMC motion: same stem, CMU's ``<subject>.asf`` for
     ``<subject>_<trial>.amc``, or else the only ASF in the folder that no other AMC there is
     named after (so a skeleton copied in beside an AMC for another AMC, as an export does,
-    does not take away the one it used)."""
+    does not take away the one it used), or else the only ASF in the folder."""
     folder, name = os.path.split(amc_path)
-    stem = os.path.splitext(name)[0]
-    named = _named_asf(folder, stem)
-    if named is not None:
+    named = _named_asf(folder, os.path.splitext(name)[0])
+    if named is not None:  # (the usual case, CMU's: no listing)
         return named
-    listed = glob.glob(os.path.join(glob.escape(folder or "."), "*"))
-    others = [p for p in listed if p.lower().endswith(".asf")]
-    if len(others) > 1:
-        # The ASFs the folder's other AMCs are named after, from this one listing (a file
-        # lookup per AMC made a folder of 1,000 AMCs take 20 s to scan). Names are compared
-        # case-folded: on a case-insensitive disk S02_01.amc is named after s02.asf.
-        stems = {os.path.splitext(os.path.basename(p))[0].casefold() for p in others}
-        claimed = set()
-        for a in listed:
-            if a.lower().endswith(".amc"):
-                st = os.path.splitext(os.path.basename(a))[0].casefold()
-                claimed.add(st if st in stems else st.split("_")[0])
-        free = [p for p in others if os.path.splitext(os.path.basename(p))[0].casefold() not in claimed]
-        if len(free) == 1:
-            return free[0]
-    if len(others) == 1:
-        return others[0]
-    why = "no .asf file beside it" if not others else f"{len(others)} .asf files beside it and none named after it"
-    raise MotionFileError(amc_path, f"cannot find the skeleton (.asf) of this AMC motion: {why}")
+    return FolderSkeletons(folder).asf_for(name)
 
 
 #: The comment line :func:`~.asf.write_asf_amc` puts first in an AMC file: its frame time.
@@ -88,8 +114,10 @@ def load_clip(path, frame_time: float | None = None) -> Clip:
     return load_clip_bytes(path, None, frame_time)
 
 
-def load_clip_bytes(path: str, data: bytes | None, frame_time: float | None = None) -> Clip:
-    """Like :func:`load_clip` for a file whose bytes are already read (they are hashed too)."""
+def load_clip_bytes(path: str, data: bytes | None, frame_time: float | None = None,
+                    asf: str | None = None) -> Clip:
+    """Like :func:`load_clip` for a file whose bytes are already read (they are hashed too).
+    ``asf``: an AMC's skeleton, if already found (a library scan finds it)."""
     low = path.lower()
     if data is None:
         _check_regular(path)
@@ -98,7 +126,7 @@ def load_clip_bytes(path: str, data: bytes | None, frame_time: float | None = No
 
         if data is None:
             data = read_bytes(path)  # what is wrong with the AMC itself is said first
-        asf = find_asf_for(path)
+        asf = asf or find_asf_for(path)
         if frame_time is None:
             frame_time = amc_frame_time(data)
         return read_asf_amc(asf, path, CMU_FRAME_TIME if frame_time is None else frame_time, amc_data=data)

@@ -287,3 +287,27 @@ def test_the_only_unclaimed_skeleton_rule_reads_one_listing(amc_library, tmp_pat
     assert _skeleton(folder / "take7.amc") == "skel.asf"
     assert len(calls) <= 8  # (its own name's lookups; none per other AMC)
     assert _skeleton(folder / "s02_14.amc") == "s02.asf"
+
+
+def test_a_scan_lists_a_folder_of_amcs_once_and_keeps_their_skeletons(amc_library, tmp_path, monkeypatch):
+    """Each AMC's lookup listed the folder again: 1,001 AMCs with 2 ASFs took 3.6 s to scan."""
+    from mocapsearch.core import index as index_module
+    from mocapsearch.core.loading import find_asf_for
+
+    folder = tmp_path / "mine" / "many"
+    folder.mkdir(parents=True)
+    shutil.copy(amc_library / "x/skel.asf", folder / "skel.asf")
+    shutil.copy(amc_library / "s02/s02.asf", folder / "s02.asf")
+    shutil.copy(amc_library / "s02/s02_14.amc", folder / "s02_14.amc")
+    for k in range(200):
+        shutil.copy(amc_library / "x/take1.amc", folder / f"take{k}.amc")
+    listed = []
+    real = os.scandir
+    monkeypatch.setattr(os, "scandir", lambda p=".": listed.append(p) or real(p))
+    entries, problems = index_module.scan_library(str(tmp_path / "mine"))
+    monkeypatch.undo()
+    assert not problems and len(entries) == 201
+    assert len(listed) == 2  # (os.walk's own, of mine/ and many/)
+    for e in entries:
+        assert e.asf == find_asf_for(str(tmp_path / "mine" / e.relpath))
+    assert {os.path.basename(e.asf) for e in entries} == {"skel.asf", "s02.asf"}
