@@ -1663,10 +1663,25 @@ def index_library(root, index_path: str | None = None, jobs: int | None = None,
         err = value["error"] if kind == "row" else ""
         report_progress(Progress("index", report.indexed, total, rel, err))
 
+    unwritable = None  # why the index could not be written (with unwritable_ok), once it could not
+
+    def save(table) -> None:
+        """Write ``table``; with ``unwritable_ok`` a failure is remembered (no later write is
+        tried) instead of raised."""
+        nonlocal unwritable
+        if unwritable is not None:
+            return
+        try:
+            write_index(index_path, table, options, root)
+        except IndexFileError as exc:
+            if not unwritable_ok:
+                raise
+            unwritable = exc.reason.split(": ", 1)[-1]  # (after "cannot write the index: ")
+
     def maybe_checkpoint():
         nonlocal last_checkpoint
         if checkpoint_seconds is not None and time.monotonic() - last_checkpoint > checkpoint_seconds:
-            write_index(index_path, assemble(), options, root)
+            save(assemble())
             last_checkpoint = time.monotonic()
 
     jobs = jobs or os.cpu_count() or 1
@@ -1700,7 +1715,7 @@ def index_library(root, index_path: str | None = None, jobs: int | None = None,
     except (KeyboardInterrupt, MocapSearchError):
         # Keep the work done so far; the next run continues from it.
         report_progress(Progress("write", report.indexed, total))
-        write_index(index_path, assemble(), options, root)
+        save(assemble())
         raise
 
     unchanged = loaded and not total and not report.removed and not report.cancelled
@@ -1723,17 +1738,13 @@ def index_library(root, index_path: str | None = None, jobs: int | None = None,
     # a first one of a folder holding nothing to index (it would leave .mocapsearch/ in it).
     if not unchanged and (len(table) or os.path.exists(index_path)):
         report_progress(Progress("write", report.indexed, total))
-        try:
-            write_index(index_path, table, options, root)
-        except IndexFileError as exc:
-            if not unwritable_ok:
-                raise
+        save(table)
+        if unwritable is not None:
             report.table = table
-            cause = exc.reason.split(": ", 1)[-1]  # (after "cannot write the index: ")
             files = "file is" if report.indexed == 1 else "files are"
             report.note = (f"{report.note}; " if report.note else "") + (
-                f"the index {index_path} cannot be updated ({cause}): the {report.indexed} new or changed "
-                f"{files} indexed for this run only, and will be read again next time")
+                f"the index {index_path} cannot be updated ({unwritable}): the {report.indexed} new or "
+                f"changed {files} indexed for this run only, and will be read again next time")
     report.clips = len(table)
     report.frames = int(table["frames"].sum())
     report.failures = [(p, e) for p, e in zip(table["path"], table["error"]) if e]

@@ -911,13 +911,20 @@ def test_an_index_that_cannot_be_updated_keeps_the_search_going_and_the_old_inde
     src = sorted((small_library / "data").glob("*.bvh"))[0]
     shutil.copy(src, small_library / "data" / "added_take.bvh")
 
+    tries = []
+
     def refuse(*a, **k):
+        tries.append(1)
         raise PermissionError(13, "Permission denied")
 
     monkeypatch.setattr(index_module.tempfile, "mkstemp", refuse)
     with pytest.raises(IndexFileError, match="Permission denied"):
         index_library(small_library, jobs=1)
-    lib, rep = Library.open(small_library, jobs=1, unwritable_ok=True)
+    # A checkpoint after every batch (as a long run makes every 30 s) is no write error either,
+    # and the write is not tried again.
+    tries.clear()
+    lib, rep = Library.open(small_library, jobs=1, unwritable_ok=True, checkpoint_seconds=0)
+    assert len(tries) == 1
     assert rep.note == (f"the index {first.index_path} cannot be updated (Permission denied): the 1 new or "
                         "changed file is indexed for this run only, and will be read again next time")
     assert lib.row_of("data/added_take.bvh") is not None and len(lib) == first.clips + 1
