@@ -984,6 +984,7 @@ class QtMainWindow(QMainWindow):
         # Keep the user's selection across a re-rank: same clips, new places (a folded clip's
         # group opens, so that nothing selected is hidden); after a reset, select them again.
         sm.blockSignals(True)
+        current_idx = None
         for path in selected | ({current} if current else set()):
             idx = model.index_of(path)
             if not idx.isValid():
@@ -994,15 +995,14 @@ class QtMainWindow(QMainWindow):
                 sm.select(idx, QItemSelectionModel.Select | QItemSelectionModel.Rows)
             if path == current:
                 sm.setCurrentIndex(idx, QItemSelectionModel.NoUpdate)
+                current_idx = idx
         sm.blockSignals(False)
         # Lay the list out now: left to its paint, the layout asks for a second paint.
         view.layout_now()
-        if current and current_shown:
+        if current_idx is not None and current_shown:
             # The clip the user was on, shown before the move, stays in sight (it played and was
             # explained off-screen, and Export took it, with no row to be seen).
-            idx = model.index_of(current)
-            if idx.isValid():
-                view.scrollTo(idx, QAbstractItemView.EnsureVisible)
+            view.scrollTo(current_idx, QAbstractItemView.EnsureVisible)
         if len(selected) > MAX_PLAYED_RESULTS and not self.session.awaiting_rescore:
             # The best-ranked of the selection may be others now: the player follows.
             self._play_selection(only_if_changed=True)

@@ -18,6 +18,7 @@ from PySide6.QtWidgets import (
     QDialog, QGraphicsRectItem, QHBoxLayout, QLabel, QProgressBar, QPushButton, QVBoxLayout, QWidget,
 )
 
+from mocapsearch.core.enhanced import default_params, trained_on
 from mocapsearch.core.methods import method_name
 from mocapsearch.core.tuning import MAX_QUERIES, SEED, map_grid, pair_scores_for, tuning_queries, untunable_reason
 
@@ -49,6 +50,7 @@ class QtTuningView(QWidget):
         self.grid = None  # the TuningGrid shown, for self._grid_library and self.grid_method
         self._grid_library = None
         self.grid_method = None  # the method of the grid shown, or being computed
+        self._trained_key, self._trained = None, None  # (see _trained_on)
         self._worker: Worker | None = None
         self._texts: list = []
 
@@ -258,11 +260,7 @@ class QtTuningView(QWidget):
         now = g.value(s.t, s.level)
         current = (f"current t = {s.t:.2f}, L = {s.level}: mAP <b>{now:.3f}</b>" if now is not None
                    else f"current t = {s.t:.2f}, L = {s.level} lies between rows (dashed)")
-        trained = None
-        if self.grid_method == "enhanced" and s.library is not None:
-            from mocapsearch.core.enhanced import default_params, trained_on
-
-            trained = trained_on(default_params(), s.library.root, s.library.paths)
+        trained = self._trained_on()
         caveat = (f"<br><b>Training figures:</b> the {method}'s parameters were fitted on {trained}, which this "
                   "library is, so these are not held-out figures (<tt>mocapsearch evaluate --protocol loso</tt> "
                   "gives those)." if trained else "")
@@ -270,6 +268,17 @@ class QtTuningView(QWidget):
                              f"Best: t = {best[0]:.1f}, L = {best[1]}: mAP <b>{best[2]:.3f}</b> (bold); "
                              f"{current} (<span style='color:{_MARK}'>red frame</span>). "
                              f"Click a cell to search with its t and L.{caveat}")
+
+    def _trained_on(self) -> str | None:
+        """The data the grid's method was fitted on, if the library is it (else None); worked
+        out once per library and method, not on every move of t or L."""
+        lib = self.session.library
+        key = (lib.root, lib.paths[0] if len(lib) else None, self.grid_method) if lib is not None else None
+        if self._trained_key != key:
+            self._trained_key = key
+            self._trained = (trained_on(default_params(), lib.root, lib.paths)
+                             if self.grid_method == "enhanced" and lib is not None else None)
+        return self._trained
 
     def current_cell(self) -> tuple[int, int, bool] | None:
         """The marked cell (row, column, exact) or None."""

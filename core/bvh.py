@@ -339,7 +339,8 @@ def _frame_lines(next_line, where, path):
         raise MotionFileError(path, f"frame time {m.group(1)!r} is not a number", lineno)
     if not np.isfinite(frame_time) or frame_time <= 0:
         raise MotionFileError(path, f"frame time {m.group(1)} must be a positive number of seconds"
-                              if np.isfinite(frame_time) or np.isnan(frame_time) else
+                              if np.isfinite(frame_time) else f"frame time {m.group(1)} is not a number"
+                              if np.isnan(frame_time) else
                               f"frame time {m.group(1)} is not a finite number of seconds", lineno)
     if not MIN_FRAME_TIME <= frame_time <= MAX_FRAME_TIME:
         raise MotionFileError(

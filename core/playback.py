@@ -83,24 +83,22 @@ def display_clip(clip: Clip, features: ClipFeatures, name: str = "",
     bones = np.array([(int(p), j) for j, p in enumerate(clip.skeleton.parents) if p >= 0],
                      dtype=np.int64).reshape(-1, 2)
     eff = np.array([features.roles.joints[r] for r in EFFECTORS], dtype=np.int64)
-    out, bones, eff, joints = _body_only(out, bones, eff, features.roles.joints["pelvis"])
+    out, bones, eff, joints = _body_only(out, bones, eff, clip.skeleton.parents, features.roles.joints["pelvis"])
     out[..., 2] -= out[..., 2].min()  # lowest point of the clip on the floor
     return DisplayClip(out.astype(np.float32), bones, eff, clip.frame_time, name, start, joints)
 
 
-def _body_only(out, bones, eff, pelvis):
+def _body_only(out, bones, eff, parents, pelvis):
     """Leave out the joints above the pelvis that lead only to it: a dummy root (Bandai-Namco's
     joint_Root, a MotionBuilder Reference, an Unreal root) that stays on the floor while the
     body travels drew a line from the hips to it and widened the framing. ``out`` (F, J, 3);
     returns (positions, bones, effectors) renumbered, and the joints kept (None: all)."""
-    parent = np.full(out.shape[1], -1, dtype=np.int64)
-    parent[bones[:, 1]] = bones[:, 0]
     children = np.bincount(bones[:, 0], minlength=out.shape[1])
     drop = []
-    j = parent[pelvis]
+    j = int(parents[pelvis])
     while j >= 0 and children[j] == 1:
         drop.append(j)
-        j = parent[j]
+        j = int(parents[j])
     if not drop:
         return out, bones, eff, None
     used = np.ones(out.shape[1], dtype=bool)

@@ -267,8 +267,9 @@ def test_bad_frame_time(tmp_path, layout, value):
     m = layout["motion"]
     lines[m + 2] = b"Frame Time: " + value
     path = write(tmp_path, join(lines))
-    # (inf is positive: it is said to be not finite)
-    expect_error(path, "is not a finite number of seconds" if b"inf" in value else
+    # (inf is positive: it is said to be not finite; "nan must be a positive number" read oddly)
+    expect_error(path, "frame time nan is not a number" if value == b"nan" else
+                 "is not a finite number of seconds" if b"inf" in value else
                  "must be a positive number of seconds", line=m + 3)
 
 
