@@ -1217,7 +1217,8 @@ class QtMainWindow(QMainWindow):
         if "index" not in self._workers:
             self._hide_progress()
         msg = export_summary(plan, root)
-        self.message_bar.show_message(msg, "ok")
+        # (What it changes for the AMC files that were there is for the user to look at.)
+        self.message_bar.show_message(msg, "info" if plan.notes else "ok")
         self.message_bar.about_query = True  # about these results: the next query's answer replaces it
         self.status_label.setText(msg)
         self.exported.emit(written)

@@ -49,6 +49,8 @@ class ExportPlan:
     level: int
     mirror: bool
     method: str | None = None  # the similarity method that ranked the clips (None: not said)
+    notes: list[str] = field(default_factory=list)  # what the export changes for the AMCs there
+    alone: list[str] = field(default_factory=list)  # the AMCs copied without their skeleton (the library lacks it)
 
 
 class _Taken:
@@ -110,19 +112,42 @@ def plan_export(library_root: str, rows, destination: str, query: str, t: float,
     Names are kept; one that collides with a file already there, or with another clip of
     the same export, gets a `` (2)`` suffix. An AMC clip brings its ASF skeleton along,
     under a name that the AMC reader (:func:`~.loading.find_asf_for`) finds from the AMC's:
-    CMU's ``<subject>.asf`` for ``<subject>_<trial>.amc`` when that name is free or is this
-    export's copy of the same skeleton, else the AMC's own stem (the AMC renamed too when
-    that is taken). So an exported AMC never pairs with another skeleton that was there (one
-    whose skeleton the library lacks is copied alone). Names are compared without case, as
-    macOS' and Windows' file systems do.
+    CMU's ``<subject>.asf`` for ``<subject>_<trial>.amc`` when that name is free, else the
+    AMC's own stem (the AMC renamed too when that is taken); none is copied when the name the
+    AMC is read by already holds the same skeleton (this export's copy, or the same bytes
+    there from an earlier export). So an exported AMC never pairs with another skeleton that
+    was there (one whose skeleton the library lacks is copied alone). The AMCs already in the
+    destination that would read another skeleton afterwards, or none, are said in
+    ``plan.notes`` (adding any ASF takes away one that AMCs not named after it read as the
+    folder's only skeleton). Names are compared without case, as macOS' and Windows' file
+    systems do.
     """
+    destination = os.path.abspath(destination)
+    try:
+        entries = list(os.scandir(destination)) if os.path.isdir(destination) else []
+    except OSError:
+        entries = []
+    there = [e.name for e in entries]
+    files = [e.name for e in entries if not e.is_dir()]
+    plan = _plan(library_root, rows, destination, query, t, level, mirror, manifest_name, method, there, True)
+    plan.notes = _disturbed(destination, files, plan)
+    if plan.notes:  # (reusing a skeleton there claims it: without that, fewer may be disturbed)
+        other = _plan(library_root, rows, destination, query, t, level, mirror, manifest_name, method, there, False)
+        other.notes = _disturbed(destination, files, other)
+        if len(other.notes) < len(plan.notes):
+            plan = other
+    return plan
+
+
+def _plan(library_root, rows, destination, query, t, level, mirror, manifest_name, method, there,
+          reuse: bool) -> ExportPlan:
     from .loading import find_asf_for
 
-    destination = os.path.abspath(destination)
-    there = os.listdir(destination) if os.path.isdir(destination) else []
     taken = _Taken(there)
     claimed = _claimed_stems(there)  # (the AMCs already there keep their skeletons)
-    items = []
+    same = _SameSkeleton(destination)
+    there = set(there)
+    items, alone = [], []
     seen_sources = set()
     copied_asf: dict[str, str] = {}  # destination name -> source of the skeletons copied (reused only
     # under the very name the reader looks for: on Linux S01_02.amc finds S01.asf, never s01.asf)
@@ -148,24 +173,129 @@ def plan_export(library_root: str, rows, destination: str, query: str, t: float,
         if asf is not None:
             stem = os.path.splitext(name)[0]
             cmu = stem.split("_")[0] + ".asf"
-            own = stem + ".asf" in taken  # the reader would take that one first
-            if own and copied_asf.get(stem + ".asf") == asf:
-                pass  # it is this export's copy of the same skeleton
-            elif not own and cmu != stem + ".asf" and copied_asf.get(cmu) == asf:
-                pass  # the copy this export already makes serves this AMC too
-            elif not own and cmu != stem + ".asf" and cmu not in taken and cmu[:-4] not in claimed \
+            read = _read_by_name(stem, taken, copied_asf, there)  # what the reader takes for it there
+            if read not in (None, _UNKNOWN) and (read in copied_asf or reuse) and same(read, asf, copied_asf):
+                pass  # the same skeleton: this export's copy, or one there already
+            elif read is None and cmu != stem + ".asf" and cmu not in taken and cmu[:-4] not in claimed \
                     and os.path.basename(asf).lower() == cmu.lower():
                 aname = cmu
             else:
                 name, aname = _free_pair(name, taken, claimed)
         taken.add(name)
         items.append(ExportItem(src, name, scores))
+        if asf is None and src.lower().endswith(".amc"):
+            alone.append(name)
         if aname is not None:
             taken.add(aname)
             copied_asf[aname] = asf
             items.append(ExportItem(asf, aname, {"skeleton_of": name}))
     manifest = _free_name(manifest_name, taken)
-    return ExportPlan(destination, items, manifest, query, t, level, mirror, method)
+    return ExportPlan(destination, items, manifest, query, t, level, mirror, method, alone=alone)
+
+
+def _read_by_name(stem: str, taken: "_Taken", copied: dict, there) -> str | None:
+    """The name of the skeleton an AMC of ``stem`` is named after (its own stem's, else CMU's
+    subject's) among the destination's files and this export's, or None; :data:`_UNKNOWN` when
+    the first of them the reader could take is there only under another case (S01.ASF for
+    s01_02.amc: the reader takes it where the disk ignores case, not on Linux)."""
+    for c in (stem, stem.split("_")[0]):
+        for n in (c + ".asf", c + ".ASF"):
+            if n in copied or n in there:
+                return n
+        if c + ".asf" in taken:
+            return _UNKNOWN
+    return None
+
+
+_UNKNOWN = "\0"  # (no file name)
+
+
+class _SameSkeleton:
+    """Whether a file of the destination (or this export's copy) holds the bytes of a skeleton
+    of the library (ASF files are small: compared whole, each read once)."""
+
+    def __init__(self, destination: str):
+        self.destination = destination
+        self._bytes: dict[str, bytes | None] = {}
+
+    def _read(self, path):
+        if path not in self._bytes:
+            try:
+                with open(path, "rb") as fh:
+                    self._bytes[path] = fh.read(1 << 22)
+            except OSError:
+                self._bytes[path] = None
+        return self._bytes[path]
+
+    def __call__(self, name: str, asf: str, copied: dict) -> bool:
+        src = copied.get(name)
+        if src == asf:
+            return True
+        a = self._read(src if src is not None else os.path.join(self.destination, name))
+        return a is not None and a == self._read(asf)
+
+
+def _folds_case(folder: str, names) -> bool:
+    """Whether ``folder``'s disk ignores case (macOS', Windows'): a name there found under
+    its other case. False for a folder with no name of letters in it (nothing to tell)."""
+    have = set(names)
+    for n in names:
+        other = n.swapcase()
+        if other != n and other not in have:
+            return os.path.exists(os.path.join(folder, other))
+    return False
+
+
+def _disturbed(destination: str, files, plan: ExportPlan) -> list[str]:
+    """What the plan changes for the AMCs of the destination: those already there that would
+    read another skeleton, or none, and the exported ones copied alone."""
+    from .loading import FolderSkeletons
+
+    amcs = [n for n in files if n.lower().endswith(".amc") and not n.startswith(".")]
+    alone = plan.alone
+    if not amcs and not alone:
+        return []
+    folds = _folds_case(destination, files)
+    new = [it.name for it in plan.items]
+    if not any(n.lower().endswith((".asf", ".amc")) for n in new):
+        return []
+    before = FolderSkeletons(destination, files, listed=True, folds_case=folds)
+    after = FolderSkeletons(destination, files + new, listed=True, folds_case=folds)
+
+    def read(view, n):
+        try:
+            return os.path.basename(view.asf_for(n))
+        except MocapSearchError:
+            return None
+
+    lost, gained, moved = [], [], []
+    for n in amcs:
+        a, b = read(before, n), read(after, n)
+        if a != b:
+            (lost if b is None else gained if a is None else moved).append((n, a, b))
+    notes = []
+
+    def some(xs, fmt, k=3):
+        shown = ", ".join(fmt(x) for x in xs[:k])
+        return shown + (f" and {len(xs) - k} more" if len(xs) > k else "")
+
+    if lost:
+        n, was, _ = lost[0]
+        their = "its skeleton" if len(lost) == 1 else "their skeletons"
+        notes.append(f"{some(lost, lambda x: f'{x[0]} (it read {x[1]})')}, already in that folder, will no "
+                     f"longer find {their}: an AMC not named after a skeleton reads the folder's only one; a copy "
+                     f"of {was} named {os.path.splitext(n)[0]}.asf keeps {n} readable")
+    if gained:
+        notes.append(f"{some(gained, lambda x: f'{x[0]} (with {x[2]})')}, already in that folder with no "
+                     f"skeleton, will be read with one this export copies")
+    if moved:
+        notes.append(f"{some(moved, lambda x: f'{x[0]} (with {x[2]}, not {x[1]})')}, already in that folder, "
+                     f"will be read with another skeleton")
+    for n in alone:
+        b = read(after, n)
+        notes.append(f"{n} is copied without its skeleton (the library has none it can read now)"
+                     + (f" and will be read with {b} there" if b else " and will not open there"))
+    return notes
 
 
 def export_summary(plan: ExportPlan, library_root: str | None = None, names: int = 5) -> str:
@@ -182,6 +312,8 @@ def export_summary(plan: ExportPlan, library_root: str | None = None, names: int
         shown = ", ".join(renamed[:names])
         more = f" and {len(renamed) - names} more (the manifest lists each file)" if len(renamed) > names else ""
         msg += f"; {len(renamed)} renamed to avoid overwriting: {shown}{more}"
+    for note in plan.notes:
+        msg += f"; note: {note}"
     if library_root is not None and _inside(plan.destination, library_root):
         msg += "; note: that folder is in the library, so the copies will be indexed as clips of it"
     return msg

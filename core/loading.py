@@ -36,8 +36,12 @@ class FolderSkeletons:
     folder's entries; a library scan has them), so that a folder of many AMCs is not listed
     again for each (a folder of 1,000 took 20 s to scan)."""
 
-    def __init__(self, folder: str, names=None):
+    def __init__(self, folder: str, names=None, listed: bool = False, folds_case: bool = False):
         self.folder = folder
+        # ``listed``: the rule naming an AMC's skeleton reads ``names`` too, not the disk: the
+        # folder as it would be (an export's plan); ``folds_case``: its disk ignores case.
+        self._listed = {(n.casefold() if folds_case else n): n for n in names} if listed else None
+        self._folds = folds_case
         if names is None:  # (its files, as os.walk gives a scan: a folder named x.asf is no skeleton)
             try:
                 with os.scandir(folder or ".") as it:
@@ -62,9 +66,19 @@ class FolderSkeletons:
             self._free = [n for n in self.asfs if os.path.splitext(n)[0].casefold() not in claimed]
         return self._free
 
+    def _named(self, stem: str) -> str | None:
+        if self._listed is None:
+            return _named_asf(self.folder, stem)
+        for c in (stem, stem.split("_")[0]):  # (as _named_asf does on the disk)
+            for ext in (".asf", ".ASF"):
+                n = self._listed.get((c + ext).casefold() if self._folds else c + ext)
+                if n is not None:
+                    return os.path.join(self.folder, n)
+        return None
+
     def asf_for(self, amc_name: str) -> str:
         """The skeleton of the AMC ``amc_name`` of this folder: see :func:`find_asf_for`."""
-        named = _named_asf(self.folder, os.path.splitext(amc_name)[0])
+        named = self._named(os.path.splitext(amc_name)[0])
         if named is not None:
             return named
         if len(self.asfs) > 1 and len(self.free()) == 1:

@@ -87,3 +87,32 @@ def test_a_big_export_copies_on_a_worker_with_progress_and_can_be_cancelled(qtbo
     assert w.message_bar.label.text() == f"{dest2}: export cancelled; nothing was left behind"
     assert not dest2.exists() and not w.progress_bar.isVisible()  # (the folder it made goes too)
     assert w.status_label.text() == "The export was cancelled"
+
+
+def test_an_export_that_changes_an_amc_there_says_so(qtbot, make_window, demo_lib, tmp_path):
+    """walk.amc in the destination read 07.asf as the folder's only skeleton; an exported
+    AMC's skeleton beside it takes that away: the message says so, in the information colour."""
+    import shutil
+
+    from mocapsearch.core.asf import write_asf_amc
+    from mocapsearch.core.bvh import read_bvh
+
+    lib = tmp_path / "lib"
+    lib.mkdir()
+    clips = sorted(demo_lib.glob("*.bvh"))
+    for i, src in enumerate(clips[:4]):
+        write_asf_amc(read_bvh(src), lib / f"s{i:02d}.asf", lib / f"s{i:02d}_01.amc")
+    dest = tmp_path / "dest"
+    dest.mkdir()
+    shutil.copy(lib / "s00.asf", dest / "07.asf")
+    shutil.copy(lib / "s00_01.amc", dest / "07_01.amc")
+    shutil.copy(lib / "s00_01.amc", dest / "walk.amc")
+    w = make_window()
+    open_library(qtbot, w, lib)
+    run_query(qtbot, w, lib / "s01_01.amc")
+    w.select_results([0])
+    w.export_selected(str(dest))
+    text = w.message_bar.label.text()
+    assert text.startswith("Exported 1 clip(s), 1 skeleton file(s)")
+    assert "note: walk.amc (it read 07.asf), already in that folder, will no longer find its skeleton" in text
+    assert w.message_bar.level == "info"

@@ -311,3 +311,79 @@ def test_a_scan_lists_a_folder_of_amcs_once_and_keeps_their_skeletons(amc_librar
     for e in entries:
         assert e.asf == find_asf_for(str(tmp_path / "mine" / e.relpath))
     assert {os.path.basename(e.asf) for e in entries} == {"skel.asf", "s02.asf"}
+
+
+def test_an_amc_there_that_loses_its_skeleton_is_said_with_the_way_to_keep_it(amc_library, tmp_path):
+    """walk.amc read 07.asf as the folder's only skeleton (07_01.amc is named after it): with
+    another skeleton beside it, it finds none. The export cannot avoid that; it says so."""
+    dest = tmp_path / "dest"
+    dest.mkdir()
+    shutil.copy(amc_library / "s01/s01.asf", dest / "07.asf")
+    shutil.copy(amc_library / "s01/s01_01.amc", dest / "07_01.amc")
+    shutil.copy(amc_library / "s01/s01_02.amc", dest / "walk.amc")
+    assert _skeleton(dest / "walk.amc") == "07.asf"
+    plan = _export(amc_library, ["s02/s02_14.amc"], dest)
+    assert _skeleton(dest / "walk.amc") is None
+    msg = export_summary(plan)
+    assert "note: walk.amc (it read 07.asf), already in that folder, will no longer find its skeleton" in msg
+    assert msg.endswith("a copy of 07.asf named walk.asf keeps walk.amc readable")
+    shutil.copy(dest / "07.asf", dest / "walk.asf")  # the advice works
+    _same_motion(dest / "walk.amc", amc_library / "s01/s01_02.amc")
+    assert _skeleton(dest / "07_01.amc") == "07.asf"
+    _same_motion(dest / "s02_14.amc", amc_library / "s02/s02_14.amc")
+
+
+def test_an_amc_there_with_no_skeleton_that_gets_one_is_said(amc_library, tmp_path):
+    dest = tmp_path / "dest"
+    dest.mkdir()
+    shutil.copy(amc_library / "s01/s01_01.amc", dest / "orphan.amc")
+    plan = _export(amc_library, ["s02/s02_14.amc"], dest)
+    assert _skeleton(dest / "orphan.amc") == "s02.asf"
+    assert plan.notes == ["orphan.amc (with s02.asf), already in that folder with no skeleton, will be read "
+                          "with one this export copies"]
+    # An export into a folder whose AMCs keep their skeletons says nothing of them.
+    assert not _export(amc_library, ["s01/s01_01.amc"], tmp_path / "fresh").notes
+
+
+def test_exporting_a_subject_again_copies_no_second_skeleton(amc_library, tmp_path):
+    """Each export of a trial of s01 into the same folder added a copy of s01.asf under the
+    trial's name (s01_02.asf, s01_01 (2).asf)."""
+    dest = tmp_path / "dest"
+    for paths in (["s01/s01_01.amc"], ["s01/s01_02.amc"], ["s01/s01_01.amc", "x/take1.amc"], ["x/take2.amc"]):
+        _export(amc_library, paths, dest)
+    asfs = sorted(n for n in os.listdir(dest) if n.endswith(".asf"))
+    assert asfs == ["s01.asf", "take1.asf", "take2.asf"]
+    for n, src in (("s01_01.amc", "s01/s01_01.amc"), ("s01_02.amc", "s01/s01_02.amc"),
+                   ("s01_01 (2).amc", "s01/s01_01.amc"), ("take1.amc", "x/take1.amc"), ("take2.amc", "x/take2.amc")):
+        _same_motion(dest / n, amc_library / src)
+    # Another skeleton under the name a trial is read by is never taken for the same.
+    (dest / "s01.asf").write_bytes((amc_library / "x" / "skel.asf").read_bytes())
+    plan = _export(amc_library, ["s01/s01_02.amc"], dest)
+    assert [it.name for it in plan.items] == ["s01_02 (2).amc", "s01_02 (2).asf"]
+    _same_motion(dest / "s01_02 (2).amc", amc_library / "s01/s01_02.amc")
+
+
+def test_a_skeleton_there_is_not_reused_when_that_takes_it_from_an_amc_there(amc_library, tmp_path):
+    """walk.amc reads a.asf, the one skeleton no AMC there is named after. a_3.amc, whose
+    skeleton has a.asf's bytes, would be named after it and claim it: it gets its own."""
+    lib = amc_library
+    write_asf_amc(_bvh(3), lib / "x" / "a.asf", lib / "x" / "a_3.amc")
+    dest = tmp_path / "dest"
+    dest.mkdir()
+    shutil.copy(lib / "x" / "a.asf", dest / "a.asf")
+    shutil.copy(lib / "s02" / "s02.asf", dest / "b.asf")
+    shutil.copy(lib / "s02" / "s02_14.amc", dest / "b.amc")
+    shutil.copy(lib / "x" / "a_3.amc", dest / "walk.amc")
+    assert _skeleton(dest / "walk.amc") == "a.asf"
+    plan = _export(lib, ["x/a_3.amc"], dest)
+    assert [it.name for it in plan.items] == ["a_3.amc", "a_3.asf"] and not plan.notes
+    assert _skeleton(dest / "walk.amc") == "a.asf"
+    _same_motion(dest / "a_3.amc", lib / "x/a_3.amc")
+
+
+def test_an_amc_whose_skeleton_is_gone_is_copied_alone_and_said(amc_library, tmp_path):
+    (amc_library / "s02" / "s02.asf").unlink()  # (gone since the library was indexed)
+    plan = _export(amc_library, ["s02/s02_14.amc"], tmp_path / "dest")
+    assert [it.name for it in plan.items] == ["s02_14.amc"]
+    assert plan.notes == ["s02_14.amc is copied without its skeleton (the library has none it can read now) "
+                          "and will not open there"]
