@@ -381,6 +381,9 @@ def _cmd_query(args) -> int:
         print(line + f"{r.sim:6.3f}  {r.lsim:6.3f}  {r.csim:6.3f}{mark}")
     if self_row is not None:
         print("(the query itself, a clip of this library, is left out)")
+    if args.method == "enhanced" and rows and 0 < t < 1:
+        # (Sim is not t·Local + (1 − t)·Global here, as it is for the paper's method.)
+        print("(Local is Sim at t = 1, Global Sim at t = 0; Sim mixes the two parts' distances, not these scores)")
     if args.export:
         sys.stdout.flush()
         _, failed_export = export()

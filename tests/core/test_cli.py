@@ -230,6 +230,20 @@ def test_query_json(capsys, lib):
     assert "_run_" in results[0]["path"]
 
 
+def test_query_text_says_how_the_enhanced_sim_relates_to_its_local_and_global(capsys, lib):
+    """Sim 0.198 beside Local 0.056 and Global 0.647 at t = 0.5 read as a wrong mix: the
+    enhanced method's Sim mixes distances; the table says so (the paper's Sim is the mix)."""
+    q = sorted((lib / "data").glob("dataset-2_run_*.bvh"))[0]
+    rc, out, err = run(capsys, "query", q, "-l", lib, "--top", "3")
+    assert rc == 0, err
+    note = "(Local is Sim at t = 1, Global Sim at t = 0; Sim mixes the two parts' distances, not these scores)"
+    assert out.rstrip().splitlines()[-1] == note
+    for method in ("paper", "enhanced --t 1"):
+        rc, out, err = run(capsys, "query", q, "-l", lib, "--top", "3", "--method", *method.split())
+        assert rc == 0, err
+        assert note not in out
+
+
 def test_query_exports_the_listed_results(capsys, lib, tmp_path):
     q = sorted((lib / "data").glob("dataset-2_run_*.bvh"))[0]
     dest = tmp_path / "picked"
