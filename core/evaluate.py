@@ -17,6 +17,7 @@ from .similarity import lsim
 __all__ = [
     "Metrics", "all_pairs", "evaluate_scores", "metrics_for_ranking", "GRID_T", "GRID_LEVELS",
     "metrics_of_sim", "library_labels", "Fold", "evaluate_enhanced_loso", "evaluate_enhanced", "evaluate_dtw",
+    "QueryPlan", "plan_queries", "FAILED", "NO_LABEL", "NO_STYLE", "ALONE",
 ]
 
 GRID_T = (0.0, 0.25, 0.5, 0.75, 1.0)
@@ -47,6 +48,49 @@ def all_pairs(lib, mirror: bool = False):
         if mirror:
             lsm[i] = q.ls_mirror
     return ls, cs, lsm
+
+
+#: Why a clip of the library is no query (:class:`QueryPlan`), in the order they are checked.
+FAILED, NO_LABEL, NO_STYLE, ALONE = "failed", "no label", "no style", "alone"
+
+
+@dataclass
+class QueryPlan:
+    """What an evaluation ranks and which of its clips query it, with the others and why.
+
+    ``clips`` is the number of clips ranked (those that were indexed); ``queries`` the rows
+    that query (a label, a style where the protocol needs one, and at least one other ranked
+    clip of their label: METHOD.md §6 averages over queries with R >= 1); ``dropped`` maps
+    each reason (:data:`FAILED`, :data:`NO_LABEL`, :data:`NO_STYLE`, :data:`ALONE`) to the
+    rows it drops, each row under the first reason that holds.
+    """
+
+    clips: int
+    labelled: int
+    labels: int
+    queries: np.ndarray
+    dropped: dict[str, np.ndarray]
+
+
+def plan_queries(labels, valid, styles=None) -> QueryPlan:
+    """Which clips query. ``labels`` as :func:`library_labels` gives them ('' = none);
+    ``styles`` (sidecar styles, '' = none) when the protocol needs one per query
+    (leave-one-style-out)."""
+    labels = np.asarray(labels, dtype=object)
+    valid = np.asarray(valid, dtype=bool)
+    labelled = valid & (labels != "")
+    names, counts = np.unique(labels[labelled].astype(str), return_counts=True)
+    alone_labels = set(names[counts < 2].tolist())
+    alone = labelled & np.array([lab in alone_labels for lab in labels], dtype=bool)
+    no_style = np.zeros(len(labels), dtype=bool)
+    if styles is not None:
+        no_style = labelled & (np.asarray(styles, dtype=object) == "")
+    dropped = {FAILED: np.flatnonzero(~valid), NO_LABEL: np.flatnonzero(valid & (labels == ""))}
+    if styles is not None:
+        dropped[NO_STYLE] = np.flatnonzero(no_style)
+    dropped[ALONE] = np.flatnonzero(alone & ~no_style)
+    return QueryPlan(int(valid.sum()), int(labelled.sum()), len(names),
+                     np.flatnonzero(labelled & ~alone & ~no_style), dropped)
 
 
 def metrics_for_ranking(order: np.ndarray, relevant: np.ndarray) -> tuple[float, float, float]:
@@ -172,16 +216,18 @@ def _enhanced_metrics(lib, labels, params, t, level, queries, mirror=False) -> M
     return metrics_of_sim(np.array(sims), labels, lib.valid, np.asarray(queries))
 
 
-def evaluate_enhanced(lib, labels, params, t: float, level: int, mirror: bool = False) -> Metrics:
-    """Every labelled clip queries all others with the given (e.g. shipped) parameters."""
+def evaluate_enhanced(lib, labels, params, t: float, level: int, mirror: bool = False, queries=None) -> Metrics:
+    """Every labelled clip (or each of ``queries``) queries all others with the given (e.g.
+    shipped) parameters."""
     labels = np.asarray(labels, dtype=object)
-    queries = np.flatnonzero(lib.valid & (labels != ""))
+    if queries is None:
+        queries = np.flatnonzero(lib.valid & (labels != ""))
     return _enhanced_metrics(lib, labels, params, t, level, queries, mirror)
 
 
-def evaluate_dtw(lib, labels, progress=None) -> Metrics:
-    """The DTW baseline (:mod:`.temporal`): every labelled clip against all others. Reads
-    every clip again (the index keeps no per-frame data)."""
+def evaluate_dtw(lib, labels, progress=None, queries=None) -> Metrics:
+    """The DTW baseline (:mod:`.temporal`): every labelled clip (or each of ``queries``)
+    against all others. Reads every clip again (the index keeps no per-frame data)."""
     import os
 
     from .features import compute_features
@@ -196,7 +242,8 @@ def evaluate_dtw(lib, labels, progress=None) -> Metrics:
             continue
         f = compute_features(load_clip(os.path.join(lib.root, *rel.split("/"))))
         all_series.append(series(f.local_positions, f.track, f.heading, f.frame_time))
-    queries = np.flatnonzero(lib.valid & (labels != ""))
+    if queries is None:
+        queries = np.flatnonzero(lib.valid & (labels != ""))
     rows = []
     for q in queries:
         rows.append(-dtw_many(all_series[q], all_series))
