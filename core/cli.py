@@ -267,6 +267,24 @@ def args_dir(args) -> str:
     return getattr(args, "dir", None) or args.library
 
 
+def _failed_files(lib, report) -> list[tuple[str, str]]:
+    """(path, why) of each file of the library that could not be indexed, as ``index`` lists
+    them: the failed rows and what the scan could not use."""
+    return lib.failures() + list(report.scan_errors if report is not None else [])
+
+
+def _problem_line(path: str, why: str) -> str:
+    return why if why.startswith(path) else f"{path}: {why}"
+
+
+def _index_command(args) -> str:
+    """The ``mocapsearch index`` command that lists this library's failures and why (with the
+    options that pick this index)."""
+    same = "".join(f" {flag} {shlex.quote(str(v))}" for flag, v in (
+        ("--cache", args.cache), ("--roles", args.roles), ("--up", args.up)) if v)
+    return f"{PROG} index {shlex.quote(args_dir(args))}{same}"
+
+
 def _cmd_index(args) -> int:
     lib, r = _open_library(args, searching=False)
     ok = r.clips - len(r.failures)
@@ -286,7 +304,7 @@ def _cmd_index(args) -> int:
     if problems:
         print(f"{len(problems)} file(s) could not be indexed:")
         for path, why in problems:
-            print(f"  {why if why.startswith(path) else path + ': ' + why}")
+            print(f"  {_problem_line(path, why)}")
     if problems and ok == 0:
         print(f"{PROG}: error: no file of {args.dir} could be indexed", file=sys.stderr)
         return 2
@@ -327,12 +345,10 @@ def _cmd_query(args) -> int:
     scores = lib.score(feats, mirror=args.mirror, duration=clip.duration, method=args.method)
     self_row = lib.row_of(lib.relpath_of(args.clip) or "")
     rows = top_results(lib, scores, t, level, args.mirror, args.top, exclude=self_row)
-    failed = len(lib) - int(lib.valid.sum()) + len(report.scan_errors)  # (as index counts them)
+    failed = len(_failed_files(lib, report))  # (as index counts them)
     if failed:
-        same = "".join(f" {flag} {shlex.quote(str(v))}" for flag, v in (
-            ("--cache", args.cache), ("--roles", args.roles), ("--up", args.up)) if v)  # (this index's)
         print(f"note: {failed} file(s) of the library could not be indexed and are not ranked "
-              f"(mocapsearch index {shlex.quote(args.library)}{same} lists them and why)", file=sys.stderr)
+              f"({_index_command(args)} lists them and why)", file=sys.stderr)
     def export():
         """Copy the results listed; (written paths, None) or (None, the error). Done after the
         ranking is printed, so a failed export does not hide it."""
@@ -389,10 +405,16 @@ def _cmd_query(args) -> int:
     return 0
 
 
-def _cmd_evaluate(args) -> int:
-    from .evaluate import GRID_LEVELS, GRID_T, library_labels
+#: evaluate names at most this many of the files that could not be indexed (index lists all).
+_EVAL_FAILED_SHOWN = 5
+#: ... and at most this many examples of the clips dropped for one reason.
+_EVAL_EXAMPLES = 3
 
-    lib, _ = _open_library(args)
+
+def _cmd_evaluate(args) -> int:
+    from .evaluate import GRID_LEVELS, GRID_T, library_labels, plan_queries
+
+    lib, report = _open_library(args)
     labels = library_labels(lib, args.label_regex)
     labelled = sum(1 for lab in labels if lab)
     if labelled < 2:
@@ -402,68 +424,111 @@ def _cmd_evaluate(args) -> int:
                if args.label_regex else "fewer than two clips have a label (a sidecar's, or the file "
                "name's up to its first _); give --label-regex")
         raise MocapSearchError(f"{args.dir}: {why}; evaluating needs two or more clips of one label")
-    counts = {}
-    for lab in labels:
-        if lab:
-            counts[lab] = counts.get(lab, 0) + 1
-    n_queries = sum(n for n in counts.values() if n >= 2)  # a query needs another clip of its label
-    print(f"{len(lib)} clips, {labelled} labelled, {len(counts)} labels, {n_queries} queries"
+    styles = protocol = None
+    if args.method == "enhanced":
+        from .labels import style_labels
+
+        styles = style_labels(lib.root, lib.paths)
+        n_styles = len({s for s, lab in zip(styles, labels) if s and lab})
+        protocol = args.protocol or ("loso" if n_styles >= 3 else "fitted")
+    # Which clips query, and why the others do not, worked out once: what is said is what is run.
+    plan = plan_queries(labels, lib.valid, styles if protocol == "loso" else None)
+    print(f"{plan.clips} clips, {plan.labelled} labelled, {plan.labels} labels, {len(plan.queries)} queries"
           f"{', mirror' if args.mirror else ''}, method {args.method}")
+    _print_left_out(args, lib, report, labels, plan)
     if args.method == "paper":
-        return _evaluate_paper(args, lib, labels, GRID_T, GRID_LEVELS)
+        return _evaluate_paper(args, lib, labels, plan, GRID_T, GRID_LEVELS)
     if args.method == "dtw":
         from .evaluate import evaluate_dtw
 
         if args.mirror or args.grid or args.t is not None or args.level is not None:
             raise MocapSearchError("--method dtw has no t, level, grid or mirror")
         bar = _ProgressBar(not args.quiet)
-        n = sum(1 for lab in labels if lab)
+        n = len(plan.queries)
         done = [0]
 
         def tick():
             done[0] += 1
             bar.show(f"DTW {done[0]}/{n} queries", done[0] / n)
 
-        m = evaluate_dtw(lib, labels, progress=tick)
+        m = evaluate_dtw(lib, labels, progress=tick, queries=plan.queries)
         bar.done()
         print("DTW over body-frame effector trajectories + yaw rate + pelvis vertical speed "
               "(15 fps, band 25%)")
         print(m.line())
         return 0
-    return _evaluate_enhanced(args, lib, labels, GRID_T, GRID_LEVELS)
+    return _evaluate_enhanced(args, lib, labels, styles, protocol, plan, GRID_T, GRID_LEVELS)
 
 
-def _evaluate_paper(args, lib, labels, grid_t, grid_levels) -> int:
+def _print_left_out(args, lib, report, labels, plan) -> None:
+    """What an evaluation leaves out, on stdout with its figures: the files that could not be
+    indexed (the first few with why, and the command that lists them all), and how many clips
+    are no query for each reason."""
+    from .evaluate import ALONE, NO_LABEL, NO_STYLE
+
+    failed = _failed_files(lib, report)
+    if failed:
+        print(f"{len(failed)} file(s) could not be indexed and are not evaluated "
+              f"({_index_command(args)} lists them all and why):")
+        for path, why in failed[:_EVAL_FAILED_SHOWN]:
+            print(f"  {_problem_line(path, why)}")
+        if len(failed) > _EVAL_FAILED_SHOWN:
+            print(f"  ... and {len(failed) - _EVAL_FAILED_SHOWN} more")
+
+    def examples(names):
+        names = list(names)
+        more = f", ... {len(names) - _EVAL_EXAMPLES} more" if len(names) > _EVAL_EXAMPLES else ""
+        return f" ({', '.join(names[:_EVAL_EXAMPLES])}{more})"
+
+    parts = []  # (the failed files counted as index counts them: the scan's included)
+    if failed:
+        parts.append(f"{len(failed)} could not be indexed")
+    rows = plan.dropped.get(NO_LABEL, ())
+    if len(rows):
+        how = (f"none from --label-regex {args.label_regex.pattern!r}" if args.label_regex
+               else "neither a sidecar's nor the file name's")
+        parts.append(f"{len(rows)} with no label, {how}{examples(lib.paths[i] for i in rows)}")
+    rows = plan.dropped.get(NO_STYLE, ())
+    if len(rows):
+        parts.append(f"{len(rows)} with no sidecar style, which leave-one-style-out needs of a query"
+                     f"{examples(lib.paths[i] for i in rows)}")
+    rows = plan.dropped.get(ALONE, ())
+    if len(rows):
+        alone = sorted({labels[i] for i in rows})
+        parts.append(f"{len(rows)} the only clip of its label, with nothing relevant to find{examples(alone)}")
+    if parts:
+        print(f"queries dropped: {'; '.join(parts)}")
+
+
+def _evaluate_paper(args, lib, labels, plan, grid_t, grid_levels) -> int:
     from .evaluate import all_pairs, evaluate_scores
 
     t, level = _controls(args)
     ls, cs, lsm = all_pairs(lib, mirror=args.mirror)
-    m = evaluate_scores(ls, cs, labels, lib.valid, t, level, lsm)
+    m = evaluate_scores(ls, cs, labels, lib.valid, t, level, lsm, queries=plan.queries)
     if args.grid:
         print("mAP over t (rows) x L (columns)")
         print("t     " + "".join(f"{L:>7}" for L in grid_levels))
         for tt in grid_t:
-            vals = [evaluate_scores(ls, cs, labels, lib.valid, tt, L, lsm).map for L in grid_levels]
+            vals = [evaluate_scores(ls, cs, labels, lib.valid, tt, L, lsm, queries=plan.queries).map
+                    for L in grid_levels]
             print(f"{tt:<6g}" + "".join(f"{v:7.3f}" for v in vals))
     print(f"t={t:g} L={level}")
     print(m.line())
     return 0
 
 
-def _evaluate_enhanced(args, lib, labels, grid_t, grid_levels) -> int:
+def _evaluate_enhanced(args, lib, labels, styles, protocol, plan, grid_t, grid_levels) -> int:
     import numpy as np
 
     from .enhanced import load_params, trained_on
     from .evaluate import evaluate_enhanced, evaluate_enhanced_loso
-    from .labels import style_labels
 
-    styles = style_labels(lib.root, lib.paths)
-    n_styles = len({s for s, lab in zip(styles, labels) if s and lab})
-    protocol = args.protocol or ("loso" if n_styles >= 3 else "fitted")
     if protocol == "loso":
         if args.params or args.t is not None or args.level is not None:
             raise MocapSearchError("--protocol loso chooses t, L and every parameter per fold; "
                                    "--params, --t and --level go with --protocol fitted")
+        n_styles = len({s for s, lab in zip(styles, labels) if s and lab})
         bar = _ProgressBar(not args.quiet)
         steps = n_styles * (n_styles - 1) * 3
         done = [0]
@@ -488,7 +553,7 @@ def _evaluate_enhanced(args, lib, labels, grid_t, grid_levels) -> int:
     params = load_params(args.params)
     t, level = (params.t if args.t is None else args.t), (params.level if args.level is None else args.level)
     where = args.params or f"shipped, fitted on {params.meta.get('fitted_on', '?')}"
-    m = evaluate_enhanced(lib, labels, params, t, level, mirror=args.mirror)
+    m = evaluate_enhanced(lib, labels, params, t, level, mirror=args.mirror, queries=plan.queries)
     print(f"parameters {where}")
     fitted_on = trained_on(params, lib.root, lib.paths)
     if not args.params and fitted_on:
@@ -498,7 +563,8 @@ def _evaluate_enhanced(args, lib, labels, grid_t, grid_levels) -> int:
         print("mAP over t (rows) x L (columns)")
         print("t     " + "".join(f"{L:>7}" for L in grid_levels))
         for tt in grid_t:
-            vals = [evaluate_enhanced(lib, labels, params, tt, L, mirror=args.mirror).map for L in grid_levels]
+            vals = [evaluate_enhanced(lib, labels, params, tt, L, mirror=args.mirror, queries=plan.queries).map
+                    for L in grid_levels]
             print(f"{tt:<6g}" + "".join(f"{v:7.3f}" for v in vals))
     print(f"t={t:g} L={level}")
     print(m.line())

@@ -441,8 +441,11 @@ def test_evaluate_with_a_broken_file_in_the_library(capsys, fresh_lib):
     assert rc == 0, err
     assert "Traceback" not in err
     assert MAP_LINE.match(out.splitlines()[-1])
-    assert out.splitlines()[0].startswith(f"{N_CLIPS + 1} clips")
+    # The clips counted are the clips evaluated: the broken file is said apart, with why.
+    assert out.splitlines()[0].startswith(f"{N_CLIPS} clips")
     assert f"{N_CLIPS} queries" in out.splitlines()[0]
+    assert out.splitlines()[1].startswith("1 file(s) could not be indexed and are not evaluated")
+    assert out.splitlines()[2].startswith("  data/dataset-2_walk_normal_999.bvh:")
 
 
 def test_evaluate_counts_only_indexed_clips_as_labelled(capsys, fresh_lib):
@@ -450,7 +453,64 @@ def test_evaluate_counts_only_indexed_clips_as_labelled(capsys, fresh_lib):
     rc, out, err = run(capsys, "evaluate", fresh_lib, "--jobs", "1")
     assert rc == 0, err
     assert out.splitlines()[0].startswith(
-        f"{N_CLIPS + 1} clips, {N_CLIPS} labelled, {len(ACTIONS)} labels, {N_CLIPS} queries")
+        f"{N_CLIPS} clips, {N_CLIPS} labelled, {len(ACTIONS)} labels, {N_CLIPS} queries")
+
+
+def _library_with_what_evaluate_leaves_out(root: Path) -> Path:
+    """The test library plus six files that cannot be indexed, one clip with no label and one
+    the only clip of its label (``wave-right-hand``)."""
+    lib = make_library(root)
+    good = sorted((lib / "data").glob("*.bvh"))[0]
+    (lib / "data" / "dataset-2_walk_normal_999.bvh").write_bytes(good.read_bytes()[:3000])  # cut short
+    for k in range(5):
+        (lib / "data" / f"zz_broken_{k}.bvh").write_bytes(b"HIERARCHY\n")
+    shutil.copy2(good, lib / "data" / "unlabelled.bvh")  # no sidecar, no "<label>_" in its name
+    alone = sorted((BANDAI / "data").glob("dataset-2_wave-right-hand_normal_*.bvh"))[0]
+    shutil.copy2(alone, lib / "data" / alone.name)
+    shutil.copy2(alone.with_suffix(".json"), lib / "data" / alone.with_suffix(".json").name)
+    return lib
+
+
+@pytest.mark.parametrize("method", ["paper", "enhanced", "dtw"])
+def test_evaluate_says_what_it_evaluated_and_what_it_left_out(capsys, tmp_path, method):
+    """The clips counted are those evaluated; the files that failed are counted, the first
+    five named with why and the command that lists them all given; each reason a clip is no
+    query is counted. (It said "20 clips, 13 labelled, 4 labels, 12 queries": six of the 20
+    had failed, and nothing said why 8 clips were no query.)"""
+    lib = _library_with_what_evaluate_leaves_out(tmp_path / "lib")
+    cache = tmp_path / "idx.h5"
+    rc, out, err = run(capsys, "evaluate", lib, "--cache", cache, "--jobs", "1", "--method", method, "-q")
+    assert rc == 0, err
+    lines = out.splitlines()
+    assert lines[0] == (f"{N_CLIPS + 2} clips, {N_CLIPS + 1} labelled, {len(ACTIONS) + 1} labels, "
+                        f"{N_CLIPS} queries, method {method}")
+    assert lines[1] == (f"6 file(s) could not be indexed and are not evaluated "
+                        f"(mocapsearch index {lib} --cache {cache} lists them all and why):")
+    assert lines[2].startswith("  data/dataset-2_walk_normal_999.bvh:") and len(lines[2]) > 40
+    for k, line in enumerate(lines[3:7]):
+        assert line.startswith(f"  data/zz_broken_{k}.bvh:1: the file ends inside the HIERARCHY"), line
+    assert lines[7] == "  ... and 1 more"
+    assert lines[8] == ("queries dropped: 6 could not be indexed; "
+                        "1 with no label, neither a sidecar's nor the file name's (data/unlabelled.bvh); "
+                        "1 the only clip of its label, with nothing relevant to find (wave-right-hand)")
+    assert MAP_LINE.match(lines[-1]), lines[-1]
+    if method == "paper":  # A --label-regex that labels only some clips: the others counted, named.
+        rc, out, err = run(capsys, "evaluate", lib, "--cache", cache, "--method", method, "-q",
+                           "--label-regex", r"^dataset-2_(walk|run)_")
+        assert rc == 0, err
+        dropped = [ln for ln in out.splitlines() if ln.startswith("queries dropped:")]
+        # 6 unlabelled: the 4 wave-both-hands clips, the one wave-right-hand and unlabelled.bvh.
+        assert len(dropped) == 1 and re.fullmatch(
+            r"queries dropped: 6 could not be indexed; 6 with no label, none from --label-regex "
+            r"'\^dataset-2_\(walk\|run\)_' \((data/dataset-2_wave-both-hands_\w+\.bvh, ){3}\.\.\. 3 more\)",
+            dropped[0]), dropped
+
+
+def test_evaluate_of_a_clean_library_says_nothing_left_out(capsys, lib):
+    rc, out, err = run(capsys, "evaluate", lib, "--method", "paper")
+    assert rc == 0, err
+    assert not any(ln.startswith(("queries dropped", "  data/")) or "could not be indexed" in ln
+                   for ln in out.splitlines())
 
 
 def test_evaluate_argument_errors(capsys, lib):
