@@ -757,6 +757,49 @@ def test_long_work_is_not_silent_in_a_log(capsys, lib, monkeypatch):
     assert rc == 0 and err == ""
 
 
+def _evaluate_process(lib, cache, stderr) -> subprocess.Popen:
+    """``mocapsearch evaluate --method dtw`` in a real process, its progress shown at once (no
+    15 s wait for a plain line), its stdout a pipe and its stderr ``stderr``."""
+    code = ("import sys; from mocapsearch.core import cli; cli._ProgressBar.PLAIN_EVERY = 0.0; "
+            "sys.exit(cli.main(sys.argv[1:]))")
+    env = dict(os.environ)
+    env.pop("PYTHONWARNINGS", None)
+    return subprocess.Popen([sys.executable, "-c", code, "evaluate", str(lib), "--cache", str(cache),
+                             "--method", "dtw", "--jobs", "1"],
+                            stdout=subprocess.PIPE, stderr=stderr, env=env)
+
+
+def test_evaluate_writes_no_carriage_returns_into_a_pipe(lib, tmp_path):
+    """Into a pipe or a file (a log), evaluate's progress (indexing, then DTW) is plain lines,
+    not a bar redrawn with carriage returns; on a terminal it is the bar, as index's is."""
+    p = _evaluate_process(lib, tmp_path / "idx.h5", subprocess.PIPE)
+    out, err = p.communicate(timeout=300)
+    assert p.returncode == 0, err
+    for stream in (out, err):
+        assert b"\r" not in stream and b"\x1b" not in stream
+    lines = err.decode().splitlines()
+    assert any(re.fullmatch(r"indexing: \d+/\d+ files", ln) for ln in lines), lines[:5]
+    assert any(re.fullmatch(r"DTW \d+/\d+ queries: \d+ %", ln) for ln in lines), lines[:5]
+    assert MAP_LINE.match(out.decode().splitlines()[-1])
+
+    import pty
+
+    leader, follower = pty.openpty()
+    p = _evaluate_process(lib, tmp_path / "idx2.h5", follower)
+    os.close(follower)  # (the process holds its own; reading ends when it exits)
+    shown = b""
+    try:
+        while chunk := os.read(leader, 65536):
+            shown += chunk
+    except OSError:  # EIO: the terminal's other end closed, the process is done
+        pass
+    finally:
+        os.close(leader)
+    out, _ = p.communicate(timeout=300)
+    assert p.returncode == 0
+    assert b"\r\x1b[2KDTW " in shown and b"\r" not in out
+
+
 def test_query_with_a_cache_that_cannot_be_written_still_searches(capsys, fresh_lib, outside_query, tmp_path):
     """A --cache where no index can be written (here under a regular file): the query ranks
     the library with a note; index says it cannot write, and exits 2."""
