@@ -131,7 +131,8 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("evaluate", help="retrieval quality on a labelled library (mAP, P@10, R-precision)",
                        description="Every clip queries all others; relevant = the same label. Labels come "
                                    "from .json sidecars (Bandai-Namco layout) or, with --label-regex, from "
-                                   "the file name.")
+                                   "the file name. It says first how many clips it evaluates, which files "
+                                   "could not be indexed, and why any clip is no query.")
     s.add_argument("dir", metavar="DIR", help="labelled library folder")
     s.add_argument("--label-regex", type=_regex, metavar="RE",
                    help="regular expression on the file name; its first group is the label")
@@ -420,7 +421,7 @@ def _cmd_evaluate(args) -> int:
     if labelled < 2:
         lib.check_searchable()  # (an empty library says so, not that its labels are missing)
         regex = getattr(args.label_regex, "pattern", args.label_regex)
-        why = (f"--label-regex {regex!r} gives a label to {labelled} of {len(labels)} clips"
+        why = (f"--label-regex {regex!r} gives a label to {labelled} of {int(lib.valid.sum())} clips"
                if args.label_regex else "fewer than two clips have a label (a sidecar's, or the file "
                "name's up to its first _); give --label-regex")
         raise MocapSearchError(f"{args.dir}: {why}; evaluating needs two or more clips of one label")

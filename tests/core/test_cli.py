@@ -494,6 +494,9 @@ def test_evaluate_says_what_it_evaluated_and_what_it_left_out(capsys, tmp_path, 
                         "1 with no label, neither a sidecar's nor the file name's (data/unlabelled.bvh); "
                         "1 the only clip of its label, with nothing relevant to find (wave-right-hand)")
     assert MAP_LINE.match(lines[-1]), lines[-1]
+    if method == "paper":  # A --label-regex that labels nothing: the clips counted are the indexed ones.
+        rc, out, err = run(capsys, "evaluate", lib, "--cache", cache, "--label-regex", "(zzz)")
+        assert_one_error_line(rc, out, err, f"--label-regex '(zzz)' gives a label to 0 of {N_CLIPS + 2} clips")
     if method == "paper":  # A --label-regex that labels only some clips: the others counted, named.
         rc, out, err = run(capsys, "evaluate", lib, "--cache", cache, "--method", method, "-q",
                            "--label-regex", r"^dataset-2_(walk|run)_")
