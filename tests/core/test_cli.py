@@ -455,8 +455,11 @@ def test_evaluate_with_a_broken_file_in_the_library(capsys, fresh_lib):
     assert rc == 0, err
     assert "Traceback" not in err
     assert MAP_LINE.match(out.splitlines()[-1])
-    assert out.splitlines()[0].startswith(f"{N_CLIPS + 1} clips")
+    # The clips counted are the clips evaluated: the broken file is said apart, with why.
+    assert out.splitlines()[0].startswith(f"{N_CLIPS} clips")
     assert f"{N_CLIPS} queries" in out.splitlines()[0]
+    assert out.splitlines()[1].startswith("1 file(s) could not be indexed and are not evaluated")
+    assert out.splitlines()[2].startswith("  data/dataset-2_walk_normal_999.bvh:")
 
 
 def test_evaluate_counts_only_indexed_clips_as_labelled(capsys, fresh_lib):
@@ -464,7 +467,67 @@ def test_evaluate_counts_only_indexed_clips_as_labelled(capsys, fresh_lib):
     rc, out, err = run(capsys, "evaluate", fresh_lib, "--jobs", "1")
     assert rc == 0, err
     assert out.splitlines()[0].startswith(
-        f"{N_CLIPS + 1} clips, {N_CLIPS} labelled, {len(ACTIONS)} labels, {N_CLIPS} queries")
+        f"{N_CLIPS} clips, {N_CLIPS} labelled, {len(ACTIONS)} labels, {N_CLIPS} queries")
+
+
+def _library_with_what_evaluate_leaves_out(root: Path) -> Path:
+    """The test library plus six files that cannot be indexed, one clip with no label and one
+    the only clip of its label (``wave-right-hand``)."""
+    lib = make_library(root)
+    good = sorted((lib / "data").glob("*.bvh"))[0]
+    (lib / "data" / "dataset-2_walk_normal_999.bvh").write_bytes(good.read_bytes()[:3000])  # cut short
+    for k in range(5):
+        (lib / "data" / f"zz_broken_{k}.bvh").write_bytes(b"HIERARCHY\n")
+    shutil.copy2(good, lib / "data" / "unlabelled.bvh")  # no sidecar, no "<label>_" in its name
+    alone = sorted((BANDAI / "data").glob("dataset-2_wave-right-hand_normal_*.bvh"))[0]
+    shutil.copy2(alone, lib / "data" / alone.name)
+    shutil.copy2(alone.with_suffix(".json"), lib / "data" / alone.with_suffix(".json").name)
+    return lib
+
+
+@pytest.mark.parametrize("method", ["paper", "enhanced", "dtw"])
+def test_evaluate_says_what_it_evaluated_and_what_it_left_out(capsys, tmp_path, method):
+    """The clips counted are those evaluated; the files that failed are counted, the first
+    five named with why and the command that lists them all given; each reason a clip is no
+    query is counted. (It said "20 clips, 13 labelled, 4 labels, 12 queries": six of the 20
+    had failed, and nothing said why 8 clips were no query.)"""
+    lib = _library_with_what_evaluate_leaves_out(tmp_path / "lib")
+    cache = tmp_path / "idx.h5"
+    rc, out, err = run(capsys, "evaluate", lib, "--cache", cache, "--jobs", "1", "--method", method, "-q")
+    assert rc == 0, err
+    lines = out.splitlines()
+    assert lines[0] == (f"{N_CLIPS + 2} clips, {N_CLIPS + 1} labelled, {len(ACTIONS) + 1} labels, "
+                        f"{N_CLIPS} queries, method {method}")
+    assert lines[1] == (f"6 file(s) could not be indexed and are not evaluated "
+                        f"(mocapsearch index {lib} --cache {cache} lists them all and why):")
+    assert lines[2].startswith("  data/dataset-2_walk_normal_999.bvh:") and len(lines[2]) > 40
+    for k, line in enumerate(lines[3:7]):
+        assert line.startswith(f"  data/zz_broken_{k}.bvh:1: the file ends inside the HIERARCHY"), line
+    assert lines[7] == "  ... and 1 more"
+    assert lines[8] == ("queries dropped: 6 could not be indexed; "
+                        "1 with no label, neither a sidecar's nor the file name's (data/unlabelled.bvh); "
+                        "1 the only clip of its label, with nothing relevant to find (wave-right-hand)")
+    assert MAP_LINE.match(lines[-1]), lines[-1]
+    if method == "paper":  # A --label-regex that labels nothing: the clips counted are the indexed ones.
+        rc, out, err = run(capsys, "evaluate", lib, "--cache", cache, "--label-regex", "(zzz)")
+        assert_one_error_line(rc, out, err, f"--label-regex '(zzz)' gives a label to 0 of {N_CLIPS + 2} clips")
+    if method == "paper":  # A --label-regex that labels only some clips: the others counted, named.
+        rc, out, err = run(capsys, "evaluate", lib, "--cache", cache, "--method", method, "-q",
+                           "--label-regex", r"^dataset-2_(walk|run)_")
+        assert rc == 0, err
+        dropped = [ln for ln in out.splitlines() if ln.startswith("queries dropped:")]
+        # 6 unlabelled: the 4 wave-both-hands clips, the one wave-right-hand and unlabelled.bvh.
+        assert len(dropped) == 1 and re.fullmatch(
+            r"queries dropped: 6 could not be indexed; 6 with no label, none from --label-regex "
+            r"'\^dataset-2_\(walk\|run\)_' \((data/dataset-2_wave-both-hands_\w+\.bvh, ){3}\.\.\. 3 more\)",
+            dropped[0]), dropped
+
+
+def test_evaluate_of_a_clean_library_says_nothing_left_out(capsys, lib):
+    rc, out, err = run(capsys, "evaluate", lib, "--method", "paper")
+    assert rc == 0, err
+    assert not any(ln.startswith(("queries dropped", "  data/")) or "could not be indexed" in ln
+                   for ln in out.splitlines())
 
 
 def test_evaluate_argument_errors(capsys, lib):
@@ -709,6 +772,49 @@ def test_long_work_is_not_silent_in_a_log(capsys, lib, monkeypatch):
     assert any(re.fullmatch(r".+: \d+ %", ln) for ln in lines), lines[:5]
     rc, out, err = run(capsys, "evaluate", lib, "--method", "dtw", "-q")
     assert rc == 0 and err == ""
+
+
+def _evaluate_process(lib, cache, stderr) -> subprocess.Popen:
+    """``mocapsearch evaluate --method dtw`` in a real process, its progress shown at once (no
+    15 s wait for a plain line), its stdout a pipe and its stderr ``stderr``."""
+    code = ("import sys; from mocapsearch.core import cli; cli._ProgressBar.PLAIN_EVERY = 0.0; "
+            "sys.exit(cli.main(sys.argv[1:]))")
+    env = dict(os.environ)
+    env.pop("PYTHONWARNINGS", None)
+    return subprocess.Popen([sys.executable, "-c", code, "evaluate", str(lib), "--cache", str(cache),
+                             "--method", "dtw", "--jobs", "1"],
+                            stdout=subprocess.PIPE, stderr=stderr, env=env)
+
+
+def test_evaluate_writes_no_carriage_returns_into_a_pipe(lib, tmp_path):
+    """Into a pipe or a file (a log), evaluate's progress (indexing, then DTW) is plain lines,
+    not a bar redrawn with carriage returns; on a terminal it is the bar, as index's is."""
+    p = _evaluate_process(lib, tmp_path / "idx.h5", subprocess.PIPE)
+    out, err = p.communicate(timeout=300)
+    assert p.returncode == 0, err
+    for stream in (out, err):
+        assert b"\r" not in stream and b"\x1b" not in stream
+    lines = err.decode().splitlines()
+    assert any(re.fullmatch(r"indexing: \d+/\d+ files", ln) for ln in lines), lines[:5]
+    assert any(re.fullmatch(r"DTW \d+/\d+ queries: \d+ %", ln) for ln in lines), lines[:5]
+    assert MAP_LINE.match(out.decode().splitlines()[-1])
+
+    import pty
+
+    leader, follower = pty.openpty()
+    p = _evaluate_process(lib, tmp_path / "idx2.h5", follower)
+    os.close(follower)  # (the process holds its own; reading ends when it exits)
+    shown = b""
+    try:
+        while chunk := os.read(leader, 65536):
+            shown += chunk
+    except OSError:  # EIO: the terminal's other end closed, the process is done
+        pass
+    finally:
+        os.close(leader)
+    out, _ = p.communicate(timeout=300)
+    assert p.returncode == 0
+    assert b"\r\x1b[2KDTW " in shown and b"\r" not in out
 
 
 def test_query_with_a_cache_that_cannot_be_written_still_searches(capsys, fresh_lib, outside_query, tmp_path):
