@@ -418,6 +418,11 @@ _EVAL_EXAMPLES = 3
 def _cmd_evaluate(args) -> int:
     from .evaluate import GRID_LEVELS, GRID_T, library_labels, plan_queries
 
+    given = [f for f, v in (("--protocol", args.protocol), ("--params", args.params)) if v]
+    if args.method != "enhanced" and given:  # (said before any indexing, not ignored after it)
+        raise MocapSearchError(f"{' and '.join(given)} {'go' if len(given) > 1 else 'goes'} with the enhanced "
+                               f"method (the default); "
+                               f"--method {args.method} fits nothing")
     lib, report = _open_library(args)
     labels = library_labels(lib, args.label_regex)
     labelled = sum(1 for lab in labels if lab)

@@ -431,6 +431,17 @@ def test_evaluate_regex_matching_nothing(capsys, lib):
     assert_one_error_line(rc, out, err, f"--label-regex '(zzz)' gives a label to 0 of {N_CLIPS} clips")
 
 
+def test_evaluate_refuses_the_enhanced_methods_options_with_another_method(capsys, lib, tmp_path):
+    """--protocol fitted with --method paper was ignored: the figures looked like the asked-for ones."""
+    cache = tmp_path / "never.h5"
+    rc, out, err = run(capsys, "evaluate", lib, "--method", "paper", "--protocol", "fitted", "--cache", cache)
+    assert_one_error_line(rc, out, err, "--protocol goes with the enhanced method (the default); "
+                                        "--method paper fits nothing")
+    assert not cache.exists()  # (said before indexing)
+    rc, out, err = run(capsys, "evaluate", lib, "--method", "dtw", "--protocol", "loso", "--params", cache)
+    assert_one_error_line(rc, out, err, "--protocol and --params go with the enhanced method")
+
+
 def test_evaluate_and_index_of_an_empty_folder_or_a_folder_as_cache(capsys, tmp_path):
     empty = tmp_path / "empty"
     empty.mkdir()
