@@ -20,7 +20,7 @@ from mocapsearch.core.features import compute_features
 from mocapsearch.core.loading import load_clip
 from mocapsearch.core.playback import Playback, display_clip
 
-SHARED = Path(__file__).resolve().parents[3] / "shared"
+from ..conftest import SHARED  # (MOCAPSEARCH_SHARED, else ../shared)
 CLIPS = SHARED / "spec" / "clips"
 
 

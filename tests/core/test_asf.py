@@ -13,7 +13,7 @@ from mocapsearch.core.bvh import read_bvh
 from mocapsearch.core.errors import MotionFileError
 from mocapsearch.core.skeleton import Clip, Skeleton
 
-SHARED = Path(__file__).resolve().parents[3] / "shared"
+from ..conftest import SHARED  # (MOCAPSEARCH_SHARED, else ../shared)
 BANDAI_WALK = SHARED / "data" / "bandai-namco-2" / "data" / "dataset-2_walk_normal_001.bvh"
 CMU_WAVE = SHARED / "spec" / "clips" / "wave_left_cmu.bvh"
 

@@ -21,7 +21,7 @@ from mocapsearch.core import bvh as bvh_module
 from mocapsearch.core.bvh import parse_bvh, read_bvh, write_bvh
 from mocapsearch.core.errors import MotionFileError
 
-SHARED = Path(__file__).resolve().parents[3] / "shared"
+from ..conftest import SHARED  # (MOCAPSEARCH_SHARED, else ../shared)
 REAL = SHARED / "data/bandai-namco-2/data/dataset-2_walk_normal_001.bvh"
 SPEC_CLIPS = SHARED / "spec/clips"
 VECTORS = SHARED / "spec/vectors.json"
