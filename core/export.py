@@ -210,6 +210,9 @@ def _read_by_name(stem: str, taken: "_Taken", copied: dict, there) -> str | None
 _UNKNOWN = "\0"  # (no file name)
 
 
+_MAX_SKELETON = 4 << 20  # bytes: a bigger file is never taken for a skeleton the export would copy
+
+
 class _SameSkeleton:
     """Whether a file of the destination (or this export's copy) holds the bytes of a skeleton
     of the library (ASF files are small: compared whole, each read once)."""
@@ -222,7 +225,8 @@ class _SameSkeleton:
         if path not in self._bytes:
             try:
                 with open(path, "rb") as fh:
-                    self._bytes[path] = fh.read(1 << 22)
+                    data = fh.read(_MAX_SKELETON + 1)
+                self._bytes[path] = data if len(data) <= _MAX_SKELETON else None  # (none is this big)
             except OSError:
                 self._bytes[path] = None
         return self._bytes[path]
