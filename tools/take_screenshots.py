@@ -2,7 +2,7 @@
 
 Run under a virtual screen:
 
-    xvfb-run -a -s "-screen 0 1600x1000x24" .venv/bin/python tools/take_screenshots.py OUT_DIR [--big LIB] [--takes LIB]
+    xvfb-run -a -s "-screen 0 1600x1000x24" .venv/bin/python tools/take_screenshots.py OUT_DIR [--big LIB] [--takes LIB] [--size 1280x720]
 
 States: the demo library with a query and three results playing, ranked by the enhanced
 method, its "Why this result" panel (and a close-up of it); the Method box open; the same
@@ -10,8 +10,10 @@ query ranked by the paper's method, with the paper's panel; mirror on (a row won
 mirror image explained); a library holding broken files (failed-only filter); a broken
 dropped file; an export; the tuning window of each method after a click on a cell (alone,
 and over the window); near-duplicate groups with one expanded (``--takes`` a library of
-repeated takes, else the demo library); indexing a large library in progress (with
-``--big``, e.g. ../shared/data).
+repeated takes, else the demo library), and a query of that library with four results playing
+and the library filtered; indexing a large library in progress (with
+``--big``, e.g. ../shared/data). ``--size`` gives the window a size (a laptop's 1280x720);
+by default it is sized to the screen, as on a first start.
 """
 
 from __future__ import annotations
@@ -41,7 +43,16 @@ def main(argv=None) -> int:
     p.add_argument("--big", help="a large library folder to show indexing in progress")
     p.add_argument("--takes", help="a library of repeated takes (e.g. ../shared/data/bandai-namco-2/data) "
                                    "for the near-duplicate groups; default: the demo library")
+    p.add_argument("--size", help="the window's size, WIDTHxHEIGHT (e.g. 1280x720); default: sized to the screen")
     args = p.parse_args(argv)
+    size = None
+    if args.size:
+        try:
+            size = tuple(int(v) for v in args.size.lower().split("x"))
+            if len(size) != 2 or min(size) <= 0:
+                raise ValueError
+        except ValueError:
+            p.error(f"--size {args.size}: give WIDTHxHEIGHT, e.g. 1280x720")
     os.makedirs(args.out, exist_ok=True)
 
     import vispy
@@ -91,6 +102,8 @@ def main(argv=None) -> int:
     lib_dir = os.path.join(tmp, "demo")
     shutil.copytree(demo_library_path(), lib_dir, ignore=shutil.ignore_patterns(".mocapsearch"))
     w = QtMainWindow(settings)
+    if size is not None:  # (before the first layout: the panels take their first-start shares of it)
+        w.resize(*size)
     w.show()
     loaded = []
     w.library_loaded.connect(loaded.append)
@@ -203,6 +216,18 @@ def main(argv=None) -> int:
     wait(lambda: played)
     shot(w, "7-near-duplicate-groups.png")
     w.group_check.setChecked(False)
+    wait(lambda: w.results_model.rowCount() == len(w.results_model.rows))
+    # The same query with four results playing (four labels above the skeletons), then the
+    # library filtered by the query's action.
+    played.clear()
+    w.select_results([0, 1, 2, 3])
+    wait(lambda: played)
+    pause(0.5)
+    shot(w, "7b-four-results-playing.png")
+    action = os.path.basename(walk).split("_")[1 if os.path.basename(walk).startswith("dataset") else 0]
+    w.library_filter.setText(action)
+    shot(w, "7c-library-filtered.png")
+    w.library_filter.clear()
 
     if args.big:
         # A fresh view of the big library (links to its files), so it is indexed from scratch.
