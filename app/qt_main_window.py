@@ -687,17 +687,26 @@ class QtMainWindow(QMainWindow):
         self.explain_panel.clear()
         self.player.set_clips([])
         self.query_label.setText("Drop a BVH or AMC clip here to search the library for similar motions.")
+        self._show_library_label()
+        if lib is not None:
+            self.setWindowTitle(f"MocapSearch — {_library_name(lib.root)}")
+
+    def _show_library_label(self) -> None:
+        """The library's name, its clips and failures, its folder; what the lists leave out of
+        the names (the start every one shares)."""
+        lib = self.session.library
         if lib is None:
             self.library_label.setText("No library open")
             return
         ok = int(lib.valid.sum())
         options = ", ".join(x for x in (f"{len(lib.role_override)} role(s) mapped" if lib.role_override else "",
                                         f"up {lib.up}" if lib.up else "") if x)
+        start = self.library_model.shared_start()
+        shared = f" · names shown without their “{html.escape(start)}”" if start else ""
         self.library_label.setText(f"<b>{_library_name(lib.root)}</b> — {ok} clips"
                                    f"{f', {len(lib) - ok} failed' if ok < len(lib) else ''}"
                                    f"{f' ({options})' if options else ''}<br>"
-                                   f"<small>{html.escape(lib.root)}</small>")
-        self.setWindowTitle(f"MocapSearch — {_library_name(lib.root)}")
+                                   f"<small>{html.escape(lib.root)}{shared}</small>")
 
     def _show_failure_columns(self, failed_only: bool) -> None:
         """With “Failed only”, the name and why it failed; else every column but an empty Folder."""

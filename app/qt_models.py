@@ -13,6 +13,7 @@ from PySide6.QtWidgets import (QAbstractItemView, QHeaderView, QStyle, QStyledIt
                                QTreeView)
 
 from mocapsearch.core.grouping import ResultGroup
+from mocapsearch.core.library import shared_ends
 from mocapsearch.core.subsequence import format_range
 
 __all__ = ["LibraryTableModel", "LibraryFilterModel", "ResultsTreeModel", "ResultsTreeView", "SimBarDelegate",
@@ -58,7 +59,8 @@ class LibraryTableModel(QAbstractTableModel):
     def __init__(self, parent=None):
         super().__init__(parent)
         self._lib = None
-        self._names: list[str] = []
+        self._names: list[str] = []  # file names: what sorts and filters
+        self._head = 0  # characters every file name starts with, left out of the Name column
         self._folders: list[str] = []
         self._order = np.zeros(0, dtype=np.int64)  # library rows in sort order
         self._shown = np.zeros(0, dtype=np.int64)  # the part of _order that passes the filter
@@ -74,9 +76,13 @@ class LibraryTableModel(QAbstractTableModel):
         """What showing ``lib`` needs, computed from it alone: safe to call on a worker thread
         (a library of 100,000 files takes a few tenths of a second), see :meth:`set_library`."""
         t = lib.table
+        names = [_display(os.path.basename(p)) for p in lib.paths]
         prepared = {
             "lib": lib,
-            "names": [_display(os.path.basename(p)) for p in lib.paths],
+            "names": names,
+            # The words every name starts with ("dataset-2_") tell no clip apart: the Name
+            # column leaves them out (cut in its middle, every row read "dataset-…_013.bvh").
+            "head": shared_ends(names, tail=False)[0],
             "folders": [_display(os.path.dirname(p)) for p in lib.paths],
             "duration": t["duration"],
             "rate": np.where(t["frame_time"] > 0, 1.0 / np.where(t["frame_time"] > 0, t["frame_time"], 1), 0),
@@ -96,11 +102,12 @@ class LibraryTableModel(QAbstractTableModel):
         self._lib = lib
         self._haystack = None
         if lib is not None:
-            self._names, self._folders = prepared["names"], prepared["folders"]
+            self._names, self._folders, self._head = prepared["names"], prepared["folders"], prepared["head"]
             self._duration, self._rate, self._status = prepared["duration"], prepared["rate"], prepared["status"]
             self._order = prepared["order"] if prepared["sort"] == self._sort else self._sorted_rows(*self._sort)
         else:
             self._order = np.zeros(0, dtype=np.int64)
+            self._head = 0
         self._shown = self._filtered(self._order)
         self.endResetModel()
 
@@ -177,6 +184,18 @@ class LibraryTableModel(QAbstractTableModel):
     def library_row(self, row: int) -> int:
         return int(self._shown[row])
 
+    def shown_count(self) -> int:
+        """Rows the filter leaves (all of the library's without one)."""
+        return len(self._shown)
+
+    def filtered(self) -> bool:
+        """Whether a filter (a text, “Failed only”) is on."""
+        return bool(self._needle or self._failed_only)
+
+    def shared_start(self) -> str:
+        """What every file name of the library starts with and the Name column leaves out."""
+        return self._names[0][:self._head] if self._head else ""
+
     def view_row(self, library_row: int) -> int | None:
         """Where a library row is shown, or None if the filter hides it."""
         hits = np.flatnonzero(self._shown == library_row)
@@ -206,7 +225,7 @@ class LibraryTableModel(QAbstractTableModel):
             return r
         if role in (Qt.DisplayRole, SORT_ROLE):
             if c == 0:
-                return self._names[r]
+                return self._names[r][self._head:] if role == Qt.DisplayRole else self._names[r]
             if c == 1:
                 return self._folders[r]
             if c == 7:
@@ -308,11 +327,14 @@ class ResultsTreeModel(QAbstractItemModel):
         self._text: dict[tuple[int, int], tuple] = {}
         self._names: dict[tuple, str] = {}  # (path, mirrored, start, end) -> the Clip column's text
         self._short: list[str] | None = None  # the library's clip names (Library.short_names), by row
+        self._head = 0  # characters every one of them starts with, left out of the Clip column
 
     def set_clip_names(self, names: list[str] | None) -> None:
         """The names the Clip column shows, by library row: a file name, with its folders where
-        other clips share it (None: file names). Set with the library, before its rankings."""
+        other clips share it (None: file names). Set with the library, before its rankings.
+        The Clip column leaves out the words they all start with (:meth:`shown_name`)."""
         self._short = names
+        self._head = shared_ends(names, tail=False)[0] if names else 0
         self._names.clear()
         self._text.clear()
 
@@ -320,6 +342,14 @@ class ResultsTreeModel(QAbstractItemModel):
         """Result ``r``'s clip as the list names it."""
         names = self._short
         return names[r.row] if names is not None and 0 <= r.row < len(names) else os.path.basename(r.path)
+
+    def shown_name(self, r) -> str:
+        """Result ``r``'s clip as the Clip column shows it: :meth:`clip_name` without the words
+        every clip of the library starts with ("dataset-2_"), which tell none apart."""
+        names = self._short
+        if names is not None and 0 <= r.row < len(names):
+            return names[r.row][self._head:]
+        return os.path.basename(r.path)
 
     def set_method(self, method: str) -> None:
         """Which method's numbers the columns show (their tooltips say what they measure)."""
@@ -454,7 +484,7 @@ class ResultsTreeModel(QAbstractItemModel):
         if name is None:
             # The mirror mark first and the matched range last: the name is elided in the middle.
             span = format_range(r.start, r.end)
-            name = ("⇋ " if r.mirrored else "") + _display(self.clip_name(r)) + (f"  {span}" if span else "")
+            name = ("⇋ " if r.mirrored else "") + _display(self.shown_name(r)) + (f"  {span}" if span else "")
             self._names[key] = name
         return name
 

@@ -26,7 +26,6 @@ from __future__ import annotations
 import functools
 import math
 import os
-import re
 import time
 
 import numpy as np
@@ -50,6 +49,7 @@ from PySide6.QtWidgets import (  # noqa: E402
 from vispy import scene  # noqa: E402
 from vispy.color import Color  # noqa: E402
 
+from mocapsearch.core.library import shared_ends  # noqa: E402
 from mocapsearch.core.playback import SPEEDS, DisplayClip, Playback  # noqa: E402
 
 __all__ = [
@@ -107,30 +107,17 @@ def _short_label(name: str, limit: int = 20) -> str:
     return name
 
 
-_WORD_END = re.compile(r"(?<=[_\-\s.])")
-
-
 def distinct_labels(names: list[str], limit: int = 20) -> list[str]:
     """Labels for clips shown together: what every name shares at its start and end (a
-    dataset's prefix, a take number) is left out, whole words only, so that what tells them
-    apart survives the shortening (``dataset-1_bye_angry_001`` and
-    ``dataset-1_byebye_proud_001`` read ``bye_angry`` and ``byebye_proud``)."""
+    dataset's prefix, a take number) is left out, whole words only (:func:`shared_ends`, as
+    the lists leave out a library's shared start), so that what tells them apart survives the
+    shortening (``dataset-1_bye_angry_001`` and ``dataset-1_byebye_proud_001`` read
+    ``bye_angry`` and ``byebye_proud``)."""
     stems = [_stem(n) for n in names]
     if len(stems) < 2:
         return [_short_label(n, limit) for n in names]
-    words = [_WORD_END.split(s) for s in stems]  # each word keeps the separator after it
-    shortest = min(len(w) for w in words)
-    head = 0
-    while head < shortest - 1 and len({w[head] for w in words}) == 1:
-        head += 1
-    tail = 0
-    while tail < shortest - head - 1 and len({w[-1 - tail] for w in words}) == 1:
-        tail += 1
-    out = []
-    for w in words:
-        core = "".join(w[head:len(w) - tail]).strip("_-. ")
-        out.append(_short_label(core or "".join(w), limit))
-    return out
+    head, tail = shared_ends(stems)
+    return [_short_label(s[head:len(s) - tail].strip("_-. ") or s, limit) for s in stems]
 
 
 def skeleton_color(i: int) -> str:

@@ -21,7 +21,7 @@ from .enhanced import EnhancedParams, EnhancedScores, Embedding, default_params,
 from .methods import check_method
 from .subsequence import eligible_windows
 
-__all__ = ["Library", "ResultRow", "top_results", "unique_tails"]
+__all__ = ["Library", "ResultRow", "top_results", "unique_tails", "shared_ends"]
 
 
 def indexed_table(index_path: str, report=None, on_disk=ON_DISK) -> IndexTable:
@@ -304,6 +304,36 @@ def unique_tails(paths: list[str]) -> list[str]:
                 else:
                     left.extend(same)
     return out
+
+
+def _ends_word(c: str) -> bool:
+    """A character after which a name's next word starts: ``dataset-1_walk_001.bvh``."""
+    return c in "_-." or c.isspace()
+
+
+def shared_ends(names, tail: bool = True) -> tuple[int, int]:
+    """How many characters at the start and at the end of every name are whole words that all
+    of them share (a dataset's prefix, a take number), as ``(head, tail)``: what a list of
+    these names can leave out, since it tells none of them apart. Each name keeps a character
+    between the two at least; fewer than two names share nothing.
+
+    ``tail=False`` looks at the starts only, in time linear in the names (a library's
+    100,000: the shortest name and the two extremes of their order tell the head)."""
+    if len(names) < 2:
+        return 0, 0
+    lo, hi = min(names), max(names)
+    shortest = min(map(len, names))
+    head = min(len(os.path.commonprefix([lo, hi])), shortest - 1)
+    while head > 0 and not _ends_word(lo[head - 1]):  # back to the end of a whole word
+        head -= 1
+    if not tail:
+        return head, 0
+    rev = [s[::-1] for s in names]
+    end = min(len(os.path.commonprefix([min(rev), max(rev)])), shortest - head - 1)
+    # Back to the start of a whole word: right after a separator, in every name.
+    while end > 0 and not all(_ends_word(s[-end - 1]) for s in names):
+        end -= 1
+    return head, end
 
 
 def top_results(lib: Library, scores: QueryScores | EnhancedScores, t: float, level: int, mirror: bool = False,

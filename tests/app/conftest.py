@@ -47,9 +47,13 @@ def make_window(qtbot, tmp_path, monkeypatch):
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
     made = []
 
-    def make(**options):
+    def make(size=None, **options):
+        """``size``: (width, height) of the window from its first layout on, as a screen of
+        that size gives it (the panels take their first-start shares of it)."""
         settings = QSettings(str(tmp_path / "settings.ini"), QSettings.IniFormat)
         w = QtMainWindow(settings, **options)
+        if size is not None:
+            w.resize(*size)
         qtbot.addWidget(w)
         w.show()
         qtbot.waitExposed(w)

@@ -261,3 +261,19 @@ def test_unique_tails_name_a_clip_by_as_few_folders_as_tell_it_apart():
     assert unique_tails(paths) == ["walk.bvh", "sub/walk.bvh", "a/x/run.bvh", "b/x/run.bvh", "x/run.bvh",
                                    "jump.bvh", "hero/take/01.amc", "villain/take/01.amc"]
     assert unique_tails([]) == []
+
+
+def test_shared_ends_are_whole_words_every_name_has():
+    from mocapsearch.core.library import shared_ends
+
+    bn = ["dataset-2_walk_active_001.bvh", "dataset-2_wave-left-hand_normal_001.bvh", "dataset-2_run_tired_001.bvh"]
+    assert shared_ends(bn) == (len("dataset-2_"), len("001.bvh"))
+    assert shared_ends(bn, tail=False) == (len("dataset-2_"), 0)
+    # Whole words only: "walk_fast" and "walk_free" share "walk_", not "walk_f".
+    assert shared_ends(["walk_fast", "walk_free"]) == (5, 0)
+    assert shared_ends(["take 1", "take 2"]) == (5, 0)
+    # Each name keeps a character: a name that is all shared words keeps its last one.
+    assert shared_ends(["a_b", "a_b_c"]) == (2, 0)
+    assert shared_ends(["same", "same"]) == (0, 0)
+    assert shared_ends(["x_same", "x_same"]) == (2, 0)
+    assert shared_ends(["walk.bvh"]) == (0, 0) and shared_ends([]) == (0, 0)

@@ -1,0 +1,61 @@
+"""The window at 1280×720, a laptop's: what tells clips apart stays readable."""
+
+from __future__ import annotations
+
+import os
+
+from PySide6.QtCore import Qt
+from PySide6.QtWidgets import QStyle
+
+from mocapsearch.app.qt_models import ROW_ROLE
+
+from .test_window import WAIT, open_library, run_query
+
+LAPTOP = (1280, 720)
+
+
+def text_room(view, column: int) -> int:
+    """The width a cell of ``column`` has for its text (the style's margin off each side)."""
+    margin = view.style().pixelMetric(QStyle.PM_FocusFrameHMargin, None, view) + 1
+    return view.columnWidth(column) - 2 * margin
+
+
+def test_clip_names_leave_out_the_start_they_all_share(qtbot, make_window, small_library, tmp_path):
+    """Cut in their middle, every Bandai-Namco name read "dataset-…_001.bvh"."""
+    w = make_window(size=LAPTOP)
+    lib = open_library(qtbot, w, small_library)
+    qtbot.wait(50)  # (the first-start panel sizes)
+    view, proxy = w.library_view, w.library_proxy
+    rows = [proxy.index(k, 0).data(ROW_ROLE) for k in range(proxy.rowCount())]
+    real = [os.path.basename(lib.paths[r]) for r in rows]
+    shown = [proxy.index(k, 0).data(Qt.DisplayRole) for k in range(proxy.rowCount())]
+    assert all(n.startswith("dataset-2_") for n in real)
+    assert shown == [n[len("dataset-2_"):] for n in real]
+    assert "names shown without their “dataset-2_”" in w.library_label.text()
+    # The whole name in the tooltip; what a user reads in the column tells every clip apart.
+    assert [proxy.index(k, 0).data(Qt.ToolTipRole) for k in range(len(rows))] == [lib.paths[r] for r in rows]
+    fm = view.fontMetrics()
+    read = [fm.elidedText(t, view.textElideMode(), text_room(view, 0)) for t in shown]
+    assert len(set(read)) == len(read)
+    # Sorting and filtering go by the real names.
+    view.sortByColumn(0, Qt.DescendingOrder)
+    assert [proxy.index(k, 0).data(Qt.ToolTipRole) for k in range(len(rows))] == sorted(lib.paths, reverse=True)
+    w.library_filter.setText("dataset-2_walk")
+    assert proxy.rowCount() == sum("_walk_" in p for p in lib.paths) > 0
+    w.library_filter.clear()
+    # The results list leaves the start out too, the player and the export keep the names.
+    query = next(p for p in lib.paths if "_walk_" in p)
+    run_query(qtbot, w, small_library / query)
+    model = w.results_model
+    texts = [model.index(k, 1).data(Qt.DisplayRole) for k in range(model.rowCount())]
+    assert texts == [os.path.basename(r.path)[len("dataset-2_"):] for r in model.rows]
+    fm = w.results_view.fontMetrics()
+    read = [fm.elidedText(t, w.results_view.textElideMode(), text_room(w.results_view, 1)) for t in texts]
+    assert len(set(read)) == len(read)
+    assert model.index(0, 1).data(Qt.ToolTipRole).startswith(model.rows[0].path)
+    with qtbot.waitSignal(w.players_loaded, timeout=WAIT):
+        w.select_results([0])
+    assert w.player.canvas.clips[1].name == os.path.basename(model.rows[0].path)
+    assert os.path.basename(model.rows[0].path) in w.explain_panel.title.text()
+    written = w.export_selected(str(tmp_path / "out"))
+    assert os.path.basename(written[0]) == os.path.basename(model.rows[0].path)
