@@ -33,8 +33,8 @@ import vispy
 
 vispy.use(app="pyside6")
 
-from PySide6.QtCore import QCoreApplication, QEvent, Qt, QTimer, Signal  # noqa: E402
-from PySide6.QtGui import QColor, QPainter, QResizeEvent  # noqa: E402
+from PySide6.QtCore import QCoreApplication, QEvent, QRect, Qt, QTimer, Signal  # noqa: E402
+from PySide6.QtGui import QColor, QFont, QFontMetrics, QPainter, QResizeEvent  # noqa: E402
 from PySide6.QtWidgets import (  # noqa: E402
     QCheckBox,
     QComboBox,
@@ -55,6 +55,8 @@ from mocapsearch.core.playback import SPEEDS, DisplayClip, Playback  # noqa: E40
 __all__ = [
     "SkeletonCanvas",
     "QtPlayer",
+    "QtSkeletonLabels",
+    "place_labels",
     "QUERY_COLOR",
     "RESULT_COLORS",
     "skeleton_color",
@@ -89,6 +91,13 @@ _EFFECTOR_SIZE = 12.0
 _BONE_WIDTH = 3.0
 _TRAIL_WIDTH = 2.0
 _LABEL_GAP = 0.22  # leg lengths between the top of a clip and its label
+#: The names above the skeletons: bold, this many points; at most this many characters
+#: (cut in the middle), and as wide as this share of the player at most.
+LABEL_POINT_SIZE = 9
+LABEL_CHARACTERS = 40
+LABEL_WIDTH_SHARE = 0.45
+_LABEL_PAD = (4, 1)  # pixels of a label's box beside and above/below its text
+_LABEL_BOX = QColor(12, 14, 18, 200)  # under a label's text: readable over the floor and the bones
 
 
 def _stem(name: str) -> str:
@@ -176,9 +185,10 @@ def player_view_mode() -> str:
     return "image" if any(s in renderer for s in _SOFTWARE_RENDERERS) else "gl"
 
 
-class _OffscreenSceneCanvas(scene.SceneCanvas):
-    """A ``SceneCanvas`` whose update requests also reach a callback (its own widget is hidden
-    and never paints: the callback has the frame drawn and shown)."""
+class _NotifyingSceneCanvas(scene.SceneCanvas):
+    """A ``SceneCanvas`` whose update requests also reach a callback: the names over the
+    canvas are painted anew with each frame (and in the "image" mode, where its own widget is
+    hidden and never paints, the callback has the frame drawn and shown)."""
 
     def update(self, node=None):
         super().update(node)
@@ -298,8 +308,8 @@ class SkeletonCanvas:
 
     All skeletons share three visuals: one ``Line`` for every bone (its ``connect`` array is
     computed once per :meth:`set_clips`), one ``Markers`` for every joint (effectors larger and
-    white) and one ``Line`` for the effector trails; a ``Text`` holds the names. Each frame only
-    positions are uploaded.
+    white) and one ``Line`` for the effector trails; the names are painted over the canvas by
+    :class:`QtSkeletonLabels` (``labels``). Each frame only positions are uploaded.
 
     Parameters
     ----------
@@ -319,19 +329,23 @@ class SkeletonCanvas:
             raise ValueError(f"unknown player view mode {self.mode!r} (one of {VIEW_MODES})")
         # keys=None: the window's Qt shortcuts handle the keyboard, not vispy's defaults.
         if self.mode in ("gl", "native"):
-            self._canvas = scene.SceneCanvas(keys=None, bgcolor=BACKGROUND, show=False, parent=parent)
+            self._canvas = _NotifyingSceneCanvas(keys=None, bgcolor=BACKGROUND, show=False, parent=parent)
             self._native = self._canvas.native
             if self.mode == "native":
                 self._native.setAttribute(Qt.WA_NativeWindow)
         else:
             # A hidden top-level canvas: its GL widget is in no window, so no window is
             # composed through OpenGL.
-            self._canvas = _OffscreenSceneCanvas(keys=None, bgcolor=BACKGROUND, show=False, parent=None)
+            self._canvas = _NotifyingSceneCanvas(keys=None, bgcolor=BACKGROUND, show=False, parent=None)
             self._native = _CanvasImage(self._canvas, parent)
-            self._canvas.unfreeze()
-            self._canvas._on_update = self._native.request_draw
-            self._canvas.freeze()
         self._native.setMinimumSize(320, 200)
+        #: The names above the skeletons, painted by Qt over the canvas (:class:`QtSkeletonLabels`).
+        self.labels = QtSkeletonLabels(self, self._native)
+        on_update = self.labels.update if self.mode != "image" else \
+            lambda: (self._native.request_draw(), self.labels.update())
+        self._canvas.unfreeze()
+        self._canvas._on_update = on_update
+        self._canvas.freeze()
         self.view = self._canvas.central_widget.add_view()
         self.camera = scene.cameras.TurntableCamera(fov=35.0, elevation=16.0, azimuth=-22.0, up="+z")
         self.view.camera = self.camera
@@ -360,11 +374,8 @@ class SkeletonCanvas:
         # Joints over bones (a bone's end would cut through the effector disc otherwise).
         self._joints.set_gl_state("translucent", depth_test=False)
         self._joints.order = 5
-        self._labels = scene.visuals.Text(
-            parent=self.view.scene, font_size=9, bold=True, anchor_x="center", anchor_y="bottom", method="gpu"
-        )
-        self._labels.order = 10
-        for v in (self._grid, self._trails, self._bones, self._joints, self._labels):
+        self.label_texts: list[str] = []
+        for v in (self._grid, self._trails, self._bones, self._joints):
             v.visible = False
 
     # -- Qt ------------------------------------------------------------------------------
@@ -387,10 +398,10 @@ class SkeletonCanvas:
         self._canvas.update()
 
     def close(self) -> None:
+        self._canvas.unfreeze()
+        self._canvas._on_update = None
+        self._canvas.freeze()
         if self.mode == "image":
-            self._canvas.unfreeze()
-            self._canvas._on_update = None
-            self._canvas.freeze()
             gl_widget = self._canvas.native
             self._canvas.close()
             # The hidden GL widget belongs to no window: deleted at the next pass of the event
@@ -411,11 +422,12 @@ class SkeletonCanvas:
         self._layout = lay = _Layout(self.clips, self.spacing)
         self.frames = [0] * len(self.clips)
         shown = bool(self.clips)
-        for v in (self._grid, self._bones, self._joints, self._labels):
+        for v in (self._grid, self._bones, self._joints):
             v.visible = shown
         self._trails.visible = shown and self.trails
         self._set_grid(*lay.bounds)
         if not shown:
+            self.label_texts = []
             self._canvas.update()
             return
         colors = [Color(skeleton_color(i)).rgba for i in range(len(self.clips))]
@@ -446,12 +458,9 @@ class SkeletonCanvas:
         self._trails.set_data(
             pos=self._trail_positions(), color=np.concatenate(t_rgba), connect=np.concatenate(t_conn).astype(np.int32)
         )
-        # (five skeletons side by side leave a label less room than three)
-        limit = 20 if len(self.clips) <= 3 else 16
-        self._labels.text = [t or f"clip {i}" for i, t in
-                             enumerate(distinct_labels([c.name for c in self.clips], limit))]
-        self._labels.color = colors
-        self._labels.pos = self._label_positions()
+        # (the labels are laid out so that they never overlap: cut to fit the player only)
+        self.label_texts = [t or f"clip {i}" for i, t in
+                            enumerate(distinct_labels([c.name for c in self.clips], LABEL_CHARACTERS))]
         self.fit()
 
     def show_frames(self, frames: list[int]) -> None:
@@ -465,7 +474,6 @@ class SkeletonCanvas:
         self._set_markers(pos)
         if self.trails:
             self._trails.set_data(pos=self._trail_positions())
-        self._labels.pos = self._label_positions()
         if self.follow:
             self._follow_pelvis()
         self._canvas.update()
@@ -544,11 +552,22 @@ class SkeletonCanvas:
         )
 
     def _label_positions(self) -> np.ndarray:
+        """(N, 3): where each clip's label stands in the scene, over its pelvis above its top."""
         p = self._pelvis_positions()
-        # Every other label a little higher: neighbours' long names do not overlap.
-        stagger = 0.3 * (np.arange(len(p)) % 3)
-        p[:, 2] = np.array(self._layout.top) + _LABEL_GAP + stagger
+        p[:, 2] = np.array(self._layout.top) + _LABEL_GAP
         return p
+
+    def label_anchors(self) -> np.ndarray:
+        """(N, 2) float: where each clip's label would stand, in the canvas' pixels (x right, y
+        down) from the current camera; NaN for a point behind the camera."""
+        if not self.clips:
+            return np.zeros((0, 2))
+        tr = self.view.scene.node_transform(self._canvas.scene)
+        m = np.asarray(tr.map(self._label_positions()), dtype=float).reshape(-1, 4)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            xy = m[:, :2] / m[:, 3:4]
+        xy[m[:, 3] <= 0] = np.nan
+        return xy
 
     def _follow_pelvis(self) -> None:
         p = self._pelvis_positions().mean(0)
@@ -579,6 +598,92 @@ class SkeletonCanvas:
         on_axis = np.repeat(np.concatenate([np.abs(xs) < 1e-6, np.abs(ys) < 1e-6]), 2)
         rgba[on_axis] = GRID_AXIS_COLOR
         self._grid.set_data(pos=pos, color=rgba, connect="segments")
+
+
+def place_labels(anchors, sizes, width: int, height: int, gap: int = 2) -> list[QRect]:
+    """Boxes for labels that never overlap, each as near its place as the others leave.
+
+    Label ``i`` (``sizes[i]``, width and height in pixels) belongs centred over
+    ``anchors[i]`` (x, y), its bottom there. In turn, each takes the nearest free height
+    (above first) among its own and those just above or below the labels placed before it, in
+    the area ``width`` x ``height`` (moved sideways into it); a label with no free height left
+    there (a player too small for them all) takes its own place.
+    """
+    placed: list[QRect] = []
+    for (ax, ay), (w, h) in zip(anchors, sizes):
+        w, h = int(min(w, width)), int(h)
+        if not (np.isfinite(ax) and np.isfinite(ay)):
+            ax, ay = width / 2, h
+        x = int(round(min(max(ax - w / 2, 0), width - w)))
+        own = int(round(min(max(ay - h, 0), height - h)))
+        tops = [own] + [t for r in placed for t in (r.top() - gap - h, r.bottom() + 1 + gap)]
+        free = [t for t in tops if 0 <= t <= height - h and not any(
+            QRect(x, t, w, h).adjusted(-gap, -gap, gap, gap).intersects(r) for r in placed)]
+        top = min(free, key=lambda t: (abs(t - own), t > own)) if free else own
+        placed.append(QRect(x, top, w, h))
+    return placed
+
+
+class QtSkeletonLabels(QWidget):
+    """The names above the skeletons, painted over the canvas in each skeleton's colour.
+
+    Laid out in the canvas' pixels (:func:`place_labels`), so that neighbours' names never
+    overlap (five skeletons side by side stand closer than their names are wide: one goes up
+    over the other); each is what tells the clips apart (:func:`distinct_labels`), cut in its
+    middle only where it is wider than :data:`LABEL_WIDTH_SHARE` of the player. It passes the
+    mouse on to the canvas and follows its size.
+    """
+
+    def __init__(self, canvas: "SkeletonCanvas", parent: QWidget):
+        super().__init__(parent)
+        self._canvas = canvas
+        self._fitted = None  # (texts, width, font), their shown texts and their boxes' sizes
+        self.setAttribute(Qt.WA_TransparentForMouseEvents)
+        self.setAttribute(Qt.WA_NoSystemBackground)
+        self.setFocusPolicy(Qt.NoFocus)
+        font = QFont(self.font())
+        font.setPointSize(LABEL_POINT_SIZE)
+        font.setBold(True)
+        self.setFont(font)
+        self.setGeometry(parent.rect())
+        parent.installEventFilter(self)
+
+    def eventFilter(self, obj, event) -> bool:
+        if event.type() == QEvent.Resize and obj is self.parentWidget():
+            self.setGeometry(obj.rect())
+        return False
+
+    def places(self) -> list[tuple[str, str, QRect]]:
+        """Each shown label as (text, colour, box in this widget's pixels), the query's first."""
+        canvas = self._canvas
+        texts = canvas.label_texts
+        if not texts or len(texts) != len(canvas.clips):
+            return []
+        key = (tuple(texts), self.width(), self.font().key())
+        if self._fitted is None or self._fitted[0] != key:  # (the same for every frame of these clips)
+            fm = QFontMetrics(self.font())
+            px, py = _LABEL_PAD
+            most = max(40, int(self.width() * LABEL_WIDTH_SHARE)) - 2 * px
+            shown = [fm.elidedText(t, Qt.ElideMiddle, most) for t in texts]
+            self._fitted = key, shown, [(fm.horizontalAdvance(t) + 2 * px, fm.height() + 2 * py) for t in shown]
+        _, shown, sizes = self._fitted
+        boxes = place_labels(canvas.label_anchors(), sizes, self.width(), self.height())
+        return [(t, skeleton_color(i), b) for i, (t, b) in enumerate(zip(shown, boxes))]
+
+    def paintEvent(self, event) -> None:
+        places = self.places()
+        if not places:
+            return
+        p = QPainter(self)
+        p.setRenderHint(QPainter.Antialiasing)
+        p.setFont(self.font())
+        for text, colour, box in places:
+            p.setPen(Qt.NoPen)
+            p.setBrush(_LABEL_BOX)
+            p.drawRoundedRect(box, 3, 3)
+            p.setPen(QColor(colour))
+            p.drawText(box, int(Qt.AlignCenter), text)
+        p.end()
 
 
 class QtPlayer(QWidget):

@@ -59,3 +59,45 @@ def test_clip_names_leave_out_the_start_they_all_share(qtbot, make_window, small
     assert os.path.basename(model.rows[0].path) in w.explain_panel.title.text()
     written = w.export_selected(str(tmp_path / "out"))
     assert os.path.basename(written[0]) == os.path.basename(model.rows[0].path)
+
+
+def test_five_skeletons_names_read_whole_and_apart(qtbot, make_window, small_library):
+    """Cut at 16 characters, four results' names stood on each other over the skeletons."""
+    from PySide6.QtGui import QFontMetrics
+
+    from .test_player import colour_mask, grabbed
+
+    w = make_window(size=LAPTOP)
+    lib = open_library(qtbot, w, small_library)
+    run_query(qtbot, w, small_library / next(p for p in lib.paths if "_walk_" in p))
+    with qtbot.waitSignal(w.players_loaded, timeout=WAIT):
+        w.select_results([0, 1, 2, 3])
+    qtbot.wait(100)
+    labels = w.player.canvas.labels
+    places = labels.places()
+    names = [c.name for c in w.player.canvas.clips]
+    assert len(places) == len(names) == 5
+    texts = [t for t, _, _ in places]
+    # What tells them apart, whole: the name but its "dataset-2_" and ".bvh".
+    assert texts == [n.removeprefix("dataset-2_").removesuffix(".bvh") for n in names]
+    assert any(len(t) > 20 for t in texts)  # (raise-up-both-hands_elderly_…: longer than the old cut)
+    fm = QFontMetrics(labels.font())
+    boxes = [b for _, _, b in places]
+    for k, (text, colour, box) in enumerate(places):
+        assert fm.horizontalAdvance(text) <= box.width() and labels.rect().contains(box)
+        assert not any(box.intersects(other) for other in boxes[k + 1:])
+    # On screen, each in its skeleton's colour.
+    img = grabbed(w.player.canvas.native)
+    for text, colour, box in places:
+        assert colour_mask(img[box.top():box.bottom() + 1, box.left():box.right() + 1], colour, tol=60).sum() > 20
+
+
+def test_labels_crowded_together_stack_instead_of_overlapping():
+    from mocapsearch.app.qt_player import place_labels
+
+    alone = place_labels([(200.0, 100.0)], [(80, 18)], 400, 300)[0]
+    assert (alone.left() + alone.width() / 2, alone.top() + alone.height()) == (200, 100)  # centred over it, on it
+    anchors = [(40.0 + 50 * k, 120.0 + (k % 2) * 10) for k in range(5)]
+    boxes = place_labels(anchors, [(130, 18)] * 5, 320, 200)
+    assert all(0 <= b.left() and b.right() < 320 and 0 <= b.top() and b.bottom() < 200 for b in boxes)
+    assert not any(a.intersects(b) for i, a in enumerate(boxes) for b in boxes[i + 1:])

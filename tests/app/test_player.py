@@ -329,9 +329,16 @@ def test_the_player_shows_the_skeletons_on_screen(make_player, wave, walk, qtbot
     for count, tall, _ in stats:
         assert count > 300 and tall > 0.2 * img.shape[0]
     assert stats[0][2] < stats[1][2]
-    # The widget shows what the canvas draws: the same picture as an off-screen render.
-    ref = p.canvas.render_image()
+    # The widget shows what the canvas draws: the same picture as an off-screen render, but
+    # for the names Qt paints over it.
+    ref = p.canvas.render_image().copy()
     assert ref.shape[:2] == img.shape[:2]
+    places = p.canvas.labels.places()
+    assert [t for t, _, _ in places] == ["wave_right_cmu", "walk_zup_mixamo"]
+    for _, colour, box in places:
+        assert colour_mask(img[box.top():box.bottom() + 1, box.left():box.right() + 1], colour, tol=60).sum() > 20
+        img[box.top():box.bottom() + 1, box.left():box.right() + 1] = 0
+        ref[box.top():box.bottom() + 1, box.left():box.right() + 1] = 0
     for i in range(2):
         a, b = drawn_skeleton(ref, skeleton_color(i))[0], drawn_skeleton(img, skeleton_color(i))[0]
         assert abs(a - b) < 0.1 * a
