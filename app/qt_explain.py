@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pyqtgraph as pg
 from PySide6.QtCore import Qt
+from PySide6.QtGui import QFontMetrics
 from PySide6.QtWidgets import QHBoxLayout, QLabel, QStackedWidget, QVBoxLayout, QWidget
 
 from mocapsearch.core.motion import BLOCK_TITLES, BLOCKS, LOCAL_DIM
@@ -22,6 +23,8 @@ _ORANGE = (230, 126, 34)
 _GREEN = (39, 174, 96)
 _PURPLE = (142, 68, 173)
 _TEXT = "#222"
+#: The charts' titles' size.
+TITLE_SIZE = "9pt"
 
 _PAPER_TIP = ("LSim by effector: each effector's similarity (their mean is LSim)\n"
               "by level: LS_k, the local similarity at each level (blue: the levels averaged)\n"
@@ -40,7 +43,8 @@ def _plot(title, minimum=(120, 110)):
     w = pg.PlotWidget(background="w")
     w.setMinimumSize(*minimum)
     p = w.getPlotItem()
-    p.setTitle(title, size="9pt", color=_TEXT)
+    p.setTitle(title, size=TITLE_SIZE, color=_TEXT)
+    _title_over_the_whole_plot(p)
     p.setMouseEnabled(False, False)
     p.hideButtons()
     p.setMenuEnabled(False)
@@ -51,10 +55,31 @@ def _plot(title, minimum=(120, 110)):
     return w, p
 
 
+def _title_over_the_whole_plot(p) -> None:
+    """A plot's title over its whole width, its axes' too, and only as tall as its text.
+
+    pyqtgraph puts it over the view box alone: a title wider than the box widened the plot
+    past its widget, which cut off its right side (at 1280×720 "how far apart (training SDs)"
+    and "share of d(t, L)" lost their ends, and the bars theirs); and it keeps the title a row
+    of 30 px, room the bars need in a short panel."""
+    label = p.titleLabel
+    label.item.document().setDocumentMargin(0)
+    label.setText(label.text)  # (measured again, without the margin)
+    p.layout.removeItem(label)
+    p.layout.addItem(label, 0, 0, 1, 3)
+    height = int(np.ceil(label.itemRect().height())) + 2
+    p.layout.setRowFixedHeight(0, height)
+    label.setMaximumHeight(height)
+
+
 def _hbars(title, names, colour, minimum=(120, 110), value_labels=False):
-    """Horizontal bars, one per name (names need room), first on top; optional value labels."""
+    """Horizontal bars, one per name (names need room), first on top; optional value labels.
+    At least a line of the axis' font tall for each name: fewer pixels and the names overlap."""
     w, p = _plot(title, minimum)
     n = len(names)
+    room = n * QFontMetrics(p.getAxis("left").font()).height() + p.layout.rowMinimumHeight(0) \
+        + p.getAxis("bottom").minimumHeight() + 4
+    w.setMinimumHeight(max(minimum[1], int(room)))
     p.setXRange(0, 1, padding=0.02)
     p.setYRange(-0.6, n - 0.4, padding=0)
     p.invertY(True)
@@ -101,6 +126,9 @@ class QtExplainPanel(QWidget):
         self.title = QLabel(self.HINT)
         self.title.setWordWrap(True)
         self.title.setAlignment(Qt.AlignLeft | Qt.AlignTop)  # at the top while the charts are hidden
+        # Two lines, which most explanations take: a dock counts a wrapped label one line
+        # high, and the window gave the panel too little height for its charts.
+        self.title.setMinimumHeight(2 * self.title.fontMetrics().lineSpacing())
         self.stack = QStackedWidget()
         self.stack.addWidget(self._paper_page())
         self.stack.addWidget(self._enhanced_page())
@@ -217,8 +245,8 @@ class QtExplainPanel(QWidget):
         # (Below what the bars show, 0.00, a difference is rounding: an identical clip differs in nothing.)
         most = " and ".join(BLOCK_TITLES[e.blocks[k][0]] for k in order if e.block_difference[k] >= 0.005)
         differ = f"; they differ most in {most}" if most else "; their motion features are the same"
-        self.title.setText(f"<b>{name}</b>{mirrored}: Sim {e.sim:.3f} at t = {e.t:.2f}, L = {e.level} "
-                           f"(local only {e.local_sim:.3f}, global only {e.global_sim:.3f}){differ}.")
+        # (local only and global only are the similarity chart's: two lines, not three, at 1280x720)
+        self.title.setText(f"<b>{name}</b>{mirrored}: Sim {e.sim:.3f} at t = {e.t:.2f}, L = {e.level}{differ}.")
         sims = np.array([e.sim, e.local_sim, e.global_sim])
         self._sims._bars.setOpts(width=sims, brushes=[pg.mkBrush(*c) for c in (_BLUE, _GREEN, _ORANGE)])
         _set_labels(self._sims, sims, [f"{v:.3f}" for v in sims], 1.0)

@@ -459,15 +459,24 @@ class QtMainWindow(QMainWindow):
             w, h = min(w, int(avail.width() * 0.95)), min(h, int(avail.height() * 0.92))
         self.resize(w, h)
 
+    #: The explanation's share of the height it and the results list have (a first start).
+    EXPLAIN_SHARE = 0.34
+
     def _default_dock_sizes(self):
         # In proportion to the window (a laptop's 1366x768 leaves the player 500 px with the
         # widths of a 1560 px window), within what the lists' names and the charts need.
         w, h = self.width(), self.height()
         lib = int(min(320, max(220, 0.19 * w)))
         res = int(min(600, max(470, 0.36 * w)))  # (the Clip column then has its 120 px)
-        explain = int(min(320, max(250, 0.36 * h)))
         self.resizeDocks([self.library_dock, self.results_dock], [lib, res], Qt.Horizontal)
-        self.resizeDocks([self.results_dock, self.explain_dock], [max(200, h - explain - 120), explain], Qt.Vertical)
+        # Heights that add up to what the two have: other sizes are scaled to it (at 1280x720
+        # the explanation took 290 of 674 px, the results list showed 11 rows).
+        total = self.results_dock.height() + self.explain_dock.height()
+        if total <= 0:  # (not laid out yet)
+            total = h - 120
+        least = self.explain_dock.minimumSizeHint().height()
+        explain = int(min(320, max(least, self.EXPLAIN_SHARE * total)))
+        self.resizeDocks([self.results_dock, self.explain_dock], [max(200, total - explain), explain], Qt.Vertical)
 
     #: Width the player keeps at least when docks get their widths back.
     PLAYER_MIN_WIDTH = 420

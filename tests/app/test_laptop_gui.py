@@ -101,3 +101,53 @@ def test_labels_crowded_together_stack_instead_of_overlapping():
     boxes = place_labels(anchors, [(130, 18)] * 5, 320, 200)
     assert all(0 <= b.left() and b.right() < 320 and 0 <= b.top() and b.bottom() < 200 for b in boxes)
     assert not any(a.intersects(b) for i, a in enumerate(boxes) for b in boxes[i + 1:])
+
+
+def _chart_fits(plot) -> None:
+    """A chart's title reads whole over it, and the chart is inside its widget (wider, its
+    right side was cut off: the end of the title, of the bars, of the scale)."""
+    from PySide6.QtGui import QFont, QFontMetrics
+
+    from mocapsearch.app.qt_explain import TITLE_SIZE
+
+    item = plot.getPlotItem()
+    label = item.titleLabel
+    font = QFont(plot.font())
+    font.setPointSizeF(float(TITLE_SIZE.removesuffix("pt")))
+    assert QFontMetrics(font).horizontalAdvance(label.text) <= plot.viewport().width(), label.text
+    shown = plot.mapFromScene(label.item.mapToScene(label.item.boundingRect())).boundingRect()
+    assert 0 <= shown.left() and shown.right() <= plot.viewport().width(), label.text
+    assert item.geometry().right() <= plot.viewport().width() + 0.5, label.text
+    assert item.geometry().bottom() <= plot.viewport().height() + 0.5, label.text
+
+
+def test_why_this_result_fits_its_charts_and_leaves_the_list_room(qtbot, make_window, demo_lib):
+    """At 1280×720 the charts' titles were cut ("how far apart (training SD", "share of d(t,")
+    and the panel took 290 of the 674 px the results list shares with it (11 rows shown)."""
+    from PySide6.QtGui import QFontMetrics
+
+    from .test_window import choose_method
+
+    w = make_window(size=LAPTOP)
+    open_library(qtbot, w, demo_lib)
+    run_query(qtbot, w, demo_lib / "walk_slow-large.bvh")
+    with qtbot.waitSignal(w.players_loaded, timeout=WAIT):
+        w.select_results([3])
+    qtbot.wait(100)
+    panel = w.explain_panel
+    assert panel.explanation is not None and panel.method == "enhanced"
+    for plot in (panel._sims, panel._parts, panel._blocks):
+        _chart_fits(plot)
+    # Every block's name has a line of its own.
+    left = panel._blocks.getPlotItem().getAxis("left")
+    assert panel._blocks.getPlotItem().vb.height() / len(left._tickLevels[0]) >= QFontMetrics(left.font()).height()
+    # The explanation takes its charts' room, the results list the rest.
+    total = w.results_dock.height() + w.explain_dock.height()
+    assert w.explain_dock.height() <= 0.4 * total
+    assert w.explain_dock.height() >= w.explain_dock.minimumSizeHint().height()
+    assert w.results_view.viewport().height() >= 12 * w.results_view.sizeHintForRow(0)
+    choose_method(qtbot, w, "paper")
+    qtbot.wait(100)
+    assert panel.method == "paper"
+    for plot in (panel._eff, panel._lvl, panel._glb):
+        _chart_fits(plot)
