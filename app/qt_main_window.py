@@ -712,9 +712,11 @@ class QtMainWindow(QMainWindow):
                                         f"up {lib.up}" if lib.up else "") if x)
         start = self.library_model.shared_start()
         shared = f" · names shown without their “{html.escape(start)}”" if start else ""
-        self.library_label.setText(f"<b>{_library_name(lib.root)}</b> — {ok} clips"
-                                   f"{f', {len(lib) - ok} failed' if ok < len(lib) else ''}"
-                                   f"{f' ({options})' if options else ''}<br>"
+        model = self.library_model
+        shown = f" · <b>{model.shown_count():,} of {len(lib):,} clips shown</b>" if model.filtered() else ""
+        self.library_label.setText(f"<b>{_library_name(lib.root)}</b> — {ok:,} clips"
+                                   f"{f', {len(lib) - ok:,} failed' if ok < len(lib) else ''}"
+                                   f"{f' ({options})' if options else ''}{shown}<br>"
                                    f"<small>{html.escape(lib.root)}{shared}</small>")
 
     def _show_failure_columns(self, failed_only: bool) -> None:
@@ -751,6 +753,7 @@ class QtMainWindow(QMainWindow):
         shown = self.library_model.view_row(row) if row is not None else None
         if shown is not None:
             self.library_view.selectRow(shown)
+        self._show_library_label()  # (how many clips the filter leaves)
 
     # ------------------------------------------------------------------ query
     def open_query_dialog(self):

@@ -151,3 +151,18 @@ def test_why_this_result_fits_its_charts_and_leaves_the_list_room(qtbot, make_wi
     assert panel.method == "paper"
     for plot in (panel._eff, panel._lvl, panel._glb):
         _chart_fits(plot)
+
+
+def test_the_library_line_says_how_many_clips_a_filter_leaves(qtbot, make_window, demo_lib):
+    w = make_window(size=LAPTOP)
+    open_library(qtbot, w, demo_lib)
+    assert "shown" not in w.library_label.text() and "44 clips" in w.library_label.text()
+    w.library_filter.setText("walk")
+    n = w.library_proxy.rowCount()
+    assert 0 < n < 44 and f"{n} of 44 clips shown" in w.library_label.text()
+    w.library_filter.setText("no such clip")
+    assert "0 of 44 clips shown" in w.library_label.text()
+    w.library_filter.clear()
+    assert "shown" not in w.library_label.text()
+    w.failed_only.setChecked(True)  # (a filter too: none failed)
+    assert "0 of 44 clips shown" in w.library_label.text()
