@@ -195,10 +195,21 @@ class QtMainWindow(QMainWindow):
         self.library_view.setColumnWidth(0, 190)
         self.library_view.setTextElideMode(Qt.ElideMiddle)
         self.library_view.setWordWrap(False)  # (wrapped at a hyphen, a name lost its end, not its middle)
+        # Why a file failed reads from its start ("failed: line 130: frame 3 has…"): cut in
+        # its middle, it read "failed: line… 66 channels". The whole of it is under the list.
+        self.library_view.setItemDelegateForColumn(LibraryTableModel.STATUS_COLUMN,
+                                                   ElideRightDelegate(self.library_view))
         self.library_view.setContextMenuPolicy(Qt.ActionsContextMenu)
         self.library_view.doubleClicked.connect(lambda idx: self.find_similar(self._library_row(idx)))
         self.library_view.setTabKeyNavigation(False)  # Tab goes to the next panel, not the next cell
         self.library_view.installEventFilter(self)
+        self.library_reason = QLabel()  # why the current clip could not be indexed, whole
+        self.library_reason.setObjectName("libraryReason")
+        self.library_reason.setWordWrap(True)
+        self.library_reason.setTextInteractionFlags(Qt.TextSelectableByMouse)
+        self.library_reason.setStyleSheet("#libraryReason { color: #c0392b; }")
+        self.library_reason.hide()
+        self.library_view.selectionModel().currentChanged.connect(lambda *_: self._show_failure_reason())
         self.find_similar_button = QPushButton("Find similar")
         self.find_similar_button.setToolTip("Search the library for clips like the selected one (Ctrl+F)")
         self.find_similar_button.clicked.connect(lambda: self.find_similar())
@@ -207,6 +218,7 @@ class QtMainWindow(QMainWindow):
         lay.addWidget(self.library_label)
         lay.addLayout(row)
         lay.addWidget(self.library_view, 1)
+        lay.addWidget(self.library_reason)
         lay.addWidget(self.find_similar_button)
         dock.setWidget(w)
         self.addDockWidget(Qt.LeftDockWidgetArea, dock)
@@ -690,6 +702,7 @@ class QtMainWindow(QMainWindow):
         self._shown_query = None
         self._kept_selection = None
         self.library_model.set_library(lib)
+        self._show_failure_reason()
         self._show_failure_columns(self.failed_only.isChecked())
         self.results_model.set_clip_names(lib.short_names if lib is not None else None)
         self.results_model.set_rows([])
@@ -754,6 +767,16 @@ class QtMainWindow(QMainWindow):
         if shown is not None:
             self.library_view.selectRow(shown)
         self._show_library_label()  # (how many clips the filter leaves)
+        self._show_failure_reason()
+
+    def _show_failure_reason(self) -> None:
+        """Under the list, why the current clip could not be indexed (its row cuts it short)."""
+        idx = self.library_view.currentIndex()
+        why = self.library_model.failure(idx.row()) if idx.isValid() and self.session.library is not None else ""
+        if why:
+            path = self.library_model.path_text(idx.row())
+            self.library_reason.setText(f"<b>{html.escape(path)}</b> could not be indexed: {html.escape(why)}")
+        self.library_reason.setVisible(bool(why))
 
     # ------------------------------------------------------------------ query
     def open_query_dialog(self):

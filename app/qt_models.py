@@ -55,6 +55,7 @@ class LibraryTableModel(QAbstractTableModel):
     """
 
     COLUMNS = ("Name", "Folder", "Duration", "Frames", "Rate", "Joints", "Label", "Status")
+    STATUS_COLUMN = 7
 
     def __init__(self, parent=None):
         super().__init__(parent)
@@ -184,6 +185,15 @@ class LibraryTableModel(QAbstractTableModel):
     def library_row(self, row: int) -> int:
         return int(self._shown[row])
 
+    def path_text(self, row: int) -> str:
+        """The library-relative path of view row ``row``'s clip, as Qt can show it."""
+        return _display(self._lib.paths[self.library_row(row)])
+
+    def failure(self, row: int) -> str:
+        """Why the clip of view row ``row`` could not be indexed, whole ("" for an indexed one)."""
+        r = self.library_row(row)
+        return self._status[r][len("failed: "):] if self._lib.table["error"][r] else ""
+
     def shown_count(self) -> int:
         """Rows the filter leaves (all of the library's without one)."""
         return len(self._shown)
@@ -246,9 +256,9 @@ class LibraryTableModel(QAbstractTableModel):
                 return int(t["joints"][r])
             if c == 6:
                 return t["label"][r]
-        if role == Qt.ToolTipRole:
+        if role == Qt.ToolTipRole:  # the whole name, and the whole of why it failed
             path = _display(self._lib.paths[r])
-            return f"{path}\n{_display(err)}" if err else path
+            return f"{path}\n{self._status[r]}" if err else path
         if role == Qt.ForegroundRole and err:
             return QBrush(QColor("#c0392b"))
         if role == Qt.TextAlignmentRole and c in (2, 3, 4, 5):

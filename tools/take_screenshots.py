@@ -170,6 +170,7 @@ def main(argv=None) -> int:
     w.open_library(lib_dir)
     wait(lambda: loaded)
     w.failed_only.setChecked(True)
+    w.library_view.selectRow(0)  # (the whole of why it failed, under the list)
     shot(w, "5-library-with-failed-files.png")
     w.failed_only.setChecked(False)
 

@@ -166,3 +166,40 @@ def test_the_library_line_says_how_many_clips_a_filter_leaves(qtbot, make_window
     assert "shown" not in w.library_label.text()
     w.failed_only.setChecked(True)  # (a filter too: none failed)
     assert "0 of 44 clips shown" in w.library_label.text()
+
+
+def test_why_a_file_failed_reads_whole(qtbot, make_window, demo_lib):
+    """In "Failed only" the reason read "failed: line… 66 channels", cut in its middle."""
+    from PySide6.QtWidgets import QStyleOptionViewItem
+
+    (demo_lib / "cut.bvh").write_text((demo_lib / "bow_fast-small.bvh").read_text()[:5000])
+    (demo_lib / "empty.bvh").write_bytes(b"")
+    w = make_window(size=LAPTOP)
+    open_library(qtbot, w, demo_lib)
+    w.failed_only.setChecked(True)
+    view, proxy, model = w.library_view, w.library_proxy, w.library_model
+    assert proxy.rowCount() == 2 and "2 of 46 clips shown" in w.library_label.text()
+    k = next(r for r in range(2) if proxy.index(r, 0).data() == "cut.bvh")
+    cell = proxy.index(k, model.STATUS_COLUMN)
+    text = cell.data()
+    why = model.failure(k)
+    assert text == "failed: " + why and len(why) > 40
+    # Too long for its cell at 1280×720, it is cut at its end: what a user reads is its start.
+    opt = QStyleOptionViewItem()
+    opt.textElideMode = view.textElideMode()  # (the view's, unless the column's delegate says otherwise)
+    delegate = view.itemDelegateForColumn(model.STATUS_COLUMN)
+    if delegate is not None:
+        delegate.initStyleOption(opt, cell)
+    read = view.fontMetrics().elidedText(text, opt.textElideMode, text_room(view, model.STATUS_COLUMN))
+    assert read != text and read.endswith("…") and text.startswith(read[:-1])
+    # The whole of it: in the tooltip, and under the list for the clip the user is on.
+    assert cell.data(Qt.ToolTipRole) == f"cut.bvh\n{text}"
+    assert not w.library_reason.isVisible()
+    view.selectRow(k)
+    assert w.library_reason.isVisible() and why in w.library_reason.text() and "cut.bvh" in w.library_reason.text()
+    assert w.library_reason.width() <= w.library_dock.width()
+    view.selectRow(1 - k)  # the empty file's reason
+    assert "empty" in w.library_reason.text() and why not in w.library_reason.text()
+    w.failed_only.setChecked(False)  # an indexed clip has nothing to say
+    view.selectRow(next(r for r in range(proxy.rowCount()) if not model.failure(r)))
+    assert not w.library_reason.isVisible()
