@@ -607,7 +607,8 @@ def place_labels(anchors, sizes, width: int, height: int, gap: int = 2) -> list[
     ``anchors[i]`` (x, y), its bottom there. In turn, each takes the nearest free height
     (above first) among its own and those just above or below the labels placed before it, in
     the area ``width`` x ``height`` (moved sideways into it); a label with no free height left
-    there (a player too small for them all) takes its own place.
+    there (a player too small for them all) takes its own place. A place that is not a number
+    (behind the camera) is the area's top middle.
     """
     placed: list[QRect] = []
     for (ax, ay), (w, h) in zip(anchors, sizes):

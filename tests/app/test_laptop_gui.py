@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 
+import pytest
 from PySide6.QtCore import Qt
 from PySide6.QtWidgets import QStyle
 
@@ -20,6 +21,7 @@ def text_room(view, column: int) -> int:
     return view.columnWidth(column) - 2 * margin
 
 
+@pytest.mark.realdata
 def test_clip_names_leave_out_the_start_they_all_share(qtbot, make_window, small_library, tmp_path):
     """Cut in their middle, every Bandai-Namco name read "dataset-…_001.bvh"."""
     w = make_window(size=LAPTOP)
@@ -61,6 +63,7 @@ def test_clip_names_leave_out_the_start_they_all_share(qtbot, make_window, small
     assert os.path.basename(written[0]) == os.path.basename(model.rows[0].path)
 
 
+@pytest.mark.realdata
 def test_five_skeletons_names_read_whole_and_apart(qtbot, make_window, small_library):
     """Cut at 16 characters, four results' names stood on each other over the skeletons."""
     from PySide6.QtGui import QFontMetrics
