@@ -195,10 +195,21 @@ class QtMainWindow(QMainWindow):
         self.library_view.setColumnWidth(0, 190)
         self.library_view.setTextElideMode(Qt.ElideMiddle)
         self.library_view.setWordWrap(False)  # (wrapped at a hyphen, a name lost its end, not its middle)
+        # Why a file failed reads from its start ("failed: line 130: frame 3 has…"): cut in
+        # its middle, it read "failed: line… 66 channels". The whole of it is under the list.
+        self.library_view.setItemDelegateForColumn(LibraryTableModel.STATUS_COLUMN,
+                                                   ElideRightDelegate(self.library_view))
         self.library_view.setContextMenuPolicy(Qt.ActionsContextMenu)
         self.library_view.doubleClicked.connect(lambda idx: self.find_similar(self._library_row(idx)))
         self.library_view.setTabKeyNavigation(False)  # Tab goes to the next panel, not the next cell
         self.library_view.installEventFilter(self)
+        self.library_reason = QLabel()  # why the current clip could not be indexed, whole
+        self.library_reason.setObjectName("libraryReason")
+        self.library_reason.setWordWrap(True)
+        self.library_reason.setTextInteractionFlags(Qt.TextSelectableByMouse)
+        self.library_reason.setStyleSheet("#libraryReason { color: #c0392b; }")
+        self.library_reason.hide()
+        self.library_view.selectionModel().currentChanged.connect(lambda *_: self._show_failure_reason())
         self.find_similar_button = QPushButton("Find similar")
         self.find_similar_button.setToolTip("Search the library for clips like the selected one (Ctrl+F)")
         self.find_similar_button.clicked.connect(lambda: self.find_similar())
@@ -207,6 +218,7 @@ class QtMainWindow(QMainWindow):
         lay.addWidget(self.library_label)
         lay.addLayout(row)
         lay.addWidget(self.library_view, 1)
+        lay.addWidget(self.library_reason)
         lay.addWidget(self.find_similar_button)
         dock.setWidget(w)
         self.addDockWidget(Qt.LeftDockWidgetArea, dock)
@@ -459,15 +471,24 @@ class QtMainWindow(QMainWindow):
             w, h = min(w, int(avail.width() * 0.95)), min(h, int(avail.height() * 0.92))
         self.resize(w, h)
 
+    #: The explanation's share of the height it and the results list have (a first start).
+    EXPLAIN_SHARE = 0.34
+
     def _default_dock_sizes(self):
         # In proportion to the window (a laptop's 1366x768 leaves the player 500 px with the
         # widths of a 1560 px window), within what the lists' names and the charts need.
         w, h = self.width(), self.height()
         lib = int(min(320, max(220, 0.19 * w)))
         res = int(min(600, max(470, 0.36 * w)))  # (the Clip column then has its 120 px)
-        explain = int(min(320, max(250, 0.36 * h)))
         self.resizeDocks([self.library_dock, self.results_dock], [lib, res], Qt.Horizontal)
-        self.resizeDocks([self.results_dock, self.explain_dock], [max(200, h - explain - 120), explain], Qt.Vertical)
+        # Heights that add up to what the two have: other sizes are scaled to it (at 1280x720
+        # the explanation took 290 of 674 px, the results list showed 11 rows).
+        total = self.results_dock.height() + self.explain_dock.height()
+        if total <= 0:  # (not laid out yet)
+            total = h - 120
+        least = self.explain_dock.minimumSizeHint().height()
+        explain = int(min(320, max(least, self.EXPLAIN_SHARE * total)))
+        self.resizeDocks([self.results_dock, self.explain_dock], [max(200, total - explain), explain], Qt.Vertical)
 
     #: Width the player keeps at least when docks get their widths back.
     PLAYER_MIN_WIDTH = 420
@@ -681,23 +702,35 @@ class QtMainWindow(QMainWindow):
         self._shown_query = None
         self._kept_selection = None
         self.library_model.set_library(lib)
+        self._show_failure_reason()
         self._show_failure_columns(self.failed_only.isChecked())
         self.results_model.set_clip_names(lib.short_names if lib is not None else None)
         self.results_model.set_rows([])
         self.explain_panel.clear()
         self.player.set_clips([])
         self.query_label.setText("Drop a BVH or AMC clip here to search the library for similar motions.")
+        self._show_library_label()
+        if lib is not None:
+            self.setWindowTitle(f"MocapSearch — {_library_name(lib.root)}")
+
+    def _show_library_label(self) -> None:
+        """The library's name, its clips and failures, its folder; what the lists leave out of
+        the names (the start every one shares)."""
+        lib = self.session.library
         if lib is None:
             self.library_label.setText("No library open")
             return
         ok = int(lib.valid.sum())
         options = ", ".join(x for x in (f"{len(lib.role_override)} role(s) mapped" if lib.role_override else "",
                                         f"up {lib.up}" if lib.up else "") if x)
-        self.library_label.setText(f"<b>{_library_name(lib.root)}</b> — {ok} clips"
-                                   f"{f', {len(lib) - ok} failed' if ok < len(lib) else ''}"
-                                   f"{f' ({options})' if options else ''}<br>"
-                                   f"<small>{html.escape(lib.root)}</small>")
-        self.setWindowTitle(f"MocapSearch — {_library_name(lib.root)}")
+        start = self.library_model.shared_start()
+        shared = f" · names shown without their “{html.escape(start)}”" if start else ""
+        model = self.library_model
+        shown = f" · <b>{model.shown_count():,} of {len(lib):,} clips shown</b>" if model.filtered() else ""
+        self.library_label.setText(f"<b>{_library_name(lib.root)}</b> — {ok:,} clips"
+                                   f"{f', {len(lib) - ok:,} failed' if ok < len(lib) else ''}"
+                                   f"{f' ({options})' if options else ''}{shown}<br>"
+                                   f"<small>{html.escape(lib.root)}{shared}</small>")
 
     def _show_failure_columns(self, failed_only: bool) -> None:
         """With “Failed only”, the name and why it failed; else every column but an empty Folder."""
@@ -733,6 +766,17 @@ class QtMainWindow(QMainWindow):
         shown = self.library_model.view_row(row) if row is not None else None
         if shown is not None:
             self.library_view.selectRow(shown)
+        self._show_library_label()  # (how many clips the filter leaves)
+        self._show_failure_reason()
+
+    def _show_failure_reason(self) -> None:
+        """Under the list, why the current clip could not be indexed (its row cuts it short)."""
+        idx = self.library_view.currentIndex()
+        why = self.library_model.failure(idx.row()) if idx.isValid() and self.session.library is not None else ""
+        if why:
+            path = self.library_model.path_text(idx.row())
+            self.library_reason.setText(f"<b>{html.escape(path)}</b> could not be indexed: {html.escape(why)}")
+        self.library_reason.setVisible(bool(why))
 
     # ------------------------------------------------------------------ query
     def open_query_dialog(self):
