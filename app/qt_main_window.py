@@ -723,6 +723,7 @@ class QtMainWindow(QMainWindow):
         ok = int(lib.valid.sum())
         options = ", ".join(x for x in (f"{len(lib.role_override)} role(s) mapped" if lib.role_override else "",
                                         f"up {lib.up}" if lib.up else "") if x)
+        # (Not the ".bvh" they may all end with too, which reads for itself.)
         start = self.library_model.shared_start()
         shared = f" · names shown without their “{html.escape(start)}”" if start else ""
         model = self.library_model

@@ -13,7 +13,7 @@ from PySide6.QtWidgets import (QAbstractItemView, QHeaderView, QStyle, QStyledIt
                                QTreeView)
 
 from mocapsearch.core.grouping import ResultGroup
-from mocapsearch.core.library import shared_ends
+from mocapsearch.core.library import shared_ends, shared_extension, trimmed
 from mocapsearch.core.subsequence import format_range
 
 __all__ = ["LibraryTableModel", "LibraryFilterModel", "ResultsTreeModel", "ResultsTreeView", "SimBarDelegate",
@@ -62,6 +62,7 @@ class LibraryTableModel(QAbstractTableModel):
         self._lib = None
         self._names: list[str] = []  # file names: what sorts and filters
         self._head = 0  # characters every file name starts with, left out of the Name column
+        self._tail = 0  # and of the extension they all end with
         self._folders: list[str] = []
         self._order = np.zeros(0, dtype=np.int64)  # library rows in sort order
         self._shown = np.zeros(0, dtype=np.int64)  # the part of _order that passes the filter
@@ -84,6 +85,7 @@ class LibraryTableModel(QAbstractTableModel):
             # The words every name starts with ("dataset-2_") tell no clip apart: the Name
             # column leaves them out (cut in its middle, every row read "dataset-…_013.bvh").
             "head": shared_ends(names, tail=False)[0],
+            "tail": shared_extension(names),  # (and the extension they all have: ".bvh")
             "folders": [_display(os.path.dirname(p)) for p in lib.paths],
             "duration": t["duration"],
             "rate": np.where(t["frame_time"] > 0, 1.0 / np.where(t["frame_time"] > 0, t["frame_time"], 1), 0),
@@ -104,11 +106,12 @@ class LibraryTableModel(QAbstractTableModel):
         self._haystack = None
         if lib is not None:
             self._names, self._folders, self._head = prepared["names"], prepared["folders"], prepared["head"]
+            self._tail = prepared["tail"]
             self._duration, self._rate, self._status = prepared["duration"], prepared["rate"], prepared["status"]
             self._order = prepared["order"] if prepared["sort"] == self._sort else self._sorted_rows(*self._sort)
         else:
             self._order = np.zeros(0, dtype=np.int64)
-            self._head = 0
+            self._head = self._tail = 0
         self._shown = self._filtered(self._order)
         self.endResetModel()
 
@@ -206,6 +209,10 @@ class LibraryTableModel(QAbstractTableModel):
         """What every file name of the library starts with and the Name column leaves out."""
         return self._names[0][:self._head] if self._head else ""
 
+    def shared_end(self) -> str:
+        """The extension every file name of the library ends with, left out of the Name column."""
+        return self._names[0][len(self._names[0]) - self._tail:] if self._tail else ""
+
     def view_row(self, library_row: int) -> int | None:
         """Where a library row is shown, or None if the filter hides it."""
         hits = np.flatnonzero(self._shown == library_row)
@@ -235,7 +242,7 @@ class LibraryTableModel(QAbstractTableModel):
             return r
         if role in (Qt.DisplayRole, SORT_ROLE):
             if c == 0:
-                return self._names[r][self._head:] if role == Qt.DisplayRole else self._names[r]
+                return trimmed(self._names[r], self._head, self._tail) if role == Qt.DisplayRole else self._names[r]
             if c == 1:
                 return self._folders[r]
             if c == 7:
@@ -337,7 +344,7 @@ class ResultsTreeModel(QAbstractItemModel):
         self._text: dict[tuple[int, int], tuple] = {}
         self._names: dict[tuple, str] = {}  # (path, mirrored, start, end) -> the Clip column's text
         self._short: list[str] | None = None  # the library's clip names (Library.short_names), by row
-        self._head = 0  # characters every one of them starts with, left out of the Clip column
+        self._head = self._tail = 0  # characters every one of them starts and ends with (".bvh"), left out
 
     def set_clip_names(self, names: list[str] | None) -> None:
         """The names the Clip column shows, by library row: a file name, with its folders where
@@ -345,6 +352,7 @@ class ResultsTreeModel(QAbstractItemModel):
         The Clip column leaves out the words they all start with (:meth:`shown_name`)."""
         self._short = names
         self._head = shared_ends(names, tail=False)[0] if names else 0
+        self._tail = shared_extension(names) if names else 0
         self._names.clear()
         self._text.clear()
 
@@ -355,10 +363,11 @@ class ResultsTreeModel(QAbstractItemModel):
 
     def shown_name(self, r) -> str:
         """Result ``r``'s clip as the Clip column shows it: :meth:`clip_name` without the words
-        every clip of the library starts with ("dataset-2_"), which tell none apart."""
+        every clip of the library starts with ("dataset-2_") and the extension they all end
+        with (".bvh"), which tell none apart."""
         names = self._short
         if names is not None and 0 <= r.row < len(names):
-            return names[r.row][self._head:]
+            return trimmed(names[r.row], self._head, self._tail)
         return os.path.basename(r.path)
 
     def set_method(self, method: str) -> None:

@@ -336,6 +336,26 @@ def shared_ends(names, tail: bool = True) -> tuple[int, int]:
     return head, end
 
 
+def shared_extension(names) -> int:
+    """The length of the file extension (``.bvh``, its dot included) every name ends with,
+    compared without case, or 0 (names of two formats, or a name with no extension): a list
+    of them can leave it out, since it tells none of them apart."""
+    ext = None
+    for n in names:
+        e = os.path.splitext(n)[1].casefold()
+        if not e or (ext is not None and e != ext):
+            return 0
+        ext = e
+    return len(ext) if ext is not None and len(names) > 1 else 0
+
+
+def trimmed(name: str, head: int, tail: int) -> str:
+    """``name`` without its first ``head`` and last ``tail`` characters (:func:`shared_ends`,
+    :func:`shared_extension`), keeping a character at least."""
+    end = len(name) - tail
+    return name[head:end] if end - head >= 1 else name[head:]
+
+
 def top_results(lib: Library, scores: QueryScores | EnhancedScores, t: float, level: int, mirror: bool = False,
                 top: int | None = None, exclude: int | None = None) -> list[ResultRow]:
     """The ranked results as rows (rank from 1)."""

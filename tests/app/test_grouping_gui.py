@@ -65,8 +65,8 @@ def test_grouping_folds_near_duplicates_into_rows_that_expand(qtbot, make_window
     assert big
     for k in range(model.rowCount()):
         g = model.group_at(model.index(k, 0))
-        # (the list leaves out the "dataset-2_" every name of the library starts with)
-        assert model.index(k, 1).data() == os.path.basename(g.leader.path).removeprefix("dataset-2_")
+        # (the list leaves out the "dataset-2_" and ".bvh" every name of the library has)
+        assert model.index(k, 1).data() == os.path.basename(g.leader.path).removeprefix("dataset-2_").removesuffix(".bvh")
         assert model.index(k, G).data() == (f"+ {len(g.members)} similar" if g.members else "")
         for m in g.members:
             assert direct_sim(lib, g.leader.row, m.row, w.session.t, w.session.level) >= 0.80 - 1e-6
@@ -78,7 +78,7 @@ def test_grouping_folds_near_duplicates_into_rows_that_expand(qtbot, make_window
     click_arrow(qtbot, view, k)
     assert view.isExpanded(parent)
     children = [model.index(m, 1, parent) for m in range(len(g.members))]
-    assert [c.data() for c in children] == [os.path.basename(m.path).removeprefix("dataset-2_") for m in g.members]
+    assert [c.data() for c in children] == [os.path.basename(m.path).removeprefix("dataset-2_").removesuffix(".bvh") for m in g.members]
     view.scrollTo(children[-1])
     assert all(not view.visualRect(c).isEmpty() for c in children)
     assert model.index(0, G, parent).data() == f"{g.member_sims[0]:.3f} to #{g.leader.rank}"

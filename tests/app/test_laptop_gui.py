@@ -32,7 +32,8 @@ def test_clip_names_leave_out_the_start_they_all_share(qtbot, make_window, small
     real = [os.path.basename(lib.paths[r]) for r in rows]
     shown = [proxy.index(k, 0).data(Qt.DisplayRole) for k in range(proxy.rowCount())]
     assert all(n.startswith("dataset-2_") for n in real)
-    assert shown == [n[len("dataset-2_"):] for n in real]
+    # (and the ".bvh" they all end with: at 1280x720 the style then fits, "walk_exh…_019.bvh" did not)
+    assert shown == [n[len("dataset-2_"):-len(".bvh")] for n in real]
     assert "names shown without their “dataset-2_”" in w.library_label.text()
     # The whole name in the tooltip; what a user reads in the column tells every clip apart.
     assert [proxy.index(k, 0).data(Qt.ToolTipRole) for k in range(len(rows))] == [lib.paths[r] for r in rows]
@@ -50,7 +51,7 @@ def test_clip_names_leave_out_the_start_they_all_share(qtbot, make_window, small
     run_query(qtbot, w, small_library / query)
     model = w.results_model
     texts = [model.index(k, 1).data(Qt.DisplayRole) for k in range(model.rowCount())]
-    assert texts == [os.path.basename(r.path)[len("dataset-2_"):] for r in model.rows]
+    assert texts == [os.path.basename(r.path)[len("dataset-2_"):-len(".bvh")] for r in model.rows]
     fm = w.results_view.fontMetrics()
     read = [fm.elidedText(t, w.results_view.textElideMode(), text_room(w.results_view, 1)) for t in texts]
     assert len(set(read)) == len(read)
@@ -182,7 +183,7 @@ def test_why_a_file_failed_reads_whole(qtbot, make_window, demo_lib):
     w.failed_only.setChecked(True)
     view, proxy, model = w.library_view, w.library_proxy, w.library_model
     assert proxy.rowCount() == 2 and "2 of 46 clips shown" in w.library_label.text()
-    k = next(r for r in range(2) if proxy.index(r, 0).data() == "cut.bvh")
+    k = next(r for r in range(2) if proxy.index(r, 0).data() == "cut")
     cell = proxy.index(k, model.STATUS_COLUMN)
     text = cell.data()
     why = model.failure(k)

@@ -23,7 +23,7 @@ def test_same_names_in_two_folders_read_apart(qtbot, make_window, demo_lib):
     assert names[0] == "sub/walk_fast-large.bvh"
     assert "walk_fast-small.bvh" in names and "sub/walk_fast-small.bvh" in names
     shown = [model.index(k, 1).data() for k in range(model.rowCount())]
-    assert shown[0] == "sub/walk_fast-large.bvh"
+    assert shown[0] == "sub/walk_fast-large"  # (the ".bvh" every name has is left out)
     # Every other clip keeps its bare name.
     assert all("/" not in n for n in names if not n.startswith("sub/"))
     assert lib.short_names[lib.row_of("walk_fast-large.bvh")] == "walk_fast-large.bvh"

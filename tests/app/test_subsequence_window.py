@@ -43,7 +43,7 @@ def test_a_window_match_shows_its_range_and_plays_from_its_start(qtbot, make_win
     r = rows[k]
     assert r.start is not None
     text = w.results_model.index(k, 1).data()
-    m = re.fullmatch(r"take_a\.bvh  (\d+\.\d)–(\d+\.\d) s", text)
+    m = re.fullmatch(r"take_a  (\d+\.\d)–(\d+\.\d) s", text)  # (".bvh", which every name has, left out)
     assert m and (m.group(1), m.group(2)) == (f"{r.start:.1f}", f"{r.end:.1f}")
     assert "playing it starts there" in w.results_model.index(k, 1).data(Qt.ToolTipRole)
     others = [w.results_model.index(i, 1).data() for i, x in enumerate(rows) if x.path != "take_a.bvh"]

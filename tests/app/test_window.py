@@ -232,7 +232,7 @@ def test_failed_files_are_listed_in_the_library(qtbot, make_window, demo_lib):
     w.failed_only.setChecked(True)
     assert w.library_proxy.rowCount() == 2
     names = {w.library_proxy.index(r, 0).data() for r in range(2)}
-    assert names == {"empty.bvh", "cut.bvh"}
+    assert names == {"empty", "cut"}  # (the ".bvh" every name has is left out)
     reasons = {w.library_proxy.index(r, 0).data(Qt.ToolTipRole) for r in range(2)}
     assert any("empty" in r for r in reasons) and any("MOTION" in r or "ends" in r for r in reasons)
     # With "Failed only", the name and the reason are what is on screen.
