@@ -51,6 +51,8 @@ class ExportPlan:
     method: str | None = None  # the similarity method that ranked the clips (None: not said)
     notes: list[str] = field(default_factory=list)  # what the export changes for the AMCs there
     alone: list[str] = field(default_factory=list)  # the AMCs copied without their skeleton (the library lacks it)
+    _skeletons: dict = field(default_factory=dict, repr=False)  # exported AMC name -> its skeleton's source
+    _copied: dict = field(default_factory=dict, repr=False)  # skeleton name -> its source, of those copied
 
 
 class _Taken:
@@ -116,11 +118,14 @@ def plan_export(library_root: str, rows, destination: str, query: str, t: float,
     AMC's own stem (the AMC renamed too when that is taken); none is copied when the name the
     AMC is read by already holds the same skeleton (this export's copy, or the same bytes
     there from an earlier export). So an exported AMC never pairs with another skeleton that
-    was there (one whose skeleton the library lacks is copied alone). The AMCs already in the
-    destination that would read another skeleton afterwards, or none, are said in
-    ``plan.notes`` (adding any ASF takes away one that AMCs not named after it read as the
-    folder's only skeleton). Names are compared without case, as macOS' and Windows' file
-    systems do.
+    was there (one whose skeleton the library lacks is copied alone).
+
+    A skeleton added can take away the one that AMCs already there, not named after theirs,
+    read as the folder's only skeleton (or its only one no AMC is named after). Then the plan
+    that leaves the fewest of them without theirs is taken: also one that copies no skeleton
+    for an exported AMC that reads one of the same bytes that way. What still changes for
+    them is said in ``plan.notes``. Names are compared without case, as macOS' and Windows'
+    file systems do.
     """
     destination = os.path.abspath(destination)
     try:
@@ -128,34 +133,42 @@ def plan_export(library_root: str, rows, destination: str, query: str, t: float,
     except OSError:
         entries = []
     there = [e.name for e in entries]
-    files = [e.name for e in entries if not e.is_dir()]
-    plan = _plan(library_root, rows, destination, query, t, level, mirror, manifest_name, method, there, True)
-    plan.notes = _disturbed(destination, files, plan)
-    if plan.notes:  # (reusing a skeleton there claims it: without that, fewer may be disturbed)
-        other = _plan(library_root, rows, destination, query, t, level, mirror, manifest_name, method, there, False)
-        other.notes = _disturbed(destination, files, other)
-        if len(other.notes) < len(plan.notes):
-            plan = other
+    files = [e.name for e in entries if not _is_dir(e)]
+    sources = _sources(library_root, rows)
+    same = _SameSkeleton(destination)
+    args = (sources, destination, query, t, level, mirror, manifest_name, method, there, files, same)
+    plan = _plan(*args, "named")
+    changes = _changes(destination, files, plan)
+    if any(changes[:3]):  # AMCs there read another skeleton, or none: try the other plans
+        for mode in ("unnamed", "none"):
+            other = _plan(*args, mode)
+            if mode == "unnamed" and not _reads_their_own(destination, files, other, same):
+                continue
+            theirs = _changes(destination, files, other)
+            if sum(map(len, theirs[:3])) < sum(map(len, changes[:3])):
+                plan, changes = other, theirs
+    plan.notes = _notes(*changes)
     return plan
 
 
-def _plan(library_root, rows, destination, query, t, level, mirror, manifest_name, method, there,
-          reuse: bool) -> ExportPlan:
-    from .loading import find_asf_for
+def _is_dir(entry) -> bool:
+    try:
+        return entry.is_dir()
+    except OSError:
+        return False
 
-    taken = _Taken(there)
-    claimed = _claimed_stems(there)  # (the AMCs already there keep their skeletons)
-    same = _SameSkeleton(destination)
-    there = set(there)
-    items, alone = [], []
-    seen_sources = set()
-    copied_asf: dict[str, str] = {}  # destination name -> source of the skeletons copied (reused only
-    # under the very name the reader looks for: on Linux S01_02.amc finds S01.asf, never s01.asf)
+
+def _sources(library_root: str, rows) -> list:
+    """(source path, manifest scores, its ASF skeleton or None) of each distinct clip of
+    ``rows``; a folder of the library is listed once for all its AMCs."""
+    from .loading import FolderSkeletons
+
+    out, seen, folders = [], set(), {}
     for r in rows:
         src = os.path.join(library_root, r.path)
-        if src in seen_sources:
+        if src in seen:
             continue
-        seen_sources.add(src)
+        seen.add(src)
         scores = {"rank": r.rank, "path": r.path, "sim": r.sim, "lsim": r.lsim, "csim": r.csim,
                   "label": getattr(r, "label", "")}
         if getattr(r, "mirrored", False):  # the query's mirror image matched it: flip it to compare
@@ -164,18 +177,41 @@ def _plan(library_root, rows, destination, query, t, level, mirror, manifest_nam
             scores["start"], scores["end"] = r.start, r.end
         asf = None
         if src.lower().endswith(".amc"):
+            folder, name = os.path.split(src)
+            if folder not in folders:
+                folders[folder] = FolderSkeletons(folder)
             try:
-                asf = find_asf_for(src)
+                asf = folders[folder].asf_for(name)
             except MocapSearchError:
                 asf = None  # the clip is copied alone, as it lies in the library
-        name = _free_name(os.path.basename(r.path), taken)
+        out.append((src, scores, asf))
+    return out
+
+
+def _plan(sources, destination, query, t, level, mirror, manifest_name, method, there, files, same,
+          mode: str) -> ExportPlan:
+    """The plan of one way of reusing skeletons already in the destination: ``named``, one
+    of the same bytes under the name the AMC is read by; ``unnamed``, also one it reads as
+    the folder's only (unclaimed) skeleton; ``none``, only this export's own copies."""
+    taken = _Taken(there)
+    claimed = _claimed_stems(there)  # (the AMCs already there keep their skeletons)
+    there = set(there)
+    unnamed = _Unnamed(files) if mode == "unnamed" else None
+    items, alone = [], []
+    copied_asf: dict[str, str] = {}  # destination name -> source of the skeletons copied (reused only
+    # under the very name the reader looks for: on Linux S01_02.amc finds S01.asf, never s01.asf)
+    for src, scores, asf in sources:
+        name = _free_name(os.path.basename(src), taken)
         aname = None
         if asf is not None:
             stem = os.path.splitext(name)[0]
             cmu = stem.split("_")[0] + ".asf"
             read = _read_by_name(stem, taken, copied_asf, there)  # what the reader takes for it there
-            if read not in (None, _UNKNOWN) and (read in copied_asf or reuse) and same(read, asf, copied_asf):
+            if read not in (None, _UNKNOWN) and (read in copied_asf or mode != "none") and same(read, asf, copied_asf):
                 pass  # the same skeleton: this export's copy, or one there already
+            elif read is None and unnamed is not None and unnamed.read() is not None \
+                    and same(unnamed.read(), asf, copied_asf):
+                pass  # the same skeleton, which it reads as the folder's only (unclaimed) one
             elif read is None and cmu != stem + ".asf" and cmu not in taken and cmu[:-4] not in claimed \
                     and os.path.basename(asf).lower() == cmu.lower():
                 aname = cmu
@@ -183,14 +219,56 @@ def _plan(library_root, rows, destination, query, t, level, mirror, manifest_nam
                 name, aname = _free_pair(name, taken, claimed)
         taken.add(name)
         items.append(ExportItem(src, name, scores))
-        if asf is None and src.lower().endswith(".amc"):
-            alone.append(name)
+        if src.lower().endswith(".amc"):
+            if asf is None:
+                alone.append(name)
+            if unnamed is not None:
+                unnamed.add_amc(name)
         if aname is not None:
             taken.add(aname)
             copied_asf[aname] = asf
             items.append(ExportItem(asf, aname, {"skeleton_of": name}))
+            if unnamed is not None:
+                unnamed.add_asf(aname)
     manifest = _free_name(manifest_name, taken)
-    return ExportPlan(destination, items, manifest, query, t, level, mirror, method, alone=alone)
+    plan = ExportPlan(destination, items, manifest, query, t, level, mirror, method, alone=alone)
+    plan._skeletons = {it.name: asf for it, (_, _, asf) in zip([i for i in items if "skeleton_of" not in i.scores],
+                                                             sources)}
+    plan._copied = copied_asf
+    return plan
+
+
+class _Unnamed:
+    """The skeleton an AMC not named after one reads in a folder as a plan fills it: the
+    folder's only ASF, else its only one no AMC is named after (FolderSkeletons' rules 2 and
+    3), kept up to date as AMCs and ASFs are added."""
+
+    def __init__(self, files):
+        self.asfs = [n for n in files if n.lower().endswith(".asf") and not n.startswith(".")]
+        self._by_stem: dict[str, list[str]] = {}
+        for n in self.asfs:
+            self._by_stem.setdefault(os.path.splitext(n)[0].casefold(), []).append(n)
+        self._claimed: set[str] = set()
+        for n in files:
+            if n.lower().endswith(".amc"):
+                self.add_amc(n)
+        self.free = {n for s, ns in self._by_stem.items() if s not in self._claimed for n in ns}
+
+    def add_amc(self, name: str) -> None:
+        st = os.path.splitext(name)[0].casefold()
+        c = st if st in self._by_stem else st.split("_")[0]
+        self._claimed.add(c)
+        if hasattr(self, "free"):
+            self.free.difference_update(self._by_stem.get(c, ()))
+
+    def add_asf(self, name: str) -> None:  # (the exported AMC named after it claims it)
+        self.asfs.append(name)
+        self._by_stem.setdefault(os.path.splitext(name)[0].casefold(), []).append(name)
+
+    def read(self) -> str | None:
+        if len(self.asfs) == 1:
+            return self.asfs[0]
+        return next(iter(self.free)) if len(self.free) == 1 else None
 
 
 def _read_by_name(stem: str, taken: "_Taken", copied: dict, there) -> str | None:
@@ -208,14 +286,13 @@ def _read_by_name(stem: str, taken: "_Taken", copied: dict, there) -> str | None
 
 
 _UNKNOWN = "\0"  # (no file name)
-
-
 _MAX_SKELETON = 4 << 20  # bytes: a bigger file is never taken for a skeleton the export would copy
 
 
 class _SameSkeleton:
     """Whether a file of the destination (or this export's copy) holds the bytes of a skeleton
-    of the library (ASF files are small: compared whole, each read once)."""
+    of the library (ASF files are small: compared whole, each read once; only regular files
+    are opened, as a pipe would block)."""
 
     def __init__(self, destination: str):
         self.destination = destination
@@ -223,12 +300,15 @@ class _SameSkeleton:
 
     def _read(self, path):
         if path not in self._bytes:
+            self._bytes[path] = None
             try:
-                with open(path, "rb") as fh:
-                    data = fh.read(_MAX_SKELETON + 1)
-                self._bytes[path] = data if len(data) <= _MAX_SKELETON else None  # (none is this big)
+                st = os.stat(path)
+                if stat.S_ISREG(st.st_mode) and st.st_size <= _MAX_SKELETON:
+                    with open(path, "rb") as fh:
+                        data = fh.read(_MAX_SKELETON + 1)
+                    self._bytes[path] = data if len(data) <= _MAX_SKELETON else None
             except OSError:
-                self._bytes[path] = None
+                pass
         return self._bytes[path]
 
     def __call__(self, name: str, asf: str, copied: dict) -> bool:
@@ -250,55 +330,79 @@ def _folds_case(folder: str, names) -> bool:
     return False
 
 
-def _disturbed(destination: str, files, plan: ExportPlan) -> list[str]:
-    """What the plan changes for the AMCs of the destination: those already there that would
-    read another skeleton, or none, and the exported ones copied alone."""
+def _views(destination: str, files, plan: ExportPlan):
+    """The AMC reader's view of the destination before the plan and after it."""
     from .loading import FolderSkeletons
 
-    amcs = [n for n in files if n.lower().endswith(".amc") and not n.startswith(".")]
-    alone = plan.alone
-    if not amcs and not alone:
-        return []
     folds = _folds_case(destination, files)
     new = [it.name for it in plan.items]
-    if not any(n.lower().endswith((".asf", ".amc")) for n in new):
-        return []
-    before = FolderSkeletons(destination, files, listed=True, folds_case=folds)
-    after = FolderSkeletons(destination, files + new, listed=True, folds_case=folds)
+    return (FolderSkeletons(destination, files, listed=True, folds_case=folds),
+            FolderSkeletons(destination, list(files) + new, listed=True, folds_case=folds))
 
-    def read(view, n):
-        try:
-            return os.path.basename(view.asf_for(n))
-        except MocapSearchError:
-            return None
 
+def _read(view, name: str) -> str | None:
+    try:
+        return os.path.basename(view.asf_for(name))
+    except MocapSearchError:
+        return None
+
+
+def _reads_their_own(destination: str, files, plan: ExportPlan, same) -> bool:
+    """Whether every exported AMC with a skeleton reads one of its bytes once the plan is done."""
+    _, after = _views(destination, files, plan)
+    for name, asf in plan._skeletons.items():
+        if asf is not None:
+            got = _read(after, name)
+            if got is None or not same(got, asf, plan._copied):
+                return False
+    return True
+
+
+def _changes(destination: str, files, plan: ExportPlan):
+    """What the plan changes for the AMCs of the destination: those already there that lose
+    their skeleton, gain one or read another ((name, before, after) each, by name), and each
+    exported AMC copied alone with what it reads there."""
+    amcs = sorted(n for n in files if n.lower().endswith(".amc") and not n.startswith("."))
+    if not amcs and not plan.alone:
+        return [], [], [], []
+    before, after = _views(destination, files, plan)
     lost, gained, moved = [], [], []
-    for n in amcs:
-        a, b = read(before, n), read(after, n)
-        if a != b:
-            (lost if b is None else gained if a is None else moved).append((n, a, b))
+    if any(it.name.lower().endswith((".asf", ".amc")) for it in plan.items):
+        for n in amcs:
+            a, b = _read(before, n), _read(after, n)
+            if a != b:
+                (lost if b is None else gained if a is None else moved).append((n, a, b))
+    return lost, gained, moved, [(n, _read(after, n)) for n in plan.alone]
+
+
+def _notes(lost, gained, moved, alone) -> list[str]:
+    """:func:`_changes` as sentences for the export's message (it is shown once it is done)."""
+    def some(xs, k=3):
+        shown = [x if isinstance(x, str) else x[0] for x in xs[:k]]
+        more = f" and {len(xs) - k} more" if len(xs) > k else ""
+        return (", ".join(shown[:-1]) + " and " + shown[-1] if len(shown) > 1 and not more
+                else ", ".join(shown)) + more
+
     notes = []
-
-    def some(xs, fmt, k=3):
-        shown = ", ".join(fmt(x) for x in xs[:k])
-        return shown + (f" and {len(xs) - k} more" if len(xs) > k else "")
-
-    if lost:
-        n, was, _ = lost[0]
-        their = "its skeleton" if len(lost) == 1 else "their skeletons"
-        notes.append(f"{some(lost, lambda x: f'{x[0]} (it read {x[1]})')}, already in that folder, will no "
-                     f"longer find {their}: an AMC not named after a skeleton reads the folder's only one; a copy "
-                     f"of {was} named {os.path.splitext(n)[0]}.asf keeps {n} readable")
-    if gained:
-        notes.append(f"{some(gained, lambda x: f'{x[0]} (with {x[2]})')}, already in that folder with no "
-                     f"skeleton, will be read with one this export copies")
-    if moved:
-        notes.append(f"{some(moved, lambda x: f'{x[0]} (with {x[2]}, not {x[1]})')}, already in that folder, "
-                     f"will be read with another skeleton")
-    for n in alone:
-        b = read(after, n)
-        notes.append(f"{n} is copied without its skeleton (the library has none it can read now)"
-                     + (f" and will be read with {b} there" if b else " and will not open there"))
+    by_skeleton: dict[str, list] = {}
+    for x in lost:
+        by_skeleton.setdefault(x[1], []).append(x)
+    for was, xs in by_skeleton.items():
+        one = len(xs) == 1
+        copies = some([os.path.splitext(x[0])[0] + ".asf" for x in xs])
+        notes.append(f"{some(xs)}, already in that folder, no longer {'finds its' if one else 'find their'} "
+                     f"skeleton {was}: an AMC not named after a skeleton reads the folder's only one, or its "
+                     f"only one that no AMC is named after, and now there is none such; a copy of {was} under "
+                     f"{'its' if one else 'each one’s'} name ({copies}) makes {'it' if one else 'them'} "
+                     f"readable again")
+    for n, _, b in gained:
+        notes.append(f"{n}, already in that folder with no skeleton, now opens with {b}, which may not be its own")
+    for n, a, b in moved:
+        notes.append(f"{n}, already in that folder, now opens with {b}, not {a}")
+    for n, b in alone:
+        notes.append(f"{n} is copied without its skeleton (it is no longer found in the library); "
+                     + (f"there it opens with {b}, a skeleton that was there already and may not be its own"
+                        if b else "it does not open there"))
     return notes
 
 

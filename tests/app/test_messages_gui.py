@@ -114,5 +114,5 @@ def test_an_export_that_changes_an_amc_there_says_so(qtbot, make_window, demo_li
     w.export_selected(str(dest))
     text = w.message_bar.label.text()
     assert text.startswith("Exported 1 clip(s), 1 skeleton file(s)")
-    assert "note: walk.amc (it read 07.asf), already in that folder, will no longer find its skeleton" in text
+    assert "note: walk.amc, already in that folder, no longer finds its skeleton 07.asf" in text
     assert w.message_bar.level == "info"

@@ -325,8 +325,8 @@ def test_an_amc_there_that_loses_its_skeleton_is_said_with_the_way_to_keep_it(am
     plan = _export(amc_library, ["s02/s02_14.amc"], dest)
     assert _skeleton(dest / "walk.amc") is None
     msg = export_summary(plan)
-    assert "note: walk.amc (it read 07.asf), already in that folder, will no longer find its skeleton" in msg
-    assert msg.endswith("a copy of 07.asf named walk.asf keeps walk.amc readable")
+    assert "note: walk.amc, already in that folder, no longer finds its skeleton 07.asf: an AMC not named" in msg
+    assert msg.endswith("a copy of 07.asf under its name (walk.asf) makes it readable again")
     shutil.copy(dest / "07.asf", dest / "walk.asf")  # the advice works
     _same_motion(dest / "walk.amc", amc_library / "s01/s01_02.amc")
     assert _skeleton(dest / "07_01.amc") == "07.asf"
@@ -339,8 +339,8 @@ def test_an_amc_there_with_no_skeleton_that_gets_one_is_said(amc_library, tmp_pa
     shutil.copy(amc_library / "s01/s01_01.amc", dest / "orphan.amc")
     plan = _export(amc_library, ["s02/s02_14.amc"], dest)
     assert _skeleton(dest / "orphan.amc") == "s02.asf"
-    assert plan.notes == ["orphan.amc (with s02.asf), already in that folder with no skeleton, will be read "
-                          "with one this export copies"]
+    assert plan.notes == ["orphan.amc, already in that folder with no skeleton, now opens with s02.asf, which "
+                          "may not be its own"]
     # An export into a folder whose AMCs keep their skeletons says nothing of them.
     assert not _export(amc_library, ["s01/s01_01.amc"], tmp_path / "fresh").notes
 
@@ -385,5 +385,109 @@ def test_an_amc_whose_skeleton_is_gone_is_copied_alone_and_said(amc_library, tmp
     (amc_library / "s02" / "s02.asf").unlink()  # (gone since the library was indexed)
     plan = _export(amc_library, ["s02/s02_14.amc"], tmp_path / "dest")
     assert [it.name for it in plan.items] == ["s02_14.amc"]
-    assert plan.notes == ["s02_14.amc is copied without its skeleton (the library has none it can read now) "
-                          "and will not open there"]
+    assert plan.notes == ["s02_14.amc is copied without its skeleton (it is no longer found in the library); "
+                          "it does not open there"]
+
+
+def test_an_amc_copied_alone_that_opens_with_a_skeleton_there_is_said_so(amc_library, tmp_path):
+    """orphan.amc could not open (two skeletons beside it, no AMC named after either); a_9.amc,
+    copied alone, is named after a.asf and claims it: orphan.amc opens with c.asf, which was
+    there already (the note said 'one this export copies')."""
+    lib = amc_library
+    (lib / "y").mkdir()
+    write_asf_amc(_bvh(3), lib / "y" / "a.asf", lib / "y" / "a_9.amc")
+    dest = tmp_path / "dest"
+    dest.mkdir()
+    shutil.copy(lib / "y" / "a.asf", dest / "a.asf")
+    shutil.copy(lib / "s02" / "s02.asf", dest / "c.asf")
+    shutil.copy(lib / "x" / "take1.amc", dest / "orphan.amc")
+    (lib / "y" / "a.asf").unlink()  # (gone from the library since it was indexed)
+    assert _skeleton(dest / "orphan.amc") is None
+    plan = _export(lib, ["y/a_9.amc"], dest)
+    assert _skeleton(dest / "orphan.amc") == "c.asf"
+    assert plan.notes == [
+        "orphan.amc, already in that folder with no skeleton, now opens with c.asf, which may not be its own",
+        "a_9.amc is copied without its skeleton (it is no longer found in the library); there it opens with "
+        "a.asf, a skeleton that was there already and may not be its own"]
+
+
+def test_an_export_into_the_librarys_folder_copies_no_skeleton_its_takes_share(amc_library, tmp_path):
+    """walk.amc and run.amc read 07.asf as their folder's only skeleton (07_01.amc is named
+    after it). Exported into that folder, walk (2).amc came with walk (2).asf, a copy of 07.asf,
+    and walk.amc and run.amc no longer opened: with no skeleton added, all of them do."""
+    folder = tmp_path / "lib" / "07"
+    folder.mkdir(parents=True)
+    shutil.copy(amc_library / "s01/s01.asf", folder / "07.asf")
+    for n, src in (("07_01.amc", "s01_01.amc"), ("walk.amc", "s01_02.amc"), ("run.amc", "s01_01.amc")):
+        shutil.copy(amc_library / "s01" / src, folder / n)
+    plan = _export(tmp_path / "lib", ["07/walk.amc"], folder)
+    assert [it.name for it in plan.items] == ["walk (2).amc"] and not plan.notes
+    for n in ("walk.amc", "run.amc", "walk (2).amc", "07_01.amc"):
+        assert _skeleton(folder / n) == "07.asf"
+    _same_motion(folder / "walk (2).amc", amc_library / "s01/s01_02.amc")
+    # Elsewhere too: a take of the same skeleton as the only one there adds none.
+    dest = tmp_path / "dest"
+    dest.mkdir()
+    for n in ("07.asf", "07_01.amc", "walk.amc"):
+        shutil.copy(folder / n, dest / n)
+    plan = _export(tmp_path / "lib", ["07/run.amc"], dest)
+    assert [it.name for it in plan.items] == ["run.amc"] and not plan.notes
+    assert _skeleton(dest / "walk.amc") == "07.asf" and _skeleton(dest / "run.amc") == "07.asf"
+    # But not when the export adds another skeleton anyway, which would leave run.amc without its.
+    dest2 = tmp_path / "dest2"
+    dest2.mkdir()
+    for n in ("07.asf", "07_01.amc", "walk.amc"):
+        shutil.copy(folder / n, dest2 / n)
+    plan = _export(tmp_path / "lib", ["07/run.amc", "s02/s02_14.amc"], dest2)
+    assert [it.name for it in plan.items] == ["run.amc", "run.asf", "s02_14.amc", "s02.asf"]
+    _same_motion(dest2 / "run.amc", amc_library / "s01/s01_01.amc")
+    _same_motion(dest2 / "s02_14.amc", amc_library / "s02/s02_14.amc")
+    assert len(plan.notes) == 1 and plan.notes[0].startswith("walk.amc, already in that folder, no longer finds")
+
+
+def test_several_amcs_that_lose_their_skeleton_are_listed_in_order_with_a_copy_for_each(amc_library, tmp_path):
+    dest = tmp_path / "dest"
+    dest.mkdir()
+    shutil.copy(amc_library / "s01/s01.asf", dest / "07.asf")
+    shutil.copy(amc_library / "s01/s01_01.amc", dest / "07_01.amc")
+    for n in ("walk.amc", "jog.amc", "run.amc", "skip.amc", "hop.amc"):
+        shutil.copy(amc_library / "s01/s01_02.amc", dest / n)
+    plan = _export(amc_library, ["s02/s02_14.amc"], dest)
+    assert plan.notes == [
+        "hop.amc, jog.amc, run.amc and 2 more, already in that folder, no longer find their skeleton 07.asf: "
+        "an AMC not named after a skeleton reads the folder's only one, or its only one that no AMC is named "
+        "after, and now there is none such; a copy of 07.asf under each one’s name (hop.asf, jog.asf, "
+        "run.asf and 2 more) makes them readable again"]
+
+
+@pytest.mark.skipif(not hasattr(os, "mkfifo"), reason="needs named pipes")
+def test_a_pipe_named_like_a_skeleton_does_not_stop_the_plan(amc_library, tmp_path):
+    """The plan opened s01.asf to compare it, and a named pipe blocks an open for ever."""
+    import threading
+
+    dest = tmp_path / "dest"
+    dest.mkdir()
+    os.mkfifo(dest / "s01.asf")
+    got = []
+    th = threading.Thread(target=lambda: got.append(
+        plan_export(str(amc_library), _rows(["s01/s01_01.amc"]), str(dest), "q.bvh", 0.5, 4)), daemon=True)
+    th.start()
+    th.join(10)
+    assert got, "the plan did not return"
+    assert [it.name for it in got[0].items] == ["s01_01.amc", "s01_01.asf"]
+
+
+def test_a_plan_lists_each_library_folder_once(amc_library, tmp_path, monkeypatch):
+    """Each AMC of a folder whose skeleton is named after none of them listed the folder
+    again: 10,000 such clips took 80 s to plan."""
+    from mocapsearch.core import loading
+
+    for k in range(3, 200):
+        shutil.copy(amc_library / "x/take1.amc", amc_library / "x" / f"take{k}.amc")
+    calls = []
+    real = loading.os.scandir
+    monkeypatch.setattr(loading.os, "scandir", lambda p=".": calls.append(p) or real(p))
+    paths = [f"x/take{k}.amc" for k in range(3, 200)]
+    plan = plan_export(str(amc_library), _rows(paths), str(tmp_path / "dest"), "q.bvh", 0.5, 4)
+    assert len([c for c in calls if os.path.basename(str(c)) == "x"]) == 1
+    assert len(plan.items) == 2 * len(paths)
