@@ -30,8 +30,10 @@ def label_from_name(relpath: str, regex: str | re.Pattern = DEFAULT_LABEL_REGEX)
 class ContentLabels:
     """Reads ``cfg/content_label.txt`` files once per folder and maps sidecar numbers to labels.
 
+    The file is looked for in the clip's folder and each folder above it up to the library's
+    own, and in the one above that (the Bandai-Namco layout's ``cfg/`` beside ``data/``).
     With ``field="style"`` (and ``keys=("style",)``) it reads the styles instead, from
-    ``cfg/style_label.txt``.
+    ``cfg/style_label.txt``; a style number with no name there is ``style <number>``.
     """
 
     def __init__(self, root: str, field: str = "content", keys=("label", "action")):
@@ -57,7 +59,10 @@ class ContentLabels:
                 self._tables[probe] = table
                 if table is not None:
                     return table
-            if probe == self.root or os.path.dirname(probe) == probe or not probe.startswith(self.root):
+            # Up to the library's own folder, and the one above it: a library opened at the
+            # Bandai-Namco layout's data/ folder has its cfg/ beside it.
+            parent = os.path.dirname(self.root)
+            if probe == parent or os.path.dirname(probe) == probe or not (probe + os.sep).startswith(parent + os.sep):
                 return None
             probe = os.path.dirname(probe)
 
@@ -75,10 +80,12 @@ class ContentLabels:
             if isinstance(data.get(key), str):
                 return data[key]
         content = data.get(self.field)
-        if isinstance(content, int):
+        if isinstance(content, int) and not isinstance(content, bool):
             table = self._table_for(os.path.dirname(clip_path))
             if table and 0 <= content < len(table):
                 return table[content]
+            if self.field == "style":  # (no names for the numbers: the number tells the styles apart)
+                return f"style {content}"
         return ""
 
 
