@@ -489,9 +489,7 @@ def _print_left_out(args, lib, report, labels, plan) -> None:
         more = f", ... {len(names) - _EVAL_EXAMPLES} more" if len(names) > _EVAL_EXAMPLES else ""
         return f" ({', '.join(names[:_EVAL_EXAMPLES])}{more})"
 
-    parts = []  # (the failed files counted as index counts them: the scan's included)
-    if failed:
-        parts.append(f"{len(failed)} could not be indexed")
+    parts = []  # (of the clips counted: the files that failed are not among them, and said above)
     rows = plan.dropped.get(NO_LABEL, ())
     if len(rows):
         how = (f"none from --label-regex {args.label_regex.pattern!r}" if args.label_regex

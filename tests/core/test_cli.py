@@ -515,7 +515,8 @@ def test_evaluate_says_what_it_evaluated_and_what_it_left_out(capsys, tmp_path, 
     for k, line in enumerate(lines[3:7]):
         assert line.startswith(f"  data/zz_broken_{k}.bvh:1: the file ends inside the HIERARCHY"), line
     assert lines[7] == "  ... and 1 more"
-    assert lines[8] == ("queries dropped: 6 could not be indexed; "
+    # (Of the clips counted: the 6 failed files were none of them; "4 could not be indexed" added up to nothing.)
+    assert lines[8] == ("queries dropped: "
                         "1 with no label, neither a sidecar's nor the file name's (data/unlabelled.bvh); "
                         "1 the only clip of its label, with nothing relevant to find (wave-right-hand)")
     assert MAP_LINE.match(lines[-1]), lines[-1]
@@ -529,7 +530,7 @@ def test_evaluate_says_what_it_evaluated_and_what_it_left_out(capsys, tmp_path, 
         dropped = [ln for ln in out.splitlines() if ln.startswith("queries dropped:")]
         # 6 unlabelled: the 4 wave-both-hands clips, the one wave-right-hand and unlabelled.bvh.
         assert len(dropped) == 1 and re.fullmatch(
-            r"queries dropped: 6 could not be indexed; 6 with no label, none from --label-regex "
+            r"queries dropped: 6 with no label, none from --label-regex "
             r"'\^dataset-2_\(walk\|run\)_' \((data/dataset-2_wave-both-hands_\w+\.bvh, ){3}\.\.\. 3 more\)",
             dropped[0]), dropped
 
