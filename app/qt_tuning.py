@@ -253,7 +253,8 @@ class QtTuningView(QWidget):
             who = (f"A random sample of <b>{g.queries}</b> of the {g.candidates} labelled clips "
                    f"(at most {self.max_queries}, seed {g.seed}) query the whole library.")
         else:
-            who = f"All <b>{g.queries}</b> labelled clips query all the others (METHOD.md §6)."
+            who = (f"All <b>{g.queries}</b> labelled clips query all the others (a result is relevant "
+                   f"when it has the query's label).")
         method = f"<b>{method_name(self.grid_method)}</b> method"
         best = g.best()
         s = self.session

@@ -89,7 +89,8 @@ def build_parser() -> argparse.ArgumentParser:
         choices = METHODS + (("dtw",) if with_dtw else ())
         sp.add_argument("--method", "-m", choices=choices, default=DEFAULT_METHOD,
                         help="enhanced (default): the motion descriptor in a metric learned across "
-                             "styles; paper: the reference method of Takebayashi et al. (METHOD.md)"
+                             "styles; paper: the reference method of Takebayashi et al. (Similarity Retrieval for "
+                             "Motion Capture Data)"
                              + ("; dtw: the dynamic-time-warping baseline" if with_dtw else ""))
 
     def library_opts(sp):
@@ -138,12 +139,15 @@ def build_parser() -> argparse.ArgumentParser:
                    help="regular expression on the file name; its first group is the label")
     method_opts(s, with_dtw=True)
     s.add_argument("--protocol", choices=("loso", "fitted"),
-                   help="enhanced method: 'loso' = leave-one-style-out (METHOD.md §6: every parameter "
-                        "chosen on the other styles, needs sidecar styles), 'fitted' = the shipped "
+                   help="enhanced method: 'loso' = leave-one-style-out (the queries of each style scored "
+                        "with every parameter chosen on the other styles; needs sidecar styles), "
+                        "'fitted' = the shipped "
                         "parameters (default: loso where clips have styles, else fitted)")
     s.add_argument("--params", metavar="FILE", help="enhanced method: parameter file (default: the shipped one)")
-    s.add_argument("--t", type=_t_value, help="t (default: the method's)")
-    s.add_argument("--level", "-L", type=_level_value, help="level (default: the method's)")
+    s.add_argument("--t", type=_t_value, help="weight of the local similarity, 0..1 (default: the method's, "
+                                              "0.5 for both)")
+    s.add_argument("--level", "-L", type=_level_value,
+                   help="spatial level 0..6 (default: the method's: enhanced 2, paper 4)")
     s.add_argument("--grid", action="store_true", help="also print mAP over t in {0,.25,.5,.75,1} x L in 0..6")
     s.add_argument("--mirror", action="store_true", help="score each pair by the better of a clip and its mirror image")
     library_opts(s)
