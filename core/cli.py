@@ -76,6 +76,20 @@ class _Parser(argparse.ArgumentParser):
     def error(self, message):
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
+    def parse_args(self, args=None, namespace=None):
+        # An unknown option is the command's to name, with the one it may be a typo of
+        # (argparse leaves it to the top parser: "see mocapsearch --help", which lists none).
+        ns, extras = self.parse_known_args(args, namespace)
+        if extras:
+            import difflib
+
+            sub = getattr(self, "commands", {}).get(getattr(ns, "command", None))
+            options = [o for a in sub._actions for o in a.option_strings if o.startswith("--")] if sub else []
+            close = difflib.get_close_matches(extras[0].split("=")[0], options, n=1) if extras[0].startswith("-") else []
+            (sub or self).error(f"unrecognized arguments: {' '.join(extras)}"
+                                + (f"; did you mean {close[0]}?" if close else ""))
+        return ns
+
 
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(
@@ -84,6 +98,7 @@ def build_parser() -> argparse.ArgumentParser:
         epilog="Run 'mocapsearch COMMAND --help' for the options of a command.")
     p.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
     sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    p.commands = sub.choices  # (name -> its parser: an unknown option is the command's to name)
 
     def method_opts(sp, with_dtw=False):
         choices = METHODS + (("dtw",) if with_dtw else ())

@@ -843,3 +843,16 @@ def test_query_with_a_cache_that_cannot_be_written_still_searches(capsys, fresh_
     assert len(ranked) == 3 and "walk" in ranked[0]
     rc, out, err = run(capsys, "index", fresh_lib, "--cache", cache)
     assert_one_error_line(rc, out, err, str(cache), "cannot write the index here")
+
+
+def test_an_unknown_option_is_named_by_its_command_with_the_one_it_may_be_a_typo_of(capsys, tmp_path):
+    """--mirorr sent the user to 'mocapsearch --help', which lists no option of query."""
+    code, out, err = run_exit(capsys, "query", tmp_path / "x.bvh", "-l", tmp_path, "--mirorr")
+    assert code == 2 and err == ("mocapsearch query: error: unrecognized arguments: --mirorr; did you mean "
+                                 "--mirror? (see mocapsearch query --help)\n")
+    code, out, err = run_exit(capsys, "evaluate", tmp_path, "--protocl=loso")
+    assert code == 2 and "did you mean --protocol?" in err and "(see mocapsearch evaluate --help)" in err
+    code, out, err = run_exit(capsys, "index", tmp_path, "surplus")
+    assert code == 2 and err == "mocapsearch index: error: unrecognized arguments: surplus (see mocapsearch index --help)\n"
+    code, out, err = run_exit(capsys, "--bogus")
+    assert code == 2 and err.startswith("mocapsearch: error: unrecognized arguments: --bogus")
