@@ -479,7 +479,9 @@ class QtMainWindow(QMainWindow):
         # widths of a 1560 px window), within what the lists' names and the charts need.
         w, h = self.width(), self.height()
         lib = int(min(320, max(220, 0.19 * w)))
-        res = int(min(600, max(470, 0.36 * w)))  # (the Clip column then has its 120 px)
+        # (At 1280 px the Clip column then has 150 px: walk_exhausted_019 whole, and a long
+        # take's "walk_elderly_001  0.0–9.5 s" mostly; with 470 px it read "walk_elde…0.0–9.5 s".)
+        res = int(min(600, max(490, 0.38 * w)))
         self.resizeDocks([self.library_dock, self.results_dock], [lib, res], Qt.Horizontal)
         # Heights that add up to what the two have: other sizes are scaled to it (at 1280x720
         # the explanation took 290 of 674 px, the results list showed 11 rows).
