@@ -157,6 +157,10 @@ class QtExplainPanel(QWidget):
     def _enhanced_page(self):
         page = QWidget()
         self._sims = _hbars("similarity", _SIMS, _BLUE, (150, 90), value_labels=True)
+        # (Sim above both local and global read as a bug: it is not their mix, as the paper's is.)
+        self._sims.setToolTip("local: Sim at t = 1, the head, hands and feet alone; global: Sim at t = 0, the "
+                              "body's path alone.\nSim at this t mixes the two parts' distances, not these "
+                              "two numbers, so it can lie above or below both.")
         self._parts = _hbars("share of d(t, L)", _PARTS, _PURPLE, (150, 80), value_labels=True)
         self._parts.getPlotItem().getAxis("bottom").setTicks([[(0, "0"), (0.5, "50%"), (1, "100%")]])
         names = [BLOCK_TITLES[name] for name, _ in BLOCKS]

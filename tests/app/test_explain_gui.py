@@ -45,6 +45,8 @@ def test_the_enhanced_panel_shows_the_core_s_numbers_as_labelled_bars(qtbot, mak
     assert names == [BLOCK_TITLES[n] for n, _ in BLOCKS]
     assert [lab.toPlainText() for lab in panel._blocks._labels] == [f"{v:.2f}" for v in e.block_difference]
     np.testing.assert_allclose(panel._sims._bars.opts["width"], [e.sim, e.local_sim, e.global_sim])
+    # Sim above both local and global read as a bug: the chart says why it can be.
+    assert "not these two numbers, so it can lie above or below both" in panel._sims.toolTip()
     np.testing.assert_allclose(panel._parts._bars.opts["width"], [e.mahalanobis_share, e.lda_share])
     assert [lab.toPlainText() for lab in panel._parts._labels] == \
         [f"{100 * e.mahalanobis_share:.0f}%", f"{100 * e.lda_share:.0f}%"]
