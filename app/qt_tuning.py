@@ -265,8 +265,12 @@ class QtTuningView(QWidget):
         caveat = (f"<br><b>Training figures:</b> the {method}'s parameters were fitted on {trained}, which this "
                   "library is, so these are not held-out figures (<tt>mocapsearch evaluate --protocol loso</tt> "
                   "gives those)." if trained else "")
+        # Cells that read the same to the digits shown tie with the best (on the demo library, 60 read 1.000).
+        with np.errstate(invalid="ignore"):
+            ties = int(np.sum(np.round(np.asarray(g.map, dtype=float), 3) == round(best[2], 3))) - 1
+        tie = f"; {ties} other cell{'s' if ties > 1 else ''} read{'' if ties > 1 else 's'} the same" if ties > 0 else ""
         self.summary.setText(f"mAP of this library over t × L, ranked by the {method}. {who}<br>"
-                             f"Best: t = {best[0]:.1f}, L = {best[1]}: mAP <b>{best[2]:.3f}</b> (bold); "
+                             f"Best: t = {best[0]:.1f}, L = {best[1]}: mAP <b>{best[2]:.3f}</b> (bold{tie}); "
                              f"{current} (<span style='color:{_MARK}'>red frame</span>). "
                              f"Click a cell to search with its t and L.{caveat}")
 

@@ -58,6 +58,10 @@ def test_the_heatmap_shows_the_map_of_every_t_and_level(qtbot, make_window, demo
     assert "All <b>44</b> labelled clips" in view.summary.text()
     best = expected.best()
     assert f"t = {best[0]:.1f}, L = {best[1]}" in view.summary.text()
+    # The cells that read the same as the best are said to tie with it (one bold among 60 of 1.000 looked arbitrary).
+    ties = int(np.sum(np.round(expected.map, 3) == round(best[2], 3))) - 1
+    said = f"other cell{'s' if ties > 1 else ''} read{'' if ties > 1 else 's'} the same"
+    assert (f"(bold; {ties} {said})" in view.summary.text()) == (ties > 0)
     assert not view.progress_bar.isVisible() and not view.cancel_button.isVisible()
 
 
