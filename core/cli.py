@@ -207,10 +207,19 @@ class _ProgressBar:
             sys.stderr.write(msg + "\n")
             sys.stderr.flush()
 
+    def _plain_end(self, what: str) -> None:
+        # A log whose last line is "DTW 227/240 queries: 95 %" looks stopped: it says the end.
+        if self.last:
+            sys.stderr.write(f"{what}: done\n")
+            sys.stderr.flush()
+            self.last = 0.0
+
     def __call__(self, ev):
         if self.plain:
             if ev.phase == "index" and ev.total:
                 self._plain(f"indexing: {ev.done}/{ev.total} files")
+            elif ev.phase == "done":
+                self._plain_end(f"indexing: {ev.done}/{ev.total} files")
             return
         if not self.enabled:
             return
@@ -238,6 +247,7 @@ class _ProgressBar:
         """A free-form step of long work (fitting, DTW)."""
         frac = max(0.0, min(1.0, frac))
         if self.plain:
+            self._text = text
             self._plain(f"{text}: {100 * frac:.0f} %")
             return
         if not self.enabled:
@@ -248,6 +258,8 @@ class _ProgressBar:
         sys.stderr.flush()
 
     def done(self) -> None:
+        if self.plain:
+            self._plain_end(getattr(self, "_text", "the work"))
         if self.enabled:
             sys.stderr.write("\r\x1b[2K")
             sys.stderr.flush()

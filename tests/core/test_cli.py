@@ -782,6 +782,8 @@ def test_long_work_is_not_silent_in_a_log(capsys, lib, monkeypatch):
     lines = err.splitlines()
     assert lines and all("\r" not in ln and "\x1b" not in ln for ln in lines)
     assert any(re.fullmatch(r".+: \d+ %", ln) for ln in lines), lines[:5]
+    # Its last line says the work ended (it stopped at "DTW 227/240 queries: 95 %": a log that looked stopped).
+    assert re.fullmatch(r"DTW .+: done", lines[-1]), lines[-3:]
     rc, out, err = run(capsys, "evaluate", lib, "--method", "dtw", "-q")
     assert rc == 0 and err == ""
 
