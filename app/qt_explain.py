@@ -108,6 +108,10 @@ def _set_labels(w, values, texts, right_edge, inside_from=0.6):
         label.setPos(v, label.pos().y())
 
 
+#: The heading's tooltip for a result the query's mirror image matched.
+_MIRROR_TIP = ("The query's mirror image (left and right swapped) matched this clip better than the query "
+               "itself: these are its numbers.")
+
 class QtExplainPanel(QWidget):
     """Why the selected result scored as it did, in the terms of the method that ranked it.
 
@@ -226,6 +230,7 @@ class QtExplainPanel(QWidget):
         self._cleared = False
         self.stack.show()
         mirrored = " (mirror image)" if e.mirrored else ""
+        self.title.setToolTip(_MIRROR_TIP if e.mirrored else "")
         self.title.setText(f"<b>{name}</b>{mirrored}: Sim {e.sim:.3f} = {e.t:.2f} × LSim {e.lsim:.3f} "
                            f"+ {1 - e.t:.2f} × CSim {e.csim:.3f}, level {e.level}")
         # Each effector's share on the scale of a whole LSim (its mean over the five is LSim).
@@ -244,7 +249,10 @@ class QtExplainPanel(QWidget):
         self.explanation = e
         self._cleared = False
         self.stack.show()
-        mirrored = " (matched by the query's mirror image)" if e.mirrored else ""
+        # (As the paper's panel says it: at 1280x720 the longer words made the heading three lines
+        # and cut the bottom chart's scale; the tooltip says it whole.)
+        mirrored = " (mirror image)" if e.mirrored else ""
+        self.title.setToolTip(_MIRROR_TIP if e.mirrored else "")
         order = np.argsort(-e.block_difference, kind="stable")[:2]
         # (Below what the bars show, 0.00, a difference is rounding: an identical clip differs in nothing.)
         most = " and ".join(BLOCK_TITLES[e.blocks[k][0]] for k in order if e.block_difference[k] >= 0.005)

@@ -74,7 +74,8 @@ def test_the_mirror_image_that_won_a_row_is_the_one_explained(qtbot, make_window
     k = next(i for i, r in enumerate(w.results_model.rows) if r.mirrored)
     r = select(qtbot, w, k)
     e = w.explain_panel.explanation
-    assert e.mirrored and "(matched by the query's mirror image)" in w.explain_panel.title.text()
+    assert e.mirrored and "(mirror image)" in w.explain_panel.title.text()
+    assert "mirror image (left and right swapped) matched this clip" in w.explain_panel.title.toolTip()
     assert e.sim == pytest.approx(r.sim, abs=1e-12)
     plain = explain_enhanced(w.session.library, *w.session.query.enhanced_inputs(w.session.library),
                              r.row, w.session.t, w.session.level)
