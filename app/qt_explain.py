@@ -112,6 +112,7 @@ def _set_labels(w, values, texts, right_edge, inside_from=0.6):
 _MIRROR_TIP = ("The query's mirror image (left and right swapped) matched this clip better than the query "
                "itself: these are its numbers.")
 
+
 class QtExplainPanel(QWidget):
     """Why the selected result scored as it did, in the terms of the method that ranked it.
 
