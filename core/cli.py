@@ -415,7 +415,7 @@ def _cmd_query(args) -> int:
     ranges = [format_range(r.start, r.end) for r in rows]
     rwidth = max(len(x) for x in ranges + [""])
     print(f"query {args.clip}  {args.method}  t={t:g}  L={level}{'  mirror' if args.mirror else ''}  "
-          f"({int(lib.valid.sum())} clips)")
+          f"({int(lib.valid.sum()) - int(self_row is not None and bool(lib.valid[self_row]))} clips ranked)")
     head = f"{'rank':>4}  {'clip':<{width}}  "
     if rwidth:  # a long take matched in part: which stretch of it
         head += f"{'range':<{rwidth}}  "

@@ -238,6 +238,8 @@ def test_query_text_says_how_the_enhanced_sim_relates_to_its_local_and_global(ca
     assert rc == 0, err
     note = "(Local is Sim at t = 1, Global Sim at t = 0; Sim mixes the two parts' distances, not these scores)"
     assert out.rstrip().splitlines()[-1] == note
+    # The clips ranked, as the window counts them: the query, a clip of this library, is not one.
+    assert out.splitlines()[0].endswith(f"({N_CLIPS - 1} clips ranked)")
     for method in ("paper", "enhanced --t 1"):
         rc, out, err = run(capsys, "query", q, "-l", lib, "--top", "3", "--method", *method.split())
         assert rc == 0, err
