@@ -168,10 +168,20 @@ class QtExplainPanel(QWidget):
                               "two numbers, so it can lie above or below both.")
         self._parts = _hbars("share of d(t, L)", _PARTS, _PURPLE, (150, 80), value_labels=True)
         self._parts.getPlotItem().getAxis("bottom").setTicks([[(0, "0"), (0.5, "50%"), (1, "100%")]])
+        self._parts.setToolTip("How much of the learned distance d(t, L) comes from each of its two parts:\n"
+                               "Mahalanobis: the motion descriptor, measured against how it varies among the "
+                               "clips of one action;\nLDA: the directions of the descriptor and the "
+                               "level-L occupancy that best tell actions apart across styles.")
         names = [BLOCK_TITLES[name] for name, _ in BLOCKS]
         # (pyqtgraph's axis labels do not count in a plot's minimum size: room for the longest
         # block name, the bars and their values)
         self._blocks = _hbars("how far apart (training SDs)", names, _BLUE, (300, 200), value_labels=True)
+        # (A good match showed longer bars than a poor one: the bars are not the distance's weights.)
+        self._blocks.setToolTip("Per block of the motion descriptor, how far apart the two clips are, in standard "
+                                "deviations of the training clips (blue: local, weighed by t; orange: the "
+                                "body's path, by 1 − t).\nThe learned distance weighs the blocks differently "
+                                "(it was fitted to tell actions apart across styles), so a long bar does not "
+                                "always mean a low Sim.")
         # Local blocks (weighed by t) above the line, the whole body's path (1 − t) below it.
         n_local = sum(1 for name, _ in BLOCKS if name in _LOCAL_BLOCKS)
         self._blocks.getPlotItem().addItem(pg.InfiniteLine(pos=n_local - 0.5, angle=0,

@@ -47,6 +47,8 @@ def test_the_enhanced_panel_shows_the_core_s_numbers_as_labelled_bars(qtbot, mak
     np.testing.assert_allclose(panel._sims._bars.opts["width"], [e.sim, e.local_sim, e.global_sim])
     # Sim above both local and global read as a bug: the chart says why it can be.
     assert "not these two numbers, so it can lie above or below both" in panel._sims.toolTip()
+    assert "a long bar does not always mean a low Sim" in panel._blocks.toolTip()
+    assert panel._parts.toolTip().startswith("How much of the learned distance d(t, L) comes from each")
     np.testing.assert_allclose(panel._parts._bars.opts["width"], [e.mahalanobis_share, e.lda_share])
     assert [lab.toPlainText() for lab in panel._parts._labels] == \
         [f"{100 * e.mahalanobis_share:.0f}%", f"{100 * e.lda_share:.0f}%"]
