@@ -198,6 +198,7 @@ def _plan(sources, destination, query, t, level, mirror, manifest_name, method, 
     there = set(there)
     unnamed = _Unnamed(files) if mode == "unnamed" else None
     items, alone = [], []
+    skeletons: dict[str, str | None] = {}  # exported AMC name -> its skeleton's source
     copied_asf: dict[str, str] = {}  # destination name -> source of the skeletons copied (reused only
     # under the very name the reader looks for: on Linux S01_02.amc finds S01.asf, never s01.asf)
     for src, scores, asf in sources:
@@ -220,6 +221,7 @@ def _plan(sources, destination, query, t, level, mirror, manifest_name, method, 
         taken.add(name)
         items.append(ExportItem(src, name, scores))
         if src.lower().endswith(".amc"):
+            skeletons[name] = asf
             if asf is None:
                 alone.append(name)
             if unnamed is not None:
@@ -232,43 +234,37 @@ def _plan(sources, destination, query, t, level, mirror, manifest_name, method, 
                 unnamed.add_asf(aname)
     manifest = _free_name(manifest_name, taken)
     plan = ExportPlan(destination, items, manifest, query, t, level, mirror, method, alone=alone)
-    plan._skeletons = {it.name: asf for it, (_, _, asf) in zip([i for i in items if "skeleton_of" not in i.scores],
-                                                             sources)}
-    plan._copied = copied_asf
+    plan._skeletons, plan._copied = skeletons, copied_asf
     return plan
 
 
 class _Unnamed:
-    """The skeleton an AMC not named after one reads in a folder as a plan fills it: the
-    folder's only ASF, else its only one no AMC is named after (FolderSkeletons' rules 2 and
-    3), kept up to date as AMCs and ASFs are added."""
+    """The skeleton an AMC not named after one reads in a folder as a plan fills it
+    (:func:`~.loading.unclaimed_choice`), kept up to date as AMCs and ASFs are added."""
 
     def __init__(self, files):
         self.asfs = [n for n in files if n.lower().endswith(".asf") and not n.startswith(".")]
         self._by_stem: dict[str, list[str]] = {}
         for n in self.asfs:
             self._by_stem.setdefault(os.path.splitext(n)[0].casefold(), []).append(n)
-        self._claimed: set[str] = set()
+        self.free = set(self.asfs)  # (less each one an AMC is named after)
         for n in files:
             if n.lower().endswith(".amc"):
                 self.add_amc(n)
-        self.free = {n for s, ns in self._by_stem.items() if s not in self._claimed for n in ns}
 
     def add_amc(self, name: str) -> None:
-        st = os.path.splitext(name)[0].casefold()
-        c = st if st in self._by_stem else st.split("_")[0]
-        self._claimed.add(c)
-        if hasattr(self, "free"):
-            self.free.difference_update(self._by_stem.get(c, ()))
+        from .loading import claimed_stem
+
+        self.free.difference_update(self._by_stem.get(claimed_stem(name, self._by_stem), ()))
 
     def add_asf(self, name: str) -> None:  # (the exported AMC named after it claims it)
         self.asfs.append(name)
         self._by_stem.setdefault(os.path.splitext(name)[0].casefold(), []).append(name)
 
     def read(self) -> str | None:
-        if len(self.asfs) == 1:
-            return self.asfs[0]
-        return next(iter(self.free)) if len(self.free) == 1 else None
+        from .loading import unclaimed_choice
+
+        return unclaimed_choice(self.asfs, self.free)
 
 
 def _read_by_name(stem: str, taken: "_Taken", copied: dict, there) -> str | None:

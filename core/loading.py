@@ -31,6 +31,22 @@ def _named_asf(folder: str, stem: str) -> str | None:
     return None
 
 
+def claimed_stem(amc_name: str, asf_stems) -> str:
+    """The (case-folded) stem of the ASF that an AMC named ``amc_name`` is named after, among
+    a folder's ASFs of ``asf_stems`` (case-folded): its own stem where an ASF has it, else
+    CMU's subject (``s02_01`` -> ``s02``)."""
+    st = os.path.splitext(amc_name)[0].casefold()
+    return st if st in asf_stems else st.split("_")[0]
+
+
+def unclaimed_choice(asfs, free) -> str | None:
+    """The skeleton an AMC named after none reads among a folder's ``asfs``: with several,
+    the only one of them no AMC is named after (``free``), else the folder's only one."""
+    if len(asfs) > 1:
+        return next(iter(free)) if len(free) == 1 else None
+    return next(iter(asfs)) if asfs else None
+
+
 class FolderSkeletons:
     """The ASF skeletons of the AMCs of one folder, from one listing of it (``names``: the
     folder's entries; a library scan has them), so that a folder of many AMCs is not listed
@@ -58,11 +74,7 @@ class FolderSkeletons:
         case-insensitive disk S02_01.amc is named after s02.asf)."""
         if self._free is None:
             stems = {os.path.splitext(n)[0].casefold() for n in self.asfs}
-            claimed = set()
-            for n in self.names:
-                if n.lower().endswith(".amc"):
-                    st = os.path.splitext(n)[0].casefold()
-                    claimed.add(st if st in stems else st.split("_")[0])
+            claimed = {claimed_stem(n, stems) for n in self.names if n.lower().endswith(".amc")}
             self._free = [n for n in self.asfs if os.path.splitext(n)[0].casefold() not in claimed]
         return self._free
 
@@ -81,10 +93,9 @@ class FolderSkeletons:
         named = self._named(os.path.splitext(amc_name)[0])
         if named is not None:
             return named
-        if len(self.asfs) > 1 and len(self.free()) == 1:
-            return os.path.join(self.folder, self.free()[0])
-        if len(self.asfs) == 1:
-            return os.path.join(self.folder, self.asfs[0])
+        got = unclaimed_choice(self.asfs, self.free() if len(self.asfs) > 1 else ())
+        if got is not None:
+            return os.path.join(self.folder, got)
         n = len(self.asfs)
         why = "no .asf file beside it" if not n else f"{n} .asf files beside it and none named after it"
         raise MotionFileError(os.path.join(self.folder, amc_name),
