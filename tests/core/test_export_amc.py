@@ -269,18 +269,24 @@ def test_a_failed_export_takes_back_every_folder_it_made(tmp_path):
     assert not (tmp_path / "out").exists()
 
 
+def _many_takes(amc_library, folder, n):
+    """A folder of two skeletons, s02.asf with s02_14.amc, and skel.asf (named after none) with
+    ``n`` takes take0.amc...: the takes read skel.asf as the only skeleton no AMC is named after."""
+    folder.mkdir(parents=True)
+    shutil.copy(amc_library / "x/skel.asf", folder / "skel.asf")
+    shutil.copy(amc_library / "s02/s02.asf", folder / "s02.asf")
+    shutil.copy(amc_library / "s02/s02_14.amc", folder / "s02_14.amc")
+    for k in range(n):
+        shutil.copy(amc_library / "x/take1.amc", folder / f"take{k}.amc")
+    return folder
+
+
 def test_the_only_unclaimed_skeleton_rule_reads_one_listing(amc_library, tmp_path, monkeypatch):
     """With several ASFs, each AMC of the folder was looked up on disk for every lookup: a
     folder of 1,000 AMCs took 20 s to scan. The rule's answer is the same from the listing."""
     from mocapsearch.core import loading
 
-    folder = tmp_path / "many"
-    folder.mkdir()
-    shutil.copy(amc_library / "x/skel.asf", folder / "skel.asf")
-    shutil.copy(amc_library / "s02/s02.asf", folder / "s02.asf")
-    shutil.copy(amc_library / "s02/s02_14.amc", folder / "s02_14.amc")
-    for k in range(300):
-        shutil.copy(amc_library / "x/take1.amc", folder / f"take{k}.amc")
+    folder = _many_takes(amc_library, tmp_path / "many", 300)
     calls = []
     real = os.path.isfile
     monkeypatch.setattr(loading.os.path, "isfile", lambda p: calls.append(p) or real(p))
@@ -294,13 +300,7 @@ def test_a_scan_lists_a_folder_of_amcs_once_and_keeps_their_skeletons(amc_librar
     from mocapsearch.core import index as index_module
     from mocapsearch.core.loading import find_asf_for
 
-    folder = tmp_path / "mine" / "many"
-    folder.mkdir(parents=True)
-    shutil.copy(amc_library / "x/skel.asf", folder / "skel.asf")
-    shutil.copy(amc_library / "s02/s02.asf", folder / "s02.asf")
-    shutil.copy(amc_library / "s02/s02_14.amc", folder / "s02_14.amc")
-    for k in range(200):
-        shutil.copy(amc_library / "x/take1.amc", folder / f"take{k}.amc")
+    folder = _many_takes(amc_library, tmp_path / "mine" / "many", 200)
     listed = []
     real = os.scandir
     monkeypatch.setattr(os, "scandir", lambda p=".": listed.append(p) or real(p))
