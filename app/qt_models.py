@@ -209,10 +209,6 @@ class LibraryTableModel(QAbstractTableModel):
         """What every file name of the library starts with and the Name column leaves out."""
         return self._names[0][:self._head] if self._head else ""
 
-    def shared_end(self) -> str:
-        """The extension every file name of the library ends with, left out of the Name column."""
-        return self._names[0][len(self._names[0]) - self._tail:] if self._tail else ""
-
     def view_row(self, library_row: int) -> int | None:
         """Where a library row is shown, or None if the filter hides it."""
         hits = np.flatnonzero(self._shown == library_row)
