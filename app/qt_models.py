@@ -13,7 +13,7 @@ from PySide6.QtWidgets import (QAbstractItemView, QHeaderView, QStyle, QStyledIt
                                QTreeView)
 
 from mocapsearch.core.grouping import ResultGroup
-from mocapsearch.core.library import shared_ends, shared_extension, trimmed
+from mocapsearch.core.library import list_ends, trimmed
 from mocapsearch.core.subsequence import format_range
 
 __all__ = ["LibraryTableModel", "LibraryFilterModel", "ResultsTreeModel", "ResultsTreeView", "SimBarDelegate",
@@ -84,8 +84,7 @@ class LibraryTableModel(QAbstractTableModel):
             "names": names,
             # The words every name starts with ("dataset-2_") tell no clip apart: the Name
             # column leaves them out (cut in its middle, every row read "dataset-…_013.bvh").
-            "head": shared_ends(names, tail=False)[0],
-            "tail": shared_extension(names),  # (and the extension they all have: ".bvh")
+            "ends": list_ends(names),  # (and the extension they all have: ".bvh")
             "folders": [_display(os.path.dirname(p)) for p in lib.paths],
             "duration": t["duration"],
             "rate": np.where(t["frame_time"] > 0, 1.0 / np.where(t["frame_time"] > 0, t["frame_time"], 1), 0),
@@ -105,8 +104,8 @@ class LibraryTableModel(QAbstractTableModel):
         self._lib = lib
         self._haystack = None
         if lib is not None:
-            self._names, self._folders, self._head = prepared["names"], prepared["folders"], prepared["head"]
-            self._tail = prepared["tail"]
+            self._names, self._folders = prepared["names"], prepared["folders"]
+            self._head, self._tail = prepared["ends"]
             self._duration, self._rate, self._status = prepared["duration"], prepared["rate"], prepared["status"]
             self._order = prepared["order"] if prepared["sort"] == self._sort else self._sorted_rows(*self._sort)
         else:
@@ -347,8 +346,7 @@ class ResultsTreeModel(QAbstractItemModel):
         other clips share it (None: file names). Set with the library, before its rankings.
         The Clip column leaves out the words they all start with (:meth:`shown_name`)."""
         self._short = names
-        self._head = shared_ends(names, tail=False)[0] if names else 0
-        self._tail = shared_extension(names) if names else 0
+        self._head, self._tail = list_ends(names) if names else (0, 0)
         self._names.clear()
         self._text.clear()
 

@@ -349,6 +349,13 @@ def shared_extension(names) -> int:
     return len(ext) if ext is not None and len(names) > 1 else 0
 
 
+def list_ends(names) -> tuple[int, int]:
+    """What a list of clip names leaves out of each, as ``(head, tail)`` characters for
+    :func:`trimmed`: the whole words every name starts with (``dataset-2_``) and the extension
+    they all end with (``.bvh``). The Library and Results lists both show names so."""
+    return (shared_ends(names, tail=False)[0], shared_extension(names)) if len(names) else (0, 0)
+
+
 def trimmed(name: str, head: int, tail: int) -> str:
     """``name`` without its first ``head`` and last ``tail`` characters (:func:`shared_ends`,
     :func:`shared_extension`), keeping a character at least."""

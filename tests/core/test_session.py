@@ -280,11 +280,13 @@ def test_shared_ends_are_whole_words_every_name_has():
 
 
 def test_a_list_leaves_out_the_extension_only_when_every_name_has_it():
-    from mocapsearch.core.library import shared_extension, trimmed
+    from mocapsearch.core.library import list_ends, shared_extension, trimmed
 
     assert shared_extension(["a_1.bvh", "b_2.BVH"]) == 4
     assert shared_extension(["a_1.bvh", "s01_02.amc"]) == 0   # two formats: the extension tells them apart
     assert shared_extension(["a_1.bvh", "README"]) == 0
     assert shared_extension(["only.bvh"]) == 0
     assert trimmed("dataset-2_walk_001.bvh", len("dataset-2_"), 4) == "walk_001"
+    assert list_ends(["dataset-2_walk_001.bvh", "dataset-2_run_002.bvh"]) == (len("dataset-2_"), 4)
+    assert list_ends([]) == (0, 0)
     assert trimmed("x.bvh", 0, 4) == "x" and trimmed(".bvh", 0, 4) == ".bvh"
